@@ -1,0 +1,1 @@
+"""Sub-commands of ``loaderbus``: one module each, defining ``add_parser(subparsers)``."""
