@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import copy
 import tomllib
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -92,30 +92,62 @@ def apply_overrides(values: Mapping[str, Any], sets: Iterable[str]) -> dict[str,
     out = copy.deepcopy(dict(values))
     for item in sets:
         path, new = parse_set(item)
-        node: Any = out
-        for i, part in enumerate(path[:-1]):
-            if not isinstance(node, dict) or part not in node:
-                raise ConfigError(f"--set {item!r}: no section {'.'.join(path[: i + 1])!r}")
-            node = node[part]
-        leaf = path[-1]
-        if not isinstance(node, dict) or leaf not in node:
-            raise ConfigError(f"--set {item!r}: no parameter {'.'.join(path)!r}")
-        old = node[leaf]
-        node[leaf] = _coerce(item, old, new)
+        set_value(out, path, new, label=f"--set {item!r}")
     return out
 
 
-def _coerce(item: str, old: Any, new: Any) -> Any:
+def apply_mapping(
+    values: Mapping[str, Any], updates: Mapping[str, Any], label: str
+) -> dict[str, Any]:
+    """A copy of ``values`` updated from a nested mapping (a scenario file's table).
+
+    Leaves may be plain values or ``{ value, unit, source }`` parameters; unknown keys are
+    errors.
+    """
+    out = copy.deepcopy(dict(values))
+    for path, new in flatten(updates):
+        set_value(out, path, new, label=f"{label}: {'.'.join(path)}")
+    return out
+
+
+def flatten(node: Mapping[str, Any], prefix: tuple[str, ...] = ()) -> list[tuple[list[str], Any]]:
+    """``[(path, value)]`` of every leaf; a parameter table counts as one leaf (its value)."""
+    out: list[tuple[list[str], Any]] = []
+    for key, sub in node.items():
+        path = (*prefix, key)
+        if is_parameter(sub):
+            out.append((list(path), sub["value"]))
+        elif isinstance(sub, Mapping):
+            out.extend(flatten(sub, path))
+        else:
+            out.append((list(path), sub))
+    return out
+
+
+def set_value(values: dict[str, Any], path: Sequence[str], new: Any, label: str) -> None:
+    """Set one existing parameter in place, type-checked against its current value."""
+    node: Any = values
+    for i, part in enumerate(path[:-1]):
+        if not isinstance(node, dict) or part not in node:
+            raise ConfigError(f"{label}: no section {'.'.join(path[: i + 1])!r}")
+        node = node[part]
+    leaf = path[-1]
+    if not isinstance(node, dict) or leaf not in node:
+        raise ConfigError(f"{label}: no parameter {'.'.join(path)!r}")
+    node[leaf] = _coerce(label, node[leaf], new)
+
+
+def _coerce(label: str, old: Any, new: Any) -> Any:
     if isinstance(old, bool):
         if not isinstance(new, bool):
-            raise ConfigError(f"--set {item!r}: expected true or false")
+            raise ConfigError(f"{label}: expected true or false, got {new!r}")
         return new
-    if isinstance(old, float | int) and not isinstance(old, bool):
+    if isinstance(old, float | int):
         if isinstance(new, bool) or not isinstance(new, int | float):
-            raise ConfigError(f"--set {item!r}: expected a number, got {new!r}")
+            raise ConfigError(f"{label}: expected a number, got {new!r}")
         return float(new) if isinstance(old, float) else new
     if isinstance(old, list) and not isinstance(new, list):
-        raise ConfigError(f"--set {item!r}: expected an array like [1.0, 2.0]")
+        raise ConfigError(f"{label}: expected an array like [1.0, 2.0], got {new!r}")
     if isinstance(old, dict):
-        raise ConfigError(f"--set {item!r}: {item.split('=')[0]!r} is a section, not a parameter")
+        raise ConfigError(f"{label}: a section, not a parameter")
     return new

@@ -1,0 +1,100 @@
+"""Parameter files and overrides: values, units and sources; clear errors for bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bus import config
+from bus.workplace import default_document, load_workplace
+
+DOC = {
+    "engine": {
+        "rated_power": {"value": 220.0, "unit": "kW", "source": "class typical"},
+        "curve": {"value": [1.0, 2.0], "unit": "Nm", "source": "estimate"},
+        "governed": {"value": True, "unit": "1", "source": "estimate"},
+    },
+    "name": "test loader",
+}
+
+
+def test_values_are_unwrapped_and_meta_kept() -> None:
+    v = config.load_parameters(DOC)
+    assert v == {
+        "engine": {"rated_power": 220.0, "curve": [1.0, 2.0], "governed": True},
+        "name": "test loader",
+    }
+    assert config.parameter_meta(DOC)["engine.rated_power"] == ("kW", "class typical")
+
+
+@pytest.mark.parametrize(
+    ("item", "expected"),
+    [
+        ("engine.rated_power=230", 230.0),
+        ("engine.curve=[3, 4]", [3, 4]),
+        ("engine.governed=false", False),
+    ],
+)
+def test_overrides_apply_typed_values(item: str, expected: object) -> None:
+    v = config.apply_overrides(config.load_parameters(DOC), [item])
+    key = item.split("=")[0].split(".")[1]
+    assert v["engine"][key] == expected
+    assert isinstance(v["engine"]["rated_power"], float)
+
+
+@pytest.mark.parametrize(
+    ("item", "message"),
+    [
+        ("engine.torque=1", "no parameter 'engine.torque'"),
+        ("gearbox.ratio=1", "no section 'gearbox'"),
+        ("engine.rated_power=fast", "expected a number"),
+        ("engine.governed=1", "expected true or false"),
+        ("engine.curve=1", "expected an array"),
+        ("engine=1", "a section, not a parameter"),
+        ("engine.rated_power", "expected section.key=value"),
+    ],
+)
+def test_bad_overrides_are_one_clear_error(item: str, message: str) -> None:
+    with pytest.raises(config.ConfigError, match=message):
+        config.apply_overrides(config.load_parameters(DOC), [item])
+
+
+def test_overrides_do_not_touch_the_input() -> None:
+    v = config.load_parameters(DOC)
+    config.apply_overrides(v, ["engine.rated_power=1"])
+    assert v["engine"]["rated_power"] == 220.0
+
+
+def test_mapping_updates_accept_parameters_and_plain_values() -> None:
+    v = config.apply_mapping(
+        config.load_parameters(DOC),
+        {"engine": {"rated_power": {"value": 200.0, "unit": "kW"}, "governed": False}},
+        "scenario",
+    )
+    assert v["engine"]["rated_power"] == 200.0 and v["engine"]["governed"] is False
+    with pytest.raises(config.ConfigError, match=r"scenario: engine\.nope"):
+        config.apply_mapping(v, {"engine": {"nope": 1}}, "scenario")
+
+
+def test_read_toml_errors_name_the_file(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("a = = 1")
+    with pytest.raises(config.ConfigError, match=r"bad\.toml: not valid TOML"):
+        config.read_toml(bad)
+    with pytest.raises(config.ConfigError, match="no such file"):
+        config.read_toml(tmp_path / "missing.toml")
+
+
+def test_every_workplace_parameter_has_a_unit_and_a_source() -> None:
+    meta = config.parameter_meta(default_document())
+    assert meta, "the workplace file declares parameters"
+    for name, (unit, source) in meta.items():
+        assert unit, f"{name} has no unit"
+        assert source, f"{name} has no source"
+
+
+def test_workplace_overrides_move_the_receiver() -> None:
+    w = load_workplace(sets=["layout.b=15", "receiver.length=6"])
+    assert w.b == 15.0
+    assert (w.receiver_x_min, w.receiver_x_max) == (12.0, 18.0)
