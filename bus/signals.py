@@ -16,7 +16,13 @@ Sign conventions (see the DBC comments):
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+from bus.contract import load_database
+from bus.diagnostics import fmi_number, join_spn, split_spn
 
 
 @dataclass
@@ -75,3 +81,264 @@ class OperatorStatus:
 
     phase: str = "P0_INITIALISATION"
     cycle_count: int = 0
+
+
+# --- Mapping onto DBC messages ------------------------------------------------------------
+#
+# The only code that names which DBC signal carries which field. Values are in the DBC's
+# engineering units; the codec (bus.codec) does scaling, clipping and validity.
+
+SignalValues = dict[str, float | int | str]
+ValuesOf = Callable[[str], Mapping[str, Any]]
+
+#: The machine-side nodes whose frames make up MachineState.
+MACHINE_NODES = ("ENGINE", "TRANSMISSION", "IMPLEMENT", "VEHICLE")
+#: The node of the operator side.
+OPERATOR_NODE = "OPERATOR"
+
+_DIRECTION_TO_BUS = {1: "FORWARD", 0: "NEUTRAL", -1: "REVERSE"}
+_DIRECTION_FROM_BUS = {"FORWARD": 1, "NEUTRAL": 0, "REVERSE": -1}
+_MPS_TO_KMH = 3.6
+
+
+def _axis(
+    lever: float, prefix: str, negative: str, positive: str, negative_is_plus: bool
+) -> SignalValues:
+    """BJM1 status and position of one joystick axis for a lever command in -1..1.
+
+    ``negative_is_plus``: a positive lever command is the axis's negative side.
+    """
+    on_negative = lever > 0 if negative_is_plus else lever < 0
+    on_positive = lever < 0 if negative_is_plus else lever > 0
+    return {
+        f"{prefix}NeutralStatus": "IN_NEUTRAL" if lever == 0 else "NOT_IN_NEUTRAL",
+        f"{prefix}{negative}Status": "ON_NEGATIVE_SIDE" if on_negative else "NOT_ON_NEGATIVE_SIDE",
+        f"{prefix}{positive}Status": "ON_POSITIVE_SIDE" if on_positive else "NOT_ON_POSITIVE_SIDE",
+        f"{prefix}Position": abs(lever) * 100.0,
+    }
+
+
+def _axis_lever(
+    v: Mapping[str, Any], prefix: str, negative: str, positive: str, negative_is_plus: bool
+) -> float:
+    """The lever command (-1..1) of one BJM1 axis; 0 in neutral or when not plausible."""
+    if v[f"{prefix}NeutralStatus"] == "IN_NEUTRAL":
+        return 0.0
+    on_negative = v[f"{prefix}{negative}Status"] == "ON_NEGATIVE_SIDE"
+    on_positive = v[f"{prefix}{positive}Status"] == "ON_POSITIVE_SIDE"
+    if on_negative == on_positive:  # neither side or both: no plausible deflection
+        return 0.0
+    magnitude = float(v[f"{prefix}Position"]) / 100.0
+    plus = on_negative if negative_is_plus else on_positive
+    return magnitude if plus else -magnitude
+
+
+def controls_to_messages(c: Controls) -> dict[str, SignalValues]:
+    """MACHINE_CONTROLS and BJM1 for the operator's commands.
+
+    BJM1: lift is the Y axis (raise = back, the negative side; lower = forward), tilt the
+    X axis (roll back = left, the negative side; dump = right); position = |lever| x 100 %.
+    """
+    return {
+        "MACHINE_CONTROLS": {
+            "Direction": _DIRECTION_TO_BUS[(c.direction > 0) - (c.direction < 0)],
+            "KickDown": "ON" if c.kickdown else "OFF",
+            "ThrottleRequest": c.throttle * 100.0,
+            "ServiceBrake": c.brake * 100.0,
+            "SteeringLever": c.steering * 100.0,
+            "GearRequest": int(c.gear_request),
+        },
+        "BJM1": {
+            **_axis(c.tilt, "X_Axis", "Left", "Right", negative_is_plus=True),
+            **_axis(c.lift, "Y_Axis", "Back", "Forward", negative_is_plus=True),
+        },
+    }
+
+
+def _gear_request(value: Any) -> int:
+    if isinstance(value, str):
+        if value.startswith("GEAR_"):
+            return int(value.removeprefix("GEAR_"))
+        return 0  # AUTO, NOT_AVAILABLE
+    return int(value)
+
+
+def controls_from_values(values: ValuesOf) -> Controls:
+    """The operator's commands from MACHINE_CONTROLS and BJM1 (``values = parser.values``).
+
+    A direction or gear request "not available" reads as neutral / automatic.
+    """
+    mc = values("MACHINE_CONTROLS")
+    bjm = values("BJM1")
+    return Controls(
+        throttle=float(mc["ThrottleRequest"]) / 100.0,
+        brake=float(mc["ServiceBrake"]) / 100.0,
+        steering=float(mc["SteeringLever"]) / 100.0,
+        direction=_DIRECTION_FROM_BUS.get(str(mc["Direction"]), 0),
+        gear_request=_gear_request(mc["GearRequest"]),
+        kickdown=mc["KickDown"] == "ON",
+        lift=_axis_lever(bjm, "Y_Axis", "Back", "Forward", negative_is_plus=True),
+        tilt=_axis_lever(bjm, "X_Axis", "Left", "Right", negative_is_plus=True),
+    )
+
+
+def dm1_values(faults: Sequence[Fault]) -> SignalValues:
+    """DM1 signals for a node's active faults: the first one (amber lamp on), or none.
+
+    No fault: SPN 0, FMI 0, occurrence count 0, every lamp off.
+    """
+    if faults:
+        first = faults[0]
+        low, high = split_spn(first.spn)
+        fmi, occurrences, amber = first.fmi, min(max(first.occurrences, 0), 126), "ON"
+    else:
+        low, high, fmi, occurrences, amber = 0, 0, 0, 0, "OFF"
+    return {
+        "ProtectLampStatus": "OFF",
+        "AmberWarningLampStatus": amber,
+        "RedStopLampStatus": "OFF",
+        "MalfunctionIndicatorLampStatus": "OFF",
+        "DTC1_SPN_Low": low,
+        "DTC1_FMI": fmi,
+        "DTC1_SPN_High": high,
+        "DTC1_OccurrenceCount": occurrences,
+        "DTC1_SPN_ConversionMethod": 0,
+    }
+
+
+def dm1_faults(v: Mapping[str, Any]) -> list[Fault]:
+    """The active fault a DM1 message carries ([] for SPN 0)."""
+    spn = join_spn(int(v["DTC1_SPN_Low"]), int(v["DTC1_SPN_High"]))
+    if spn == 0:
+        return []
+    fmi = v["DTC1_FMI"]
+    number = fmi_number(fmi) if isinstance(fmi, str) else int(fmi)
+    return [Fault(spn=spn, fmi=number, occurrences=int(v["DTC1_OccurrenceCount"]))]
+
+
+@lru_cache(maxsize=1)
+def dm1_message_of() -> dict[str, str]:
+    """The DM1 message of each node, from the DBC (``{"ENGINE": "DM1_ENGINE", ...}``)."""
+    out: dict[str, str] = {}
+    for m in load_database().messages:
+        if m.name.startswith("DM1_"):
+            for node in m.senders:
+                out[node] = m.name
+    return out
+
+
+def wrap_degrees(angle: float) -> float:
+    """``angle`` in [-180, 180)."""
+    return (angle + 180.0) % 360.0 - 180.0
+
+
+def state_to_messages(s: MachineState, t_s: float) -> dict[str, SignalValues]:
+    """Every message the machine-side nodes send, for the machine's state at ``t_s``.
+
+    (No state message carries time: the runtime sends SIM_TICK.) Orientation is wrapped
+    into [-180, 180) deg; CCVS1 carries |speed| in km/h; the gear ratio is sent unsigned
+    (the gear's sign says the direction); DM1_* carry the first fault of each node.
+    """
+    del t_s  # the state is for this time; none of its messages carries it
+    out: dict[str, SignalValues] = {
+        "EEC1": {
+            "DriversDemandEnginePercentTorque": s.demand_torque_pct,
+            "ActualEnginePercentTorque": s.engine_torque_pct,
+            "EngineSpeed": s.engine_speed_rpm,
+        },
+        "LFE1": {"EngineFuelRate": s.fuel_rate_lph},
+        "ETC2": {
+            "TransmissionSelectedGear": int(s.selected_gear),
+            "TransmissionActualGearRatio": abs(s.gear_ratio),
+            "TransmissionCurrentGear": int(s.current_gear),
+        },
+        "VEHICLE_POSE": {
+            "PositionX": s.x_m,
+            "PositionZ": s.z_m,
+            "Orientation": wrap_degrees(s.theta_deg),
+        },
+        "VEHICLE_MOTION": {
+            "Collision": s.collision,
+            "Speed": s.speed_mps,
+            "ArticulationAngle": s.articulation_deg,
+        },
+        "CCVS1": {
+            "WheelBasedVehicleSpeed": abs(s.speed_mps) * _MPS_TO_KMH,
+            "BrakeSwitch": "PRESSED" if s.brake_pressed else "RELEASED",
+        },
+        "IMPLEMENT_STATE": {
+            "BucketHeight": s.bucket_height_m,
+            "BucketAngle": s.bucket_angle_deg,
+            "LiftCylinderPressure": s.lift_pressure_bar,
+            "TiltCylinderPressure": s.tilt_pressure_bar,
+        },
+        "PAYLOAD": {
+            "BucketPayload": s.bucket_payload_kg,
+            "ReceiverPayload": s.receiver_payload_kg,
+        },
+    }
+    dm1 = dm1_message_of()
+    for node in MACHINE_NODES:
+        out[dm1[node]] = dm1_values(s.faults.get(node, []))
+    return out
+
+
+def state_from_values(values: ValuesOf) -> MachineState:
+    """The machine's state from its frames (``values = parser.values``).
+
+    Speed comes from VEHICLE_MOTION (signed); faults hold the nodes whose DM1 reports one.
+    """
+    pose = values("VEHICLE_POSE")
+    motion = values("VEHICLE_MOTION")
+    impl = values("IMPLEMENT_STATE")
+    payload = values("PAYLOAD")
+    eec1 = values("EEC1")
+    lfe1 = values("LFE1")
+    etc2 = values("ETC2")
+    ccvs1 = values("CCVS1")
+    dm1 = dm1_message_of()
+    faults: dict[str, list[Fault]] = {}
+    for node in MACHINE_NODES:
+        active = dm1_faults(values(dm1[node]))
+        if active:
+            faults[node] = active
+    collision = motion["Collision"]
+    return MachineState(
+        x_m=float(pose["PositionX"]),
+        z_m=float(pose["PositionZ"]),
+        theta_deg=float(pose["Orientation"]),
+        speed_mps=float(motion["Speed"]),
+        articulation_deg=float(motion["ArticulationAngle"]),
+        collision=collision if isinstance(collision, str) else "NONE",
+        bucket_height_m=float(impl["BucketHeight"]),
+        bucket_angle_deg=float(impl["BucketAngle"]),
+        lift_pressure_bar=float(impl["LiftCylinderPressure"]),
+        tilt_pressure_bar=float(impl["TiltCylinderPressure"]),
+        bucket_payload_kg=float(payload["BucketPayload"]),
+        receiver_payload_kg=float(payload["ReceiverPayload"]),
+        engine_speed_rpm=float(eec1["EngineSpeed"]),
+        engine_torque_pct=float(eec1["ActualEnginePercentTorque"]),
+        demand_torque_pct=float(eec1["DriversDemandEnginePercentTorque"]),
+        fuel_rate_lph=float(lfe1["EngineFuelRate"]),
+        selected_gear=int(etc2["TransmissionSelectedGear"]),
+        current_gear=int(etc2["TransmissionCurrentGear"]),
+        gear_ratio=float(etc2["TransmissionActualGearRatio"]),
+        brake_pressed=ccvs1["BrakeSwitch"] == "PRESSED",
+        faults=faults,
+    )
+
+
+def status_to_messages(st: OperatorStatus, faults: list[Fault]) -> dict[str, SignalValues]:
+    """OPERATOR_STATUS and DM1_OPERATOR (first of ``faults``)."""
+    return {
+        "OPERATOR_STATUS": {"Phase": st.phase, "CycleCount": int(st.cycle_count)},
+        dm1_message_of()[OPERATOR_NODE]: dm1_values(faults),
+    }
+
+
+def status_from_values(values: ValuesOf) -> tuple[OperatorStatus, list[Fault]]:
+    """The operator's status and active fault from OPERATOR_STATUS and DM1_OPERATOR."""
+    v = values("OPERATOR_STATUS")
+    phase = v["Phase"]
+    status = OperatorStatus(phase=str(phase), cycle_count=int(v["CycleCount"]))
+    return status, dm1_faults(values(dm1_message_of()[OPERATOR_NODE]))

@@ -1,0 +1,152 @@
+"""The diagnostic trouble codes loaderbus reports in DM1 (first DTC of each node).
+
+SPNs are in the J1939 proprietary range 520192..524287; the FMI of each is named by its
+DBC value-table name (``DTC1_FMI``), so the numbers come from the DBC, not from here.
+
+DM1 carries an SPN (19 bits) split into ``DTC1_SPN_Low`` (16 bits) and
+``DTC1_SPN_High`` (3 bits): :func:`split_spn` and :func:`join_spn`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from enum import IntEnum
+from functools import lru_cache
+from typing import TYPE_CHECKING, Any
+
+from cantools.database.can import Database
+
+from bus.contract import load_database
+
+if TYPE_CHECKING:
+    from bus.signals import Fault
+
+#: J1939's range of manufacturer-assigned (proprietary) SPNs.
+PROPRIETARY_SPN_MIN = 520192
+PROPRIETARY_SPN_MAX = 524287
+#: SPN 0 in DM1 means "no active fault".
+NO_FAULT_SPN = 0
+#: Largest SPN a DM1 DTC can carry (19 bits).
+SPN_MAX = (1 << 19) - 1
+
+
+class Dtc(IntEnum):
+    """loaderbus's proprietary SPNs, with the FMI (DBC value name) each is reported with.
+
+    ``Dtc.CONTROLS_LOST.fmi_name == "ABNORMAL_UPDATE_RATE"``;
+    ``Dtc.CONTROLS_LOST.fault()`` is the :class:`~bus.signals.Fault` to put in DM1.
+    """
+
+    fmi_name: str
+    description: str
+
+    def __new__(cls, spn: int, fmi_name: str, description: str) -> Dtc:
+        obj = int.__new__(cls, spn)
+        obj._value_ = spn
+        obj.fmi_name = fmi_name
+        obj.description = description
+        return obj
+
+    #: Plant watchdog: MACHINE_CONTROLS/BJM1 invalid or stale; the machine is in its safe
+    #: state (throttle to idle, brake on, levers neutral) until valid controls return.
+    CONTROLS_LOST = (
+        520192,
+        "ABNORMAL_UPDATE_RATE",
+        "machine controls lost (invalid or stale): safe state",
+    )
+    #: Operator side: the machine's state frames are invalid or stale.
+    MACHINE_STATE_LOST = (
+        520193,
+        "ABNORMAL_UPDATE_RATE",
+        "machine state lost (invalid or stale): operator waits",
+    )
+    #: The machine touches the load receiver.
+    RECEIVER_COLLISION = (520194, "CONDITION_EXISTS", "machine in contact with the receiver")
+    #: The machine (not its bucket) has driven into the pile.
+    MACHINE_IN_PILE = (520195, "CONDITION_EXISTS", "machine body in the pile")
+    #: Lift circuit relief valve open (cylinder pressure at its limit).
+    LIFT_RELIEF_VALVE = (
+        520196,
+        "ABOVE_NORMAL_MOST_SEVERE",
+        "lift circuit at relief pressure",
+    )
+    #: Tilt circuit relief valve open.
+    TILT_RELIEF_VALVE = (
+        520197,
+        "ABOVE_NORMAL_MOST_SEVERE",
+        "tilt circuit at relief pressure",
+    )
+    #: Bucket payload above the rated load.
+    BUCKET_OVERLOAD = (520198, "ABOVE_NORMAL_MODERATELY_SEVERE", "bucket payload above rated")
+
+    @property
+    def fmi(self) -> int:
+        """The FMI number (from the DBC's ``DTC1_FMI`` value table)."""
+        return fmi_number(self.fmi_name)
+
+    def fault(self, occurrences: int = 1) -> Fault:
+        """This DTC as an active :class:`~bus.signals.Fault`."""
+        from bus.signals import Fault  # here: bus.signals imports this module
+
+        return Fault(spn=int(self), fmi=self.fmi, occurrences=occurrences)
+
+
+@lru_cache(maxsize=4)
+def _fmi_table(db: Database) -> dict[str, int]:
+    msg = next(m for m in db.messages if m.name.startswith("DM1_"))
+    choices: Mapping[Any, Any] = msg.get_signal_by_name("DTC1_FMI").choices or {}
+    return {str(name): int(raw) for raw, name in choices.items()}
+
+
+def fmi_number(name: str, db: Database | None = None) -> int:
+    """The FMI number of a DBC ``DTC1_FMI`` value name; ValueError if unknown."""
+    table = _fmi_table(db or load_database())
+    try:
+        return table[name]
+    except KeyError:
+        raise ValueError(f"no FMI named {name!r} in the DBC") from None
+
+
+def fmi_name(number: int, db: Database | None = None) -> str | None:
+    """The DBC value name of an FMI number, None if the table has none."""
+    for name, raw in _fmi_table(db or load_database()).items():
+        if raw == number:
+            return name
+    return None
+
+
+def split_spn(spn: int) -> tuple[int, int]:
+    """``(low 16 bits, high 3 bits)`` of an SPN, as DM1's DTC carries them."""
+    if not 0 <= spn <= SPN_MAX:
+        raise ValueError(f"SPN {spn} outside 0..{SPN_MAX}")
+    return spn & 0xFFFF, spn >> 16
+
+
+def join_spn(low: int, high: int) -> int:
+    """The SPN of DM1's ``DTC1_SPN_Low`` and ``DTC1_SPN_High``."""
+    if not (0 <= low <= 0xFFFF and 0 <= high <= 0x7):
+        raise ValueError(f"SPN parts out of range: low {low}, high {high}")
+    return low | (high << 16)
+
+
+def is_proprietary(spn: int) -> bool:
+    return PROPRIETARY_SPN_MIN <= spn <= PROPRIETARY_SPN_MAX
+
+
+def describe(spn: int) -> str:
+    """A short text for an SPN: loaderbus's own description, or ``"SPN n"``."""
+    if spn == NO_FAULT_SPN:
+        return "no active fault"
+    dtc = dtc_of(spn)
+    return f"SPN {spn}" if dtc is None else dtc.description
+
+
+def dtc_of(spn: int) -> Dtc | None:
+    """The loaderbus :class:`Dtc` with this SPN, None for any other SPN."""
+    member = Dtc._value2member_map_.get(spn)
+    return member if isinstance(member, Dtc) else None
+
+
+def fault(dtc: Dtc, occurrences: int = 1) -> Fault:
+    """``dtc`` as an active :class:`~bus.signals.Fault` (its SPN and FMI)."""
+    return dtc.fault(occurrences)
