@@ -1,0 +1,1 @@
+"""Shared test helpers: free ports, child processes that are always stopped, leak checks."""
