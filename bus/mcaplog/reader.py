@@ -1,0 +1,397 @@
+"""Reading loaderbus MCAP logs, finalised or truncated.
+
+Two levels:
+
+- :func:`iter_records` / :func:`read_contents`: every readable MCAP record in file order.
+  They read the file front to back (the way ``mcap``'s ``NonSeekingReader`` does with
+  ``log_time_order=False``), so a file whose writer was killed before ``finish()`` reads
+  up to its last complete chunk; :attr:`Contents.complete` tells the two cases apart.
+- :func:`load_log` -> :class:`DecodedLog`: the raw frames decoded with the DBC stored
+  **in the file**, as numeric arrays per message, with simulated time; and
+  :func:`iter_frames`, the raw frames as ``can.Message``.
+
+Simulated time of a frame (``t_s``, see docs/DESIGN.md): a machine-side frame belongs to
+the ``SIM_TICK`` that follows it, an operator-side frame (sent by the sender of
+``SIM_TICK_ACK``) to the ``SIM_TICK`` before it; a ``SIM_TICK`` is at ``TickNumber * T``.
+Machine-side frames after the last tick get the next tick's time, operator-side frames
+before the first tick the first tick's time. A log without ``SIM_TICK`` frames uses the
+log time relative to its first frame.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, cast
+
+import can
+import cantools
+import numpy as np
+import zstandard
+from cantools.database.can import Database
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, Footer, Header, McapRecord, Metadata, Schema
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
+
+from bus.contract import SIM_TICK, SIM_TICK_ACK
+from bus.mcaplog.schema import (
+    CONFIG_ATTACHMENT,
+    DBC_ATTACHMENT,
+    RAW_TOPIC,
+    frame_from_json,
+    signal_is_integer,
+)
+
+log = logging.getLogger(__name__)
+
+#: Errors that mean "the rest of the file is not readable" (truncation, torn record).
+READ_ERRORS: tuple[type[BaseException], ...] = (
+    McapError,
+    EOFError,
+    ValueError,
+    struct.error,
+    zstandard.ZstdError,
+    UnicodeDecodeError,
+)
+
+
+class LogFormatError(ValueError):
+    """The file is not a loaderbus log (no DBC stored in it, or not MCAP at all)."""
+
+
+@dataclass
+class ReadStatus:
+    """How far reading got: ``complete`` once the footer was read, else ``error`` says why."""
+
+    complete: bool = False
+    error: str | None = None
+    bytes_total: int = 0
+
+
+def iter_records(
+    path: str | os.PathLike[str], status: ReadStatus | None = None
+) -> Iterator[McapRecord]:
+    """Every readable record of an MCAP file in file order (chunks broken up).
+
+    Stops quietly at the first unreadable record (a truncated file); ``status`` (if
+    given) records whether the footer was reached and why reading stopped otherwise.
+    """
+    status = status if status is not None else ReadStatus()
+    size = os.path.getsize(path)
+    status.bytes_total = size
+    with open(path, "rb") as f:
+        reader = StreamReader(f, validate_crcs=True, record_size_limit=max(size, 1))
+        records = reader.records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                status.complete = True
+                return
+            except READ_ERRORS as e:
+                status.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+                log.info("%s: readable part ends here (%s)", path, status.error)
+                return
+            if isinstance(record, Footer):
+                status.complete = True
+            yield record
+
+
+@dataclass
+class Contents:
+    """Everything readable in an MCAP file, schemas and channels deduplicated by id."""
+
+    header: Header | None = None
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    messages: list[McapMessage] = field(default_factory=list)
+    attachments: list[Attachment] = field(default_factory=list)
+    metadata: list[Metadata] = field(default_factory=list)
+    status: ReadStatus = field(default_factory=ReadStatus)
+
+    @property
+    def complete(self) -> bool:
+        return self.status.complete
+
+    def topic(self, message: McapMessage) -> str:
+        return self.channels[message.channel_id].topic
+
+    def attachment(self, name: str) -> Attachment | None:
+        """The first attachment called ``name``."""
+        return next((a for a in self.attachments if a.name == name), None)
+
+
+def read_contents(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> Contents:
+    """All readable records of ``path``; messages only of ``topics`` when given."""
+    wanted = None if topics is None else set(topics)
+    out = Contents()
+    keep: set[int] = set()
+    for rec in iter_records(path, out.status):
+        if isinstance(rec, McapMessage):
+            if wanted is None or rec.channel_id in keep:
+                if rec.channel_id in out.channels:
+                    out.messages.append(rec)
+                else:
+                    log.warning("%s: message on unknown channel %d", path, rec.channel_id)
+        elif isinstance(rec, Channel):
+            if rec.id not in out.channels:
+                out.channels[rec.id] = rec
+                if wanted is not None and rec.topic in wanted:
+                    keep.add(rec.id)
+        elif isinstance(rec, Schema):
+            out.schemas.setdefault(rec.id, rec)
+        elif isinstance(rec, Attachment):
+            out.attachments.append(rec)
+        elif isinstance(rec, Metadata):
+            out.metadata.append(rec)
+        elif isinstance(rec, Header):
+            out.header = rec
+    return out
+
+
+def iter_frames(path: str | os.PathLike[str]) -> Iterator[can.Message]:
+    """The raw frames of a loaderbus log as ``can.Message``, in file (bus) order.
+
+    Streams the file; works on truncated files (ends at the last readable chunk).
+    """
+    raw_ids: set[int] = set()
+    for rec in iter_records(path):
+        if isinstance(rec, Channel) and rec.topic == RAW_TOPIC:
+            raw_ids.add(rec.id)
+        elif isinstance(rec, McapMessage) and rec.channel_id in raw_ids:
+            yield frame_from_json(rec.data)
+
+
+def stored_dbc_text(contents: Contents) -> str:
+    """The DBC text stored in a log (its DBC attachment)."""
+    att = contents.attachment(DBC_ATTACHMENT)
+    if att is not None:
+        return bytes(att.data).decode("utf-8")
+    raise LogFormatError("no DBC stored in the log (not written by loaderbus?)")
+
+
+def stored_config(contents: Contents) -> dict[str, Any]:
+    """The run configuration stored in a log ({} when none was given)."""
+    att = contents.attachment(CONFIG_ATTACHMENT)
+    if att is None:
+        return {}
+    value = json.loads(bytes(att.data).decode("utf-8"))
+    return value if isinstance(value, dict) else {"value": value}
+
+
+def database_from_text(dbc_text: str) -> Database:
+    """A strict cantools database from DBC text."""
+    db = cantools.database.load_string(dbc_text, database_format="dbc", strict=True)
+    assert isinstance(db, Database)
+    return db
+
+
+@dataclass
+class FrameTable:
+    """Every raw frame of a log, in file (bus) order, one array entry per frame."""
+
+    log_time_ns: np.ndarray  # int64, frame timestamp
+    t_s: np.ndarray  # float64, simulated time (see the module docstring)
+    arbitration_id: np.ndarray  # uint32
+    is_extended_id: np.ndarray  # bool
+    dlc: np.ndarray  # uint8
+    data: np.ndarray  # uint8, shape (n, max length), zero padded
+    is_rx: np.ndarray  # bool
+    accepted: np.ndarray  # bool: the codec accepted it (decoded into `messages`)
+    name: list[str]  # DBC message name, "" for an unknown id
+    channel: list[str]  # bus channel
+
+    def __len__(self) -> int:
+        return len(self.log_time_ns)
+
+    def frame(self, i: int) -> can.Message:
+        """Frame ``i`` as a ``can.Message`` (timestamp = log time)."""
+        n = int(self.dlc[i]) if int(self.dlc[i]) <= self.data.shape[1] else self.data.shape[1]
+        return can.Message(
+            timestamp=int(self.log_time_ns[i]) / 1e9,
+            arbitration_id=int(self.arbitration_id[i]),
+            is_extended_id=bool(self.is_extended_id[i]),
+            dlc=int(self.dlc[i]),
+            data=bytes(self.data[i, :n]),
+            is_rx=bool(self.is_rx[i]),
+            channel=self.channel[i] or None,
+            check=False,
+        )
+
+
+@dataclass
+class MessageSeries:
+    """The decoded frames of one DBC message: time and one array per signal."""
+
+    t_s: np.ndarray  # simulated time, s
+    log_time_ns: np.ndarray  # int64
+    signals: dict[str, np.ndarray]  # numeric; enums as raw ints
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+@dataclass
+class DecodedLog:
+    """A loaderbus log decoded with the DBC stored in it."""
+
+    dbc_text: str
+    config: dict[str, Any]
+    frames: FrameTable
+    messages: dict[str, MessageSeries]  # every DBC message (empty arrays when never seen)
+    complete: bool = True  # False: a truncated file (read up to its last readable chunk)
+
+
+def _sim_times(
+    log_time_ns: np.ndarray,
+    tick_time_ns: np.ndarray,
+    is_tick: np.ndarray,
+    operator_side: np.ndarray,
+    tick_ns: int,
+) -> np.ndarray:
+    """Simulated time per frame by the DESIGN.md rule (see the module docstring)."""
+    n = len(log_time_ns)
+    if n == 0:
+        return np.zeros(0)
+    ticks = np.flatnonzero(is_tick)
+    if len(ticks) == 0:
+        return (log_time_ns - log_time_ns[0]).astype(np.float64) / 1e9
+    tick_t = tick_time_ns[ticks]
+    idx = np.arange(n)
+    # index into `ticks` of the last tick at or before i, and the first at or after i
+    before = np.searchsorted(ticks, idx, side="right") - 1
+    after = np.searchsorted(ticks, idx, side="left")
+    t_before = np.where(before >= 0, tick_t[np.clip(before, 0, None)], tick_t[0])
+    t_after = np.where(
+        after < len(ticks), tick_t[np.clip(after, None, len(ticks) - 1)], tick_t[-1] + tick_ns
+    )
+    t_ns = np.where(operator_side, t_before, t_after)
+    return t_ns.astype(np.float64) / 1e9
+
+
+def decode_frames(
+    frames: list[can.Message],
+    db: Database,
+    log_time_ns: list[int] | None = None,
+) -> tuple[FrameTable, dict[str, MessageSeries]]:
+    """Decode raw frames with ``db``: the frame table and the per-message series.
+
+    A frame is decoded when the codec (:class:`bus.codec.Parser`, fed with the log time)
+    accepts it: known id, right length, CRC and counter good.
+    """
+    from bus.codec import Parser  # the codec decides validity, in one place
+
+    n = len(frames)
+    times = (
+        np.array(log_time_ns, dtype=np.int64)
+        if log_time_ns is not None
+        else np.array([round(f.timestamp * 1e9) for f in frames], dtype=np.int64)
+    )
+    width = max([8, *(len(f.data) for f in frames)])
+    data = np.zeros((n, width), dtype=np.uint8)
+    arb = np.zeros(n, dtype=np.uint32)
+    ext = np.zeros(n, dtype=bool)
+    dlc = np.zeros(n, dtype=np.uint8)
+    rx = np.zeros(n, dtype=bool)
+    accepted = np.zeros(n, dtype=bool)
+    names: list[str] = []
+    channels: list[str] = []
+    is_tick = np.zeros(n, dtype=bool)
+    tick_time = np.zeros(n, dtype=np.int64)
+    operator_side = np.ones(n, dtype=bool)
+
+    by_id = {(m.frame_id, m.is_extended_frame): m for m in db.messages}
+    tick_msg = _find(db, SIM_TICK)
+    tick_ns = 0 if tick_msg is None or not tick_msg.cycle_time else tick_msg.cycle_time * 10**6
+    ack_msg = _find(db, SIM_TICK_ACK)
+    follower = set(ack_msg.senders) if ack_msg is not None else set()
+    parser = Parser(db)
+    decoded: dict[str, tuple[list[int], list[dict[str, Any]]]] = {
+        m.name: ([], []) for m in db.messages
+    }
+    for i, f in enumerate(frames):
+        payload = bytes(f.data)
+        data[i, : len(payload)] = np.frombuffer(payload, dtype=np.uint8)
+        arb[i] = f.arbitration_id
+        ext[i] = f.is_extended_id
+        dlc[i] = f.dlc
+        rx[i] = f.is_rx
+        channels.append("" if f.channel is None else str(f.channel))
+        msg = by_id.get((f.arbitration_id, f.is_extended_id))
+        names.append("" if msg is None else msg.name)
+        if msg is not None and not (set(msg.senders) & follower):
+            operator_side[i] = False
+        if f.is_error_frame or f.is_remote_frame or msg is None:
+            continue
+        name = parser.update(int(times[i]), f)
+        if name is None:
+            continue
+        accepted[i] = True
+        values = cast(
+            dict[str, Any], db.get_message_by_name(name).decode(payload, decode_choices=False)
+        )
+        decoded[name][0].append(i)
+        decoded[name][1].append(values)
+        if name == SIM_TICK and tick_ns:
+            is_tick[i] = True
+            tick_time[i] = int(values["TickNumber"]) * tick_ns
+
+    t_s = _sim_times(times, tick_time, is_tick, operator_side, tick_ns)
+    table = FrameTable(
+        log_time_ns=times,
+        t_s=t_s,
+        arbitration_id=arb,
+        is_extended_id=ext,
+        dlc=dlc,
+        data=data,
+        is_rx=rx,
+        accepted=accepted,
+        name=names,
+        channel=channels,
+    )
+    series: dict[str, MessageSeries] = {}
+    for m in db.messages:
+        rows, values_list = decoded[m.name]
+        index = np.array(rows, dtype=np.int64)
+        signals: dict[str, np.ndarray] = {}
+        for sig in m.signals:
+            dtype = np.int64 if signal_is_integer(sig) else np.float64
+            signals[sig.name] = np.array([v[sig.name] for v in values_list], dtype=dtype)
+        series[m.name] = MessageSeries(t_s=t_s[index], log_time_ns=times[index], signals=signals)
+    return table, series
+
+
+def _find(db: Database, name: str) -> Any:
+    try:
+        return db.get_message_by_name(name)
+    except KeyError:
+        return None
+
+
+def load_log(path: str | os.PathLike[str]) -> DecodedLog:
+    """Load and decode a loaderbus MCAP log with the DBC stored in it (see module doc)."""
+    path = Path(path)
+    contents = read_contents(path, topics=[RAW_TOPIC])
+    if contents.header is None:
+        raise LogFormatError(f"{path}: not an MCAP file ({contents.status.error})")
+    dbc_text = stored_dbc_text(contents)
+    db = database_from_text(dbc_text)
+    frames = [frame_from_json(m.data) for m in contents.messages]
+    table, series = decode_frames(frames, db, [m.log_time for m in contents.messages])
+    if not contents.complete:
+        log.warning(
+            "%s is truncated: read %d frames up to the last complete chunk", path, len(frames)
+        )
+    return DecodedLog(
+        dbc_text=dbc_text,
+        config=stored_config(contents),
+        frames=table,
+        messages=series,
+        complete=contents.complete,
+    )

@@ -1,0 +1,203 @@
+"""What a loaderbus MCAP file contains: topics, JSON schemas, record names, frame encoding.
+
+Layout of a log (all channels ``json`` encoded, all schemas ``jsonschema``)::
+
+    /can/raw             every frame seen on the bus, valid or not (schema CanFrame)
+    /can/<MESSAGE_NAME>  one channel per DBC message: the decoded signals of every
+                         frame the codec accepted, physical values, enums as raw ints
+    attachment  bus.dbc      the DBC text the log was written with (decodes the log)
+    attachment  config.json  the run configuration (plant, operator, workplace, ...)
+    metadata    loaderbus    format version, DBC digest, attachment names
+
+Log time and publish time of every record are the frame's timestamp in nanoseconds.
+The schemas are derived from the DBC (names, units, ranges, comments, value tables):
+nothing here is a second table of ids or scalings.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+from typing import Any
+
+import can
+from cantools.database.can import Message as DbcMessage
+from cantools.database.can import Signal
+
+#: Topic of the raw frame channel.
+RAW_TOPIC = "/can/raw"
+#: Schema name of the raw frame channel.
+RAW_SCHEMA_NAME = "loaderbus.CanFrame"
+#: Prefix of the decoded per-message channels.
+MESSAGE_TOPIC_PREFIX = "/can/"
+#: Attachment holding the DBC text.
+DBC_ATTACHMENT = "bus.dbc"
+DBC_MEDIA_TYPE = "text/x-dbc"
+#: Attachment holding the run configuration (JSON).
+CONFIG_ATTACHMENT = "config.json"
+CONFIG_MEDIA_TYPE = "application/json"
+#: Metadata record describing the file.
+METADATA_NAME = "loaderbus"
+#: Version of this layout, stored in the metadata record.
+FORMAT = "loaderbus-can/1"
+#: MCAP header profile (empty: no ROS profile) and library string.
+PROFILE = ""
+LIBRARY = "loaderbus.mcaplog"
+
+
+def message_topic(name: str) -> str:
+    """Topic of the decoded channel of DBC message ``name``."""
+    return MESSAGE_TOPIC_PREFIX + name
+
+
+def topic_message(topic: str) -> str | None:
+    """DBC message name of a decoded topic, None for the raw channel or foreign topics."""
+    if topic == RAW_TOPIC or not topic.startswith(MESSAGE_TOPIC_PREFIX):
+        return None
+    return topic[len(MESSAGE_TOPIC_PREFIX) :]
+
+
+def dbc_digest(dbc_text: str) -> str:
+    """SHA-256 of the DBC text (hex), stored in the metadata to tell contracts apart."""
+    return hashlib.sha256(dbc_text.encode("utf-8")).hexdigest()
+
+
+def raw_frame_schema() -> dict[str, Any]:
+    """JSON schema of one raw CAN frame (field names as python-can's ``can.Message``)."""
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": RAW_SCHEMA_NAME,
+        "description": "One CAN frame as seen on the bus, valid or not.",
+        "type": "object",
+        "properties": {
+            "timestamp": {
+                "type": "number",
+                "description": "Frame timestamp from the bus interface [s]",
+                "unit": "s",
+            },
+            "arbitration_id": {
+                "type": "integer",
+                "description": "Identifier (29 bit when is_extended_id, else 11 bit)",
+                "minimum": 0,
+                "maximum": 0x1FFFFFFF,
+            },
+            "is_extended_id": {"type": "boolean", "description": "29-bit identifier"},
+            "dlc": {"type": "integer", "description": "Data length code", "minimum": 0},
+            "data": {
+                "type": "string",
+                "contentEncoding": "base64",
+                "description": "Payload bytes",
+            },
+            "direction": {
+                "type": "string",
+                "enum": ["rx", "tx"],
+                "description": "Received by the logging interface, or sent by it",
+            },
+            "channel": {"type": "string", "description": "Bus channel the frame was seen on"},
+            "is_remote_frame": {"type": "boolean"},
+            "is_error_frame": {"type": "boolean"},
+            "is_fd": {"type": "boolean"},
+        },
+        "required": [
+            "timestamp",
+            "arbitration_id",
+            "is_extended_id",
+            "dlc",
+            "data",
+            "direction",
+            "channel",
+        ],
+    }
+
+
+def _signal_schema(sig: Signal) -> dict[str, Any]:
+    unit = sig.unit or ""
+    integer = signal_is_integer(sig)
+    text = (sig.comment or sig.name).strip()
+    desc = f"{text} [{unit}]" if unit else text
+    prop: dict[str, Any] = {"type": "integer" if integer else "number", "unit": unit}
+    if sig.choices:
+        table = ", ".join(f"{int(k)}={v}" for k, v in sig.choices.items())
+        desc = f"{desc} ({table})"
+        prop["choices"] = {str(int(k)): str(v) for k, v in sig.choices.items()}
+    prop["description"] = desc
+    if sig.minimum is not None:
+        prop["minimum"] = sig.minimum
+    if sig.maximum is not None:
+        prop["maximum"] = sig.maximum
+    return prop
+
+
+def signal_is_integer(sig: Signal) -> bool:
+    """True when every decoded value of ``sig`` is an integer (enums, unit-scaled ints)."""
+    return bool(sig.choices) or (
+        not sig.is_float and float(sig.scale).is_integer() and float(sig.offset).is_integer()
+    )
+
+
+def message_schema(msg: DbcMessage) -> dict[str, Any]:
+    """JSON schema of the decoded channel of ``msg``: every signal with unit and range."""
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": msg.name,
+        "description": (msg.comment or msg.name).strip(),
+        "type": "object",
+        "properties": {sig.name: _signal_schema(sig) for sig in msg.signals},
+        "required": [sig.name for sig in msg.signals],
+        "x-can": {
+            "frame_id": msg.frame_id,
+            "is_extended_frame": msg.is_extended_frame,
+            "length": msg.length,
+            "senders": list(msg.senders),
+            "cycle_time_ms": msg.cycle_time,
+        },
+    }
+
+
+def schema_bytes(schema: dict[str, Any]) -> bytes:
+    """Canonical (sorted, compact) JSON of a schema."""
+    return json.dumps(schema, sort_keys=True, separators=(",", ":")).encode("utf-8")
+
+
+def frame_to_json(msg: can.Message) -> bytes:
+    """The raw channel record of one frame."""
+    return json.dumps(
+        {
+            "timestamp": msg.timestamp,
+            "arbitration_id": msg.arbitration_id,
+            "is_extended_id": msg.is_extended_id,
+            "dlc": msg.dlc,
+            "data": base64.b64encode(bytes(msg.data)).decode("ascii"),
+            "direction": "rx" if msg.is_rx else "tx",
+            "channel": "" if msg.channel is None else str(msg.channel),
+            "is_remote_frame": msg.is_remote_frame,
+            "is_error_frame": msg.is_error_frame,
+            "is_fd": msg.is_fd,
+        },
+        separators=(",", ":"),
+    ).encode("utf-8")
+
+
+def frame_from_json(data: bytes | memoryview) -> can.Message:
+    """Inverse of :func:`frame_to_json`."""
+    rec = json.loads(bytes(data))
+    channel = rec.get("channel") or None
+    return can.Message(
+        timestamp=float(rec["timestamp"]),
+        arbitration_id=int(rec["arbitration_id"]),
+        is_extended_id=bool(rec["is_extended_id"]),
+        dlc=int(rec["dlc"]),
+        data=base64.b64decode(rec["data"]),
+        is_rx=rec.get("direction", "rx") == "rx",
+        channel=channel,
+        is_remote_frame=bool(rec.get("is_remote_frame", False)),
+        is_error_frame=bool(rec.get("is_error_frame", False)),
+        is_fd=bool(rec.get("is_fd", False)),
+        check=False,
+    )
+
+
+def timestamp_ns(msg: can.Message) -> int:
+    """A frame's timestamp in integer nanoseconds (MCAP log time)."""
+    return max(0, round(msg.timestamp * 1e9))

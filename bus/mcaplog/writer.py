@@ -1,0 +1,336 @@
+"""The MCAP bus logger: a ``can.Listener`` writing raw and decoded frames (see schema.py).
+
+Crash safety: chunks are small (32 KiB uncompressed by default) and the open chunk is
+flushed to the file every ``flush_every`` frames and at least every ``flush_interval_s``
+seconds (a background thread takes care of quiet periods), so a logger killed with
+SIGKILL loses at most about the last ``flush_interval_s`` of traffic; ``loaderbus
+recover`` turns such a file into a finalised one. :meth:`McapLogWriter.stop` finalises.
+
+Everything derived from the DBC (schemas, channels, decoders) is built once at start;
+per frame the writer only encodes. Bad frames (unknown id, wrong length, bad CRC or
+counter) still go to the raw channel; decoded channels get only what the codec accepts.
+The codec is fed the frame timestamps (ns), never the clock.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import can
+from mcap.records import Message as McapMessage
+from mcap.writer import CompressionType, Writer
+
+import dbc
+from bus.mcaplog.reader import Contents, database_from_text, read_contents, stored_dbc_text
+from bus.mcaplog.schema import (
+    CONFIG_ATTACHMENT,
+    CONFIG_MEDIA_TYPE,
+    DBC_ATTACHMENT,
+    DBC_MEDIA_TYPE,
+    FORMAT,
+    LIBRARY,
+    METADATA_NAME,
+    PROFILE,
+    RAW_SCHEMA_NAME,
+    RAW_TOPIC,
+    dbc_digest,
+    frame_to_json,
+    message_schema,
+    message_topic,
+    raw_frame_schema,
+    schema_bytes,
+    timestamp_ns,
+)
+
+log = logging.getLogger(__name__)
+
+DEFAULT_CHUNK_SIZE = 32 * 1024
+DEFAULT_FLUSH_EVERY = 1000
+DEFAULT_FLUSH_INTERVAL_S = 0.5
+
+
+@dataclass
+class WriterStats:
+    """Counts of a logging run."""
+
+    frames: int = 0  # raw frames written
+    decoded: int = 0  # decoded records written (frames the codec accepted)
+    rejected: int = 0  # frames of a DBC message the codec refused (length, CRC, counter)
+    unknown: int = 0  # frames whose id is not in the DBC
+    flushes: int = 0
+    per_message: dict[str, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "frames": self.frames,
+            "decoded": self.decoded,
+            "rejected": self.rejected,
+            "unknown": self.unknown,
+            "flushes": self.flushes,
+            "per_message": dict(self.per_message),
+        }
+
+
+class McapLogWriter(can.Listener):
+    """Log every frame it receives to an MCAP file at ``path``.
+
+    ``db_text`` is the DBC the log is written with and stored in (default: the
+    repository's contract); ``config`` the run configuration stored with it (JSON-able).
+    ``append=True`` keeps the readable content of an existing file at ``path`` (it is
+    rewritten into the new file first; the DBC must be the same). ``clock`` is only used
+    for the periodic flush.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        db_text: str | None = None,
+        config: Mapping[str, Any] | None = None,
+        *,
+        append: bool = False,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        flush_every: int = DEFAULT_FLUSH_EVERY,
+        flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
+        compression: str = "zstd",
+        background_flush: bool = True,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        from bus.codec import Parser  # the codec decides validity, in one place
+
+        self.path = Path(path)
+        self.db_text = dbc.dbc_text() if db_text is None else db_text
+        self.db = database_from_text(self.db_text)
+        self.config: dict[str, Any] = dict(config or {})
+        self.stats = WriterStats()
+        self._parser = Parser(self.db)
+        self._flush_every = max(1, int(flush_every))
+        self._flush_interval = float(flush_interval_s)
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._pending = 0
+        self._last_flush = clock()
+        self._closed = False
+        self._sequence = 0
+
+        previous = self._take_previous() if append else None
+        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in stop()
+        self._writer = Writer(
+            self._file,
+            chunk_size=int(chunk_size),
+            compression=_compression(compression),
+        )
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._raw_channel, self._channels = self._register()
+        self._decoders = {
+            (m.frame_id, m.is_extended_frame): (m.name, m.decode) for m in self.db.messages
+        }
+        if previous is not None:
+            self._copy_previous(*previous)
+        else:
+            self._store_contract()
+        self._writer.flush()  # header, schemas, contract: on disk before the first frame
+        self._file.flush()
+        self._stop_event = threading.Event()
+        self._thread: threading.Thread | None = None
+        if background_flush and self._flush_interval > 0:
+            self._thread = threading.Thread(
+                target=self._flush_loop, name=f"mcap-flush:{self.path.name}", daemon=True
+            )
+            self._thread.start()
+
+    # -- set-up --------------------------------------------------------------------------
+
+    def _register(self) -> tuple[int, dict[str, int]]:
+        raw_schema = self._writer.register_schema(
+            RAW_SCHEMA_NAME, "jsonschema", schema_bytes(raw_frame_schema())
+        )
+        raw = self._writer.register_channel(RAW_TOPIC, "json", raw_schema)
+        channels: dict[str, int] = {}
+        for m in self.db.messages:
+            sid = self._writer.register_schema(
+                m.name, "jsonschema", schema_bytes(message_schema(m))
+            )
+            channels[m.name] = self._writer.register_channel(message_topic(m.name), "json", sid)
+        return raw, channels
+
+    def _store_contract(self) -> None:
+        self._writer.add_attachment(
+            create_time=0,
+            log_time=0,
+            name=DBC_ATTACHMENT,
+            media_type=DBC_MEDIA_TYPE,
+            data=self.db_text.encode("utf-8"),
+        )
+        config_json = json.dumps(self.config, sort_keys=True, indent=1, default=str)
+        self._writer.add_attachment(
+            create_time=0,
+            log_time=0,
+            name=CONFIG_ATTACHMENT,
+            media_type=CONFIG_MEDIA_TYPE,
+            data=config_json.encode("utf-8"),
+        )
+        self._writer.add_metadata(
+            METADATA_NAME,
+            {
+                "format": FORMAT,
+                "dbc_attachment": DBC_ATTACHMENT,
+                "dbc_sha256": dbc_digest(self.db_text),
+                "config_attachment": CONFIG_ATTACHMENT,
+                "config": config_json,
+            },
+        )
+
+    def _take_previous(self) -> tuple[Contents, Path] | None:
+        """For append: read the existing file, move it aside (deleted once rewritten)."""
+        if not self.path.exists() or self.path.stat().st_size == 0:
+            return None
+        contents = read_contents(self.path)
+        old_dbc = stored_dbc_text(contents)
+        if old_dbc != self.db_text:
+            raise ValueError(f"{self.path}: cannot append, the log was written with another DBC")
+        backup = self.path.with_name(self.path.name + ".appending")
+        os.replace(self.path, backup)
+        return contents, backup
+
+    def _copy_previous(self, contents: Contents, backup: Path) -> None:
+        for att in contents.attachments:
+            self._writer.add_attachment(
+                att.create_time, att.log_time, att.name, att.media_type, bytes(att.data)
+            )
+        for md in contents.metadata:
+            self._writer.add_metadata(md.name, dict(md.metadata))
+        if self.config:
+            self._writer.add_attachment(
+                0, 0, "appended-" + CONFIG_ATTACHMENT, CONFIG_MEDIA_TYPE,
+                json.dumps(self.config, sort_keys=True, default=str).encode("utf-8"),
+            )  # fmt: skip
+        ids = {
+            self._raw_channel: RAW_TOPIC,
+            **{v: message_topic(k) for k, v in self._channels.items()},
+        }
+        by_topic = {t: i for i, t in ids.items()}
+        foreign: dict[int, int] = {}
+        for msg in contents.messages:
+            old = contents.channels[msg.channel_id]
+            cid = by_topic.get(old.topic)
+            if cid is None:
+                cid = foreign.get(old.id)
+                if cid is None:
+                    schema = contents.schemas.get(old.schema_id)
+                    sid = 0
+                    if schema is not None:
+                        sid = self._writer.register_schema(
+                            schema.name, schema.encoding, bytes(schema.data)
+                        )
+                    cid = self._writer.register_channel(
+                        old.topic, old.message_encoding, sid, dict(old.metadata)
+                    )
+                    foreign[old.id] = cid
+            self._add(cid, msg)
+            if old.topic == RAW_TOPIC:
+                self._sequence = max(self._sequence, msg.sequence + 1)
+        self._writer.flush()
+        self._file.flush()
+        backup.unlink()
+        log.info("%s: appending after %d existing records", self.path, len(contents.messages))
+
+    def _add(self, channel: int, msg: McapMessage) -> None:
+        self._writer.add_message(
+            channel, msg.log_time, bytes(msg.data), msg.publish_time, msg.sequence
+        )
+
+    # -- per frame -------------------------------------------------------------------------
+
+    def on_message_received(self, msg: can.Message) -> None:
+        """Log one frame (raw always; decoded when the codec accepts it)."""
+        t_ns = timestamp_ns(msg)
+        raw = frame_to_json(msg)
+        with self._lock:
+            if self._closed:
+                return
+            seq = self._sequence & 0xFFFFFFFF
+            self._sequence += 1
+            self._writer.add_message(self._raw_channel, t_ns, raw, t_ns, seq)
+            self.stats.frames += 1
+            decoder = self._decoders.get((msg.arbitration_id, msg.is_extended_id))
+            if decoder is None:
+                self.stats.unknown += 1
+            elif not (msg.is_error_frame or msg.is_remote_frame):
+                name = self._parser.update(t_ns, msg)
+                if name is None:
+                    self.stats.rejected += 1
+                else:
+                    values = decoder[1](bytes(msg.data), decode_choices=False)
+                    data = json.dumps(values, separators=(",", ":")).encode("utf-8")
+                    self._writer.add_message(self._channels[name], t_ns, data, t_ns, seq)
+                    self.stats.decoded += 1
+                    self.stats.per_message[name] = self.stats.per_message.get(name, 0) + 1
+            self._pending += 1
+            if self._pending >= self._flush_every or (
+                self._clock() - self._last_flush >= self._flush_interval
+            ):
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        self._writer.flush()
+        self._pending = 0
+        self._last_flush = self._clock()
+        self.stats.flushes += 1
+
+    def flush(self) -> None:
+        """Write the open chunk to the file now."""
+        with self._lock:
+            if not self._closed and self._pending:
+                self._flush_locked()
+
+    def _flush_loop(self) -> None:
+        while not self._stop_event.wait(self._flush_interval / 2):
+            with self._lock:
+                if (
+                    not self._closed
+                    and self._pending
+                    and self._clock() - self._last_flush >= self._flush_interval
+                ):
+                    self._flush_locked()
+
+    def stop(self) -> None:
+        """Finalise the file (summary, indexes, footer) and close it; idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._writer.finish()
+            self._file.close()
+        self._stop_event.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+        log.info("%s: finalised, %s", self.path, self.stats.as_dict())
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> McapLogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _compression(name: str) -> CompressionType:
+    try:
+        return {
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE,
+        }[name.lower()]
+    except KeyError:
+        raise ValueError(f"unknown compression {name!r} (zstd, lz4, none)") from None
