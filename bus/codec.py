@@ -87,6 +87,7 @@ class SignalCodec:
     maximum: float | None
     raw_lo: int
     raw_hi: int
+    raw_zero: int  # raw value of physical 0, limited to [raw_lo, raw_hi]
     integer: bool  # scale and offset integral: physical values are ints
     choices: Mapping[int, str] | None
     raw_by_name: Mapping[str, int] | None
@@ -143,6 +144,7 @@ class SignalCodec:
             maximum=None if sig.maximum is None else float(sig.maximum),
             raw_lo=raw_lo,
             raw_hi=raw_hi,
+            raw_zero=min(max(round(-offset / scale), raw_lo), raw_hi),
             integer=integer,
             choices=choices,
             raw_by_name=raw_by_name,
@@ -304,7 +306,7 @@ class Packer:
         Every data signal must be given (Checksum/Counter are written here and ignored if
         given). Enums take a VAL name or the raw int. A value beyond [min, max] (by more
         than half a step) is clipped, counted (``stats``) and logged once; NaN packs as
-        the in-range raw value nearest to 0. Unknown message or signal names, unknown VAL
+        physical 0 (limited to [min, max]). Unknown message or signal names, unknown VAL
         names and missing signals raise ``ValueError`` (programming errors).
         """
         codec = self._codecs.get(name)
@@ -351,7 +353,7 @@ class Packer:
         # Beyond the raw bounds: within half a step it is rounding, not out of range.
         if x != x:  # NaN
             self._out_of_range(codec, sc, value)
-            return min(max(0, lo), hi)
+            return sc.raw_zero
         if x > hi:
             if x >= hi + 0.5:
                 self._out_of_range(codec, sc, value)
@@ -577,7 +579,7 @@ class Parser:
     def values(self, name: str) -> dict[str, Value]:
         """The last good values of ``name`` (enums as VAL names).
 
-        Before the first good frame: every signal at the in-range raw value nearest to 0
+        Before the first good frame: every signal at physical 0 (limited to [min, max])
         (check :meth:`valid` first). The dict is shared until the next good frame: do not
         modify it.
         """
@@ -586,7 +588,7 @@ class Parser:
             codec = st.codec
             raws = st.raws
             if raws is None:
-                raws = [min(max(0, sc.raw_lo), sc.raw_hi) for sc in codec.signals]
+                raws = [sc.raw_zero for sc in codec.signals]
             st.cache = codec.decode_values(raws)
         return st.cache
 
