@@ -263,3 +263,78 @@ def test_frame_geometry_from_plant_config_or_stated_default() -> None:
     assert (geo.hinge_to_front_axle, geo.width) == (1.5, 2.5)
     assert geo.hinge_to_rear_axle == derive.DEFAULT_FRAME.hinge_to_rear_axle
     assert "plant config" in geo.source
+
+
+def _fill(message: Any, given: dict[str, float]) -> dict[str, float | int]:
+    """Every data signal of ``message``: the given ones, else 0 (or the range's low end)."""
+    out: dict[str, float | int] = {}
+    for sig in message.signals:
+        if sig.name in ("Checksum", "Counter"):
+            continue
+        if sig.name in given:
+            out[sig.name] = given[sig.name]
+        elif sig.choices:
+            out[sig.name] = min(int(c) for c in sig.choices)
+        else:
+            lo = 0.0 if sig.minimum is None else float(sig.minimum)
+            hi = 0.0 if sig.maximum is None else float(sig.maximum)
+            out[sig.name] = min(max(0.0, lo), hi)
+    return out
+
+
+def write_synthetic_mcap(path: Any, log: Log | None = None) -> Log:
+    """Pack ``log`` (default :func:`synthetic_log`) into real frames in lock-step bus order
+    (machine frames of tick k, SIM_TICK(k), operator frames, SIM_TICK_ACK(k)) and log them
+    with the project's MCAP writer. Returns the synthetic log."""
+    from bus import contract
+    from bus.codec import Packer
+    from bus.mcaplog.writer import McapLogWriter
+    from bus.schedule import Schedule
+
+    log = log or synthetic_log()
+    db = contract.load_database()
+    follower = set(db.get_message_by_name(contract.SIM_TICK_ACK).senders)
+    machine_nodes = sorted({s for m in db.messages for s in m.senders} - follower)
+    machine, ops = Schedule(nodes=machine_nodes), Schedule(nodes=sorted(follower))
+    plant, operator = Packer(), Packer()
+    t_pose = log.messages["VEHICLE_POSE"].t_s
+    writer = McapLogWriter(path, config=log.config, background_flush=False)
+    stamp = 1_800_000_000.0
+
+    def send(msg: Any) -> None:
+        nonlocal stamp
+        stamp += 1e-4
+        msg.timestamp = stamp
+        writer(msg)
+
+    def values(name: str, t_s: float) -> dict[str, float | int]:
+        series = log.messages.get(name)
+        given: dict[str, float] = {}
+        if series is not None:
+            i = int(np.searchsorted(series.t_s, t_s + 1e-9)) - 1
+            given = {k: float(v[max(i, 0)]) for k, v in series.signals.items()}
+        return _fill(db.get_message_by_name(name), given)
+
+    try:
+        for k, t_s in enumerate(t_pose):
+            for name in machine.due(k):
+                send(plant.pack(name, values(name, float(t_s))))
+            send(plant.pack(contract.SIM_TICK, {"TickNumber": k, "SimTime": float(t_s)}))
+            for name in ops.due(k):
+                send(operator.pack(name, values(name, float(t_s))))
+            send(operator.pack(contract.SIM_TICK_ACK, {"TickNumber": k}))
+    finally:
+        writer.stop()
+    return log
+
+
+def test_synthetic_log_survives_the_mcap_round_trip(tmp_path: Any) -> None:
+    from bus.mcaplog.reader import load_log
+
+    log = write_synthetic_mcap(tmp_path / "v.mcap")
+    decoded = load_log(tmp_path / "v.mcap")
+    ours, theirs = derive.cycle_series(log), derive.cycle_series(decoded)
+    np.testing.assert_allclose(theirs.t, ours.t, atol=1e-9)
+    np.testing.assert_allclose(theirs.x, ours.x, atol=0.011)  # PositionX step 0.02 m
+    np.testing.assert_allclose(theirs.lift, ours.lift, atol=0.051)
+    assert [s.raw for s in theirs.spans()] == [s.raw for s in ours.spans()]

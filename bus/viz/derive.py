@@ -484,3 +484,32 @@ def segments_by_phase(
         idx = ok[s : min(e + 1, ok.size)]
         out.append((int(pv[s]), [np.asarray(v)[idx] for v in values]))
     return out
+
+
+#: Phase colours (RGB 0-255), assigned in the order of the DBC's Phase values so that a
+#: phase has the same colour in every view and every run (a palette, not a contract).
+_PALETTE: tuple[tuple[int, int, int], ...] = (
+    (127, 127, 127),
+    (31, 119, 180),
+    (174, 199, 232),
+    (255, 127, 14),
+    (255, 187, 120),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (197, 176, 213),
+    (140, 86, 75),
+    (227, 119, 194),
+    (188, 189, 34),
+    (23, 190, 207),
+    (158, 218, 229),
+    (82, 84, 163),
+    (99, 121, 57),
+)
+
+
+def phase_colour(raw: int, db: Database | None = None) -> tuple[int, int, int]:
+    """The colour of a phase (raw OPERATOR_STATUS.Phase value), RGB 0-255."""
+    order = sorted(value_names(db or contract.load_database(), PHASE_MESSAGE, PHASE_SIGNAL))
+    i = order.index(raw) if raw in order else len(order)
+    return _PALETTE[i % len(_PALETTE)]

@@ -1,0 +1,85 @@
+"""``loaderbus view FILE.mcap``: a log as a Rerun recording (entity paths: bus.viz.rerun_log)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    parser: argparse.ArgumentParser = subparsers.add_parser(
+        "view",
+        help="convert a loaderbus MCAP log into a Rerun recording (and open it)",
+        description="Decode a log with the DBC stored in it and write a Rerun recording "
+        "with the default layout: location plot, harmony diagram, Fig. 5, Fig. 13 controls, "
+        "engine speed, speed, fuel rate, phase and DM1 log.",
+    )
+    build_arguments(parser)
+    parser.set_defaults(func=run)
+    return parser
+
+
+def build_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("log", type=Path, help="loaderbus MCAP log")
+    parser.add_argument(
+        "--rrd", type=Path, default=None, help="output recording (default: FILE.rrd beside the log)"
+    )
+    parser.add_argument("--spawn", action="store_true", help="open the native Rerun viewer on it")
+    parser.add_argument(
+        "--serve", action="store_true", help="serve it to the web viewer (until Ctrl-C)"
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="loaderbus view")
+    build_arguments(parser)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from bus.mcaplog.reader import load_log
+    from bus.viz import rerun_log
+
+    rrd = args.rrd or args.log.with_suffix(".rrd")
+    t0 = time.perf_counter()
+    decoded = load_log(args.log)
+    counts = rerun_log.write_rrd(decoded, rrd)
+    print(
+        f"{rrd}: {len(counts)} entities, {sum(counts.values())} samples "
+        f"({time.perf_counter() - t0:.2f} s)"
+    )
+    if args.spawn:
+        import subprocess
+
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        subprocess.Popen([str(exe), str(rrd)], start_new_session=True)
+    if args.serve:
+        import rerun as rr
+
+        from bus.viz import blueprint
+
+        rec = rr.RecordingStream("loaderbus")
+        url = rec.serve_grpc(default_blueprint=blueprint.default_blueprint())
+        rerun_log.log_recording(decoded, rec)
+        rr.serve_web_viewer(connect_to=url, open_browser=False)
+        print(f"serving {url}; web viewer on http://127.0.0.1:9090 (Ctrl-C to stop)")
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            rec.disconnect()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.WARNING)
+    return run(build_parser().parse_args(argv))
