@@ -1,0 +1,60 @@
+"""``loaderbus recover``: finalise a truncated MCAP log (a logger killed before it closed).
+
+Rewrites every readable schema, channel, message, attachment and metadata record into a
+new file with summary and footer, and reports how many messages it kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from bus.mcaplog.recover import recover
+
+log = logging.getLogger(__name__)
+
+
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser(
+        "recover",
+        help="rewrite the readable part of a truncated MCAP log into a finalised file",
+        description=__doc__,
+    )
+    add_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", type=Path, help="the broken .mcap file")
+    parser.add_argument("-o", "--output", required=True, type=Path, help="the new .mcap file")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="loaderbus recover", description=__doc__)
+    add_arguments(parser)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        report = recover(args.input, args.output)
+    except (OSError, ValueError) as exc:
+        print(f"loaderbus recover: {exc}", file=sys.stderr)
+        return 1
+    state = "was already complete" if report.complete else f"ended early ({report.error})"
+    span = ""
+    if report.first_log_time_ns is not None and report.last_log_time_ns is not None:
+        span = f", {(report.last_log_time_ns - report.first_log_time_ns) / 1e9:.3f} s of log time"
+    print(
+        f"recovered {report.messages} messages{span}, {report.channels} channels, "
+        f"{report.attachments} attachments, {report.metadata} metadata records "
+        f"into {args.output}; the input {state}"
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr)
+    return run(build_parser().parse_args(argv))
