@@ -38,12 +38,17 @@ and an operator runner alternately over an in-process ``virtual`` bus);
 
 from __future__ import annotations
 
+import argparse
 import enum
 import logging
+import signal
+import sys
+import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import can
@@ -51,7 +56,9 @@ from cantools.database.can import Database
 
 from bus import contract
 from bus.codec import MessageCodec, Packer, Parser
+from bus.hub import ensure_hub
 from bus.schedule import Schedule
+from bus.transport import BusSpec, close_bus, open_bus
 
 log = logging.getLogger(__name__)
 
@@ -410,3 +417,158 @@ def tick_number_of(codec: MessageCodec, data: bytes) -> int | None:
 
 class _Event(Protocol):
     def is_set(self) -> bool: ...
+
+
+# --------------------------------------------------------------------------- daemons
+#: The workplace file's sections; ``--set`` items naming one go to the workplace.
+WORKPLACE_PREFIX = "workplace."
+
+
+def split_sets(
+    items: Sequence[str], workplace_sections: Iterable[str]
+) -> tuple[list[str], list[str]]:
+    """Route ``section.key=value`` items: ``(own file's items, workplace items)``.
+
+    An item whose section is a workplace section (``layout.b=12``) or that carries the
+    explicit ``workplace.`` prefix goes to the workplace (prefix removed); every other
+    item to the ECU's own file (whose loader rejects unknown sections).
+    """
+    sections = set(workplace_sections)
+    own: list[str] = []
+    site: list[str] = []
+    for item in items:
+        if item.startswith(WORKPLACE_PREFIX):
+            site.append(item[len(WORKPLACE_PREFIX) :])
+        elif item.split("=", 1)[0].split(".", 1)[0].strip() in sections:
+            site.append(item)
+        else:
+            own.append(item)
+    return own, site
+
+
+def add_runtime_arguments(parser: argparse.ArgumentParser, default_schedule: str) -> None:
+    """The daemon options both ECU command lines share (besides the bus flags)."""
+    g = parser.add_argument_group("run")
+    g.add_argument(
+        "--schedule",
+        choices=[m.value for m in Mode],
+        default=default_schedule,
+        help="realtime: tick on the wall clock; lockstep: tick with the peer through "
+        f"SIM_TICK/SIM_TICK_ACK, as fast as the bus allows (default: {default_schedule})",
+    )
+    g.add_argument(
+        "--duration",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="stop after S simulated seconds (0 = run until stopped; default 0)",
+    )
+    g.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="lock-step plant: wall-clock seconds to wait for SIM_TICK_ACK before ticking "
+        "without it (default 2)",
+    )
+    g.add_argument(
+        "--peer-timeout",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="lock-step plant: wall-clock seconds to wait for the first SIM_TICK_ACK at the "
+        "start, repeating SIM_TICK meanwhile (default 30)",
+    )
+    g.add_argument(
+        "--workplace",
+        metavar="FILE",
+        help="workplace file (default: the packaged bus/workplace.toml)",
+    )
+    g.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a parameter (repeatable); sections of the workplace (layout, "
+        "receiver, pile, start, or any with a 'workplace.' prefix) go to the workplace",
+    )
+    g.add_argument(
+        "--start-hub",
+        action="store_true",
+        help="start a python-can-remote hub on the loopback channel if none listens",
+    )
+    g.add_argument(
+        "--ready-file",
+        metavar="PATH",
+        help="create PATH once the bus is open (for orchestrators that start in order)",
+    )
+    g.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv)")
+    g.add_argument(
+        "--log-level",
+        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+        help="log level (overrides -v; default WARNING); logs go to stderr",
+    )
+
+
+def configure_logging(args: argparse.Namespace) -> None:
+    level = args.log_level or ["WARNING", "INFO", "DEBUG"][min(args.verbose, 2)]
+    logging.basicConfig(
+        level=level, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+
+
+def install_stop_handlers(stop: threading.Event) -> None:
+    """SIGTERM and SIGINT set ``stop`` (the runner then stops after its current step)."""
+
+    def _handler(signum: int, frame: object) -> None:
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _handler)
+    signal.signal(signal.SIGINT, _handler)
+
+
+def max_ticks_for(duration_s: float, db: Database | None = None) -> int | None:
+    """Ticks in ``duration_s`` simulated seconds (0 = unlimited: None)."""
+    if duration_s < 0:
+        raise ValueError(f"--duration {duration_s}: must be >= 0")
+    if duration_s == 0:
+        return None
+    return max(1, round(duration_s / contract.tick_period_s(db)))
+
+
+def serve(
+    spec: BusSpec,
+    make_runner: Callable[[can.BusABC], EcuRunner],
+    stop: threading.Event,
+    *,
+    max_ticks: int | None = None,
+    start_hub: bool = False,
+    ready_file: str | Path | None = None,
+) -> EcuRunner:
+    """Open the bus (starting a hub first if asked), run until stopped, close everything."""
+    hub = ensure_hub(spec) if start_hub else None
+    try:
+        bus = open_bus(spec)
+        try:
+            runner = make_runner(bus)
+            log.info("%s %s on %s", runner.role.value, runner.mode.value, spec.describe())
+            if ready_file is not None:
+                Path(ready_file).touch()
+            runner.run(stop, max_ticks=max_ticks)
+            s = runner.stats
+            log.info(
+                "stopped after %d ticks: %d frames sent, %d received, %d ACK timeouts, %d overruns",
+                s.ticks,
+                s.frames_sent,
+                s.frames_received,
+                s.ack_timeouts,
+                s.overruns,
+            )
+            return runner
+        finally:
+            close_bus(bus)
+    finally:
+        if hub is not None:
+            hub.stop()

@@ -1,18 +1,108 @@
-"""Command line of ``operator-ecu`` (thin: parsing here, work in the library)."""
+"""operator-ecu: the human operator (R. Filla's event-driven operator model) on a CAN bus.
+
+Reads the machine-state frames, runs the operator's phase state machine, and transmits
+MACHINE_CONTROLS, BJM1, OPERATOR_STATUS and DM1_OPERATOR at the DBC cycle times. In
+lock-step it acts on every SIM_TICK and answers SIM_TICK_ACK. When the machine state is
+missing or invalid it commands neutral, brakes and no throttle, reports
+MACHINE_STATE_LOST in DM1_OPERATOR and waits.
+"""
 
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
+import threading
 from collections.abc import Sequence
+from typing import Any
+
+import can
+
+from bus import ecu, transport
+from bus.config import ConfigError
+from bus.hub import HubError
+from bus.workplace import Workplace, load_values
+
+log = logging.getLogger("operator_ecu")
+PROG = "operator-ecu"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    return argparse.ArgumentParser(prog="operator-ecu", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n"
+        "  operator-ecu --start-hub                          real time on the default hub\n"
+        "  operator-ecu --schedule lockstep --cycles 4       four loading cycles, then exit\n"
+        "  operator-ecu --set layout.b=12 --operator my_operator.toml",
+    )
+    transport.add_bus_arguments(parser)
+    parser.add_argument(
+        "--operator", metavar="FILE", help="operator file (default: the packaged operator.toml)"
+    )
+    parser.add_argument(
+        "--cycles",
+        type=int,
+        default=0,
+        metavar="N",
+        help="exit 0 after N completed loading cycles (the final OPERATOR_STATUS is sent); "
+        "0 = run until stopped (default)",
+    )
+    ecu.add_runtime_arguments(parser, default_schedule=ecu.Mode.REALTIME.value)
+    return parser
+
+
+def load_config(args: argparse.Namespace) -> tuple[dict[str, Any], Workplace]:
+    """Operator values and workplace from the files and the routed ``--set`` items."""
+    from operator_ecu.params import load_operator
+
+    site_values = load_values(args.workplace)
+    own, site = ecu.split_sets(args.sets, site_values)
+    params = load_operator(args.operator, own)
+    return params, Workplace.from_values(load_values(args.workplace, site))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    build_parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
+    ecu.configure_logging(args)
+    try:
+        params, workplace = load_config(args)
+        if args.cycles < 0:
+            raise ConfigError(f"--cycles {args.cycles}: must be >= 0")
+        spec = transport.spec_from_args(args)
+        max_ticks = ecu.max_ticks_for(args.duration)
+    except (ConfigError, ValueError) as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+
+    from operator_ecu.ecu import OperatorApplication
+
+    stop = threading.Event()
+    ecu.install_stop_handlers(stop)
+    mode = ecu.Mode(args.schedule)
+    apps: list[OperatorApplication] = []
+
+    def make_runner(bus: can.BusABC) -> ecu.EcuRunner:
+        app = OperatorApplication(params, workplace, cycles=args.cycles or None)
+        apps.append(app)
+        return ecu.EcuRunner(bus, app, role=ecu.Role.FOLLOWER, mode=mode)
+
+    try:
+        ecu.serve(
+            spec,
+            make_runner,
+            stop,
+            max_ticks=max_ticks,
+            start_hub=args.start_hub,
+            ready_file=args.ready_file,
+        )
+    except (transport.BusError, HubError, OSError) as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 1
+    if apps:
+        st = apps[0].status
+        log.info("operator status at exit: %s, %d cycles", st.phase, st.cycle_count)
     return 0
 
 

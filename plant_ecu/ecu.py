@@ -1,0 +1,181 @@
+"""The plant ECU application: the wheel loader model behind the DBC's machine-side nodes.
+
+Per runner tick k (see :mod:`bus.ecu`): take the controls the operator side sent for the
+previous tick (only from valid MACHINE_CONTROLS + BJM1), advance the model one tick
+period with ``WheelLoader.step(controls, T)`` (none at k = 0), and report the state at
+``k * T`` as ENGINE, TRANSMISSION, IMPLEMENT and VEHICLE frames.
+
+Watchdog (:class:`ControlsWatchdog`, parameters in ``machine.toml`` section ``[ecu]``):
+controls are *good* at a tick when a new MACHINE_CONTROLS frame was accepted since the
+previous tick and both MACHINE_CONTROLS and BJM1 are valid (CRC, alive counter, not
+stale). When no good controls arrived for longer than ``ecu.watchdog_timeout`` the
+machine goes to its safe state (throttle to idle, neutral, service brakes at
+``ecu.safe_brake``, steering, lift and tilt levers neutral so the hydraulics hold) and
+reports ``Dtc.CONTROLS_LOST`` in DM1_VEHICLE. It leaves the safe state only on fresh
+controls: ``ecu.fresh_frames`` new MACHINE_CONTROLS frames accepted with a good CRC and
+an advancing alive counter (no outstanding counter fault in the parser) while both
+messages stay valid. Before the first controls ever arrive the machine holds the same
+safe controls without a fault, and takes the first good controls at once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import logging
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+from bus.diagnostics import Dtc
+from bus.ecu import FrameValues, TickInput
+from bus.signals import Controls, Fault, MachineState, controls_from_values, state_to_messages
+from bus.workplace import Workplace
+
+if TYPE_CHECKING:
+    from plant_ecu.loader import WheelLoader
+
+log = logging.getLogger(__name__)
+
+#: The DBC nodes the plant ECU transmits as (SIMULATOR's SIM_TICK is the runner's).
+PLANT_NODES = ("ENGINE", "TRANSMISSION", "IMPLEMENT", "VEHICLE")
+#: The controls the plant acts on.
+CONTROL_MESSAGES = ("MACHINE_CONTROLS", "BJM1")
+#: The node whose DM1 carries the watchdog's fault.
+WATCHDOG_NODE = "VEHICLE"
+
+
+class WatchdogState(enum.Enum):
+    WAITING = "waiting"  # no controls yet since the start: safe controls, no fault
+    ACTIVE = "active"  # controls are used
+    SAFE = "safe"  # controls were lost: safe state, CONTROLS_LOST active
+
+
+class ControlsWatchdog:
+    """Decides per tick whether the received controls may be used (no physics inside).
+
+    ``timeout_ns``: longest time without good controls before the safe state;
+    ``fresh_frames``: new valid frames needed to leave it. Time is passed in.
+    """
+
+    def __init__(self, timeout_ns: int, fresh_frames: int) -> None:
+        if timeout_ns <= 0 or fresh_frames < 1:
+            raise ValueError("watchdog: timeout must be > 0 and fresh_frames >= 1")
+        self.timeout_ns = timeout_ns
+        self.fresh_frames = fresh_frames
+        self.state = WatchdogState.WAITING
+        self.occurrences = 0
+        self._last_good_ns: int | None = None
+        self._start_ns: int | None = None
+        self._fresh = 0
+
+    def update(self, now_ns: int, valid: bool, new_frames: int, clean: bool = True) -> bool:
+        """Feed one tick; True when the controls may be used at this tick.
+
+        ``valid``: the control messages are valid now; ``new_frames``: new MACHINE_CONTROLS
+        frames accepted since the previous tick; ``clean``: no outstanding alive-counter or
+        CRC fault (only clean frames count as fresh for leaving the safe state).
+        """
+        if self._start_ns is None:
+            self._start_ns = now_ns
+        good = valid and new_frames > 0
+        if good:
+            self._last_good_ns = now_ns
+        since = self._last_good_ns if self._last_good_ns is not None else self._start_ns
+        if self.state is WatchdogState.SAFE:
+            self._fresh = self._fresh + new_frames if valid and clean else 0
+            if self._fresh >= self.fresh_frames:
+                log.warning("fresh valid controls (%d frames): leaving the safe state", self._fresh)
+                self.state = WatchdogState.ACTIVE
+                self._fresh = 0
+        elif self.state is WatchdogState.WAITING and good:
+            log.info("first valid controls")
+            self.state = WatchdogState.ACTIVE
+        if self.state is not WatchdogState.SAFE and not good and now_ns - since > self.timeout_ns:
+            log.warning(
+                "no valid controls for %.3f s: safe state, CONTROLS_LOST", (now_ns - since) / 1e9
+            )
+            self.state = WatchdogState.SAFE
+            self.occurrences += 1
+            self._fresh = 0
+        return self.state is WatchdogState.ACTIVE
+
+    @property
+    def fault_active(self) -> bool:
+        return self.state is WatchdogState.SAFE
+
+
+def safe_controls(brake: float) -> Controls:
+    """The watchdog's safe state: idle, neutral, brakes applied, every lever neutral."""
+    return Controls(
+        throttle=0.0,
+        brake=brake,
+        steering=0.0,
+        direction=0,
+        gear_request=0,
+        kickdown=False,
+        lift=0.0,
+        tilt=0.0,
+    )
+
+
+class PlantApplication:
+    """The plant as a runner application (:class:`bus.ecu.Application`)."""
+
+    nodes = PLANT_NODES
+    receives = CONTROL_MESSAGES
+
+    def __init__(
+        self,
+        machine: Mapping[str, Any],
+        workplace: Workplace,
+        *,
+        tick_period_s: float,
+        loader: WheelLoader | None = None,
+    ) -> None:
+        ecu = machine["ecu"]
+        self.tick_period_s = tick_period_s
+        if loader is None:
+            from plant_ecu.loader import WheelLoader
+
+            loader = WheelLoader(machine, workplace)
+        self.loader = loader
+        self.watchdog = ControlsWatchdog(
+            timeout_ns=round(float(ecu["watchdog_timeout"]) * 1e9),
+            fresh_frames=int(ecu["fresh_frames"]),
+        )
+        self.safe = safe_controls(float(ecu["safe_brake"]))
+        self.controls = self.safe
+        self._last_tick: int | None = None
+
+    @property
+    def done(self) -> bool:
+        return False
+
+    def take_controls(self, inp: TickInput) -> Controls:
+        """The controls to apply from this tick on (the watchdog decides)."""
+        valid = inp.rx.all_valid(inp.now_ns, CONTROL_MESSAGES)
+        new = int(inp.received.get("MACHINE_CONTROLS", 0))
+        clean = inp.rx.counter_faults("MACHINE_CONTROLS") == 0
+        if self.watchdog.update(inp.now_ns, valid, new, clean):
+            return controls_from_values(inp.rx.values)
+        return self.safe
+
+    def tick(self, inp: TickInput) -> FrameValues:
+        if self._last_tick is not None:
+            self.controls = self.take_controls(inp)
+            for _ in range(inp.tick - self._last_tick):
+                self.loader.step(self.controls, self.tick_period_s)
+        else:
+            self.watchdog.update(inp.now_ns, False, 0)
+        self._last_tick = inp.tick
+        return state_to_messages(self.report(), inp.t_s)
+
+    def report(self) -> MachineState:
+        """The model's state with the watchdog's fault added to DM1_VEHICLE."""
+        state = self.loader.state()
+        if not self.watchdog.fault_active:
+            return state
+        faults: dict[str, list[Fault]] = {k: list(v) for k, v in state.faults.items()}
+        lost = Dtc.CONTROLS_LOST.fault(occurrences=min(self.watchdog.occurrences, 126))
+        faults[WATCHDOG_NODE] = [lost, *faults.get(WATCHDOG_NODE, [])]
+        return dataclasses.replace(state, faults=faults)
