@@ -1,0 +1,197 @@
+"""Path geometry of the short loading cycle, named after the paper (R. Filla, §4, Eq. 1-11).
+
+Frame (``shared/reference/paper-notes.md``): origin O where the bank face (x = 0, pile at
+x < 0) meets the load receiver's side line (z = 0, receiver at z < 0). The orientation
+theta is measured from the direction into the bank (-x) counter-clockwise towards the
+receiver (-z): a loader with orientation theta faces ``(-cos theta, -sin theta)``.
+The bearing beta is the direction from the loader to O, measured the same way.
+
+All angles in this module are in **radians**; lengths in metres.
+
+The theoretical path (Fig. 10a): straight and perpendicular to the bank on z = a, arc a
+(centre ``(0, a + r_a)``) driven in reverse from ``(0, a)``, the cusp (reversing point) on
+the arcs' shared tangent of angle alpha, arc b (centre ``(b + r_b, 0)``) driven forward to
+``(b, 0)``, straight and perpendicular to the receiver on x = b.
+
+Beside the paper, the articulated-frame relation between articulation angle and the
+turning radius of the front axle centre (:func:`radius_for_articulation`): what an
+operator knows of a machine's turning circle.
+"""
+
+from __future__ import annotations
+
+import math
+
+HALF_PI = math.pi / 2.0
+
+
+def heading(theta: float) -> tuple[float, float]:
+    """Unit vector the loader faces at orientation ``theta``: ``(-cos theta, -sin theta)``."""
+    return (-math.cos(theta), -math.sin(theta))
+
+
+def arc_radii(a: float, b: float, alpha: float) -> tuple[float, float]:
+    """Arc radii ``(r_a, r_b)`` of the theoretical path for a shared tangent angle alpha.
+
+    Paper Eq. 1 and Eq. 2. ``0 < alpha < pi/2``.
+    """
+    r_a = 0.5 * ((a + b) * (1.0 + math.cos(alpha)) / math.sin(alpha) - (a - b))
+    r_b = 0.5 * ((a + b) * math.cos(alpha) / (1.0 - math.sin(alpha)) + (a - b))
+    return r_a, r_b
+
+
+def arc_radii_45(a: float, b: float) -> tuple[float, float]:
+    """Arc radii ``(r_a, r_b)`` for alpha = 45 deg, steering equally left and right.
+
+    Paper Eq. 3 and Eq. 4.
+    """
+    sqrt2 = math.sqrt(2.0)
+    r_a = (a + b) / sqrt2 + b
+    r_b = (a - b * (1.0 - sqrt2)) / (2.0 - sqrt2)
+    return r_a, r_b
+
+
+def aim_at_origin(a: float, b: float) -> tuple[float, float, float]:
+    """``(r_a, r_b, alpha)`` when the shared tangent passes through O (reverse aiming at O).
+
+    Paper Eq. 5, Eq. 6 and Eq. 7; the paper's chosen strategy.
+    """
+    root = (a + b) * math.sqrt((a + b) ** 2 + 4.0 * a * b)
+    r_a = b + (root - (a * a - b * b)) / (4.0 * a)
+    r_b = a + (root + (a * a - b * b)) / (4.0 * b)
+    alpha = math.acos((a + r_a) / (r_a + r_b))
+    return r_a, r_b, alpha
+
+
+def cusp(a: float, b: float, r_a: float, alpha: float) -> tuple[float, float]:
+    """The reversing point: where arc a (radius ``r_a``) reaches the tangent angle alpha."""
+    return (r_a * math.sin(alpha), a + r_a * (1.0 - math.cos(alpha)))
+
+
+def remaining_path(x: float, z: float, theta: float, b: float) -> tuple[float, float, float, float]:
+    """``(r_c, L_c, L_d, L)`` from pose ``(x, z, theta)`` to the receiver on the line x = b.
+
+    Paper Eq. 8-11, with ``d = x - b``: an arc of radius ``r_c`` turning forward
+    (counter-clockwise) until theta = 90 deg on x = b, then the straight ``L_d`` to z = 0.
+    ``L_d < 0`` means the arc alone overshoots the receiver line (the paper then drives
+    straight on first; see :func:`straight_first_path`). At theta = 90 deg the arc
+    degenerates: on the approach line ``(inf, 0, z, z)``, off it ``(+-inf, inf, -inf, inf)``.
+    """
+    d = x - b
+    one_minus_sin = 1.0 - math.sin(theta)
+    if one_minus_sin <= 1e-12:
+        if abs(d) <= 1e-9:
+            return math.inf, 0.0, z, z
+        return math.copysign(math.inf, d), math.inf, -math.inf, math.inf
+    r_c = d / one_minus_sin
+    L_c = r_c * (HALF_PI - theta)
+    L_d = z - r_c * math.cos(theta)
+    return r_c, L_c, L_d, L_c + L_d
+
+
+def straight_first_path(
+    x: float, z: float, theta: float, b: float
+) -> tuple[float, float, float] | None:
+    """The paper's phase-5 strategy when ``L_d < 0``: ``(s, r_c, L)`` or None.
+
+    Drive straight on by ``s`` until ``L_d`` becomes zero (``L_d`` grows by exactly 1 per
+    metre driven straight), then follow the Eq. 8 arc ``r_c`` from there (and its straight
+    ``L_d``, zero unless no straight was needed first): ``L = s + L_c + L_d``.
+    None when no such path exists (the straight would cross the approach line first,
+    or the pose is already past it).
+    """
+    r_c, _, L_d, L = remaining_path(x, z, theta, b)
+    if not math.isfinite(L) or r_c <= 0.0:
+        return None
+    if L_d >= 0.0:
+        return 0.0, r_c, L
+    s = -L_d
+    xs = x + s * heading(theta)[0]
+    zs = z + s * heading(theta)[1]
+    r_c2, L_c2, _, _ = remaining_path(xs, zs, theta, b)
+    if not math.isfinite(r_c2) or r_c2 <= 0.0:
+        return None
+    return s, r_c2, s + L_c2
+
+
+def bearing(x: float, z: float) -> float:
+    """beta, the direction from the loader at ``(x, z)`` to O, measured like theta."""
+    return math.atan2(z, x)
+
+
+def angle_difference(a: float, b: float) -> float:
+    """``a - b`` wrapped to ``[-pi, pi)``."""
+    return (a - b + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def aims_at_origin(x: float, z: float, theta: float, tol: float) -> bool:
+    """True when the loader's front points at O within ``tol``: beta = theta (Fig. 11)."""
+    return abs(angle_difference(bearing(x, z), theta)) <= tol
+
+
+def radius_for_articulation(gamma: float, l_front: float, l_rear: float) -> float:
+    """Turning radius of the front axle centre at articulation ``gamma`` (steady state).
+
+    Articulated frame with the hinge ``l_front`` behind the front axle and ``l_rear`` ahead
+    of the rear axle: ``R = (l_front cos gamma + l_rear) / sin gamma`` (the instantaneous
+    centre lies where both axle lines meet). Signed like ``gamma``; inf when straight.
+    """
+    s = math.sin(gamma)
+    if s == 0.0:
+        return math.inf
+    return (l_front * math.cos(gamma) + l_rear) / s
+
+
+def articulation_for_radius(radius: float, l_front: float, l_rear: float) -> float:
+    """Articulation giving the front axle centre a turning radius ``radius`` (signed).
+
+    Inverse of :func:`radius_for_articulation`; 0 for an infinite radius.
+    """
+    if math.isinf(radius):
+        return 0.0
+    r = abs(radius)
+    hyp = math.hypot(r, l_front)
+    gamma = math.atan2(l_front, r) + math.asin(min(1.0, l_rear / hyp))
+    return math.copysign(gamma, radius)
+
+
+def theoretical_path(
+    a: float, b: float, n: int = 200, straight: float | None = None
+) -> list[tuple[float, float]]:
+    """The Eq. 5-7 path as ``n`` points ``(x, z)`` in driving order (Fig. 10a).
+
+    Straight from the bank (``straight`` metres on z = a, x <= 0; default ``min(a, b)/4``),
+    arc a driven in reverse from ``(0, a)`` to the cusp, arc b driven forward to
+    ``(b, 0)``, straight to the receiver (``straight`` metres on x = b, z <= 0). The
+    segment ends, including the cusp, are among the points.
+    """
+    if n < 5:
+        raise ValueError("theoretical_path needs n >= 5")
+    s0 = min(a, b) / 4.0 if straight is None else straight
+    r_a, r_b, alpha = aim_at_origin(a, b)
+    lengths = [s0, r_a * alpha, r_b * (HALF_PI - alpha), s0]
+    total = sum(lengths)
+    # points per segment (each with both ends; neighbours share an end): sum(counts) - 3 == n
+    free = n - 5
+    counts = [2 + math.floor(free * seg / total) for seg in lengths]
+    counts[1] += n + 3 - sum(counts)
+    cx_a, cz_a = 0.0, a + r_a
+    cx_b, cz_b = b + r_b, 0.0
+
+    def seg_point(i: int, u: float) -> tuple[float, float]:
+        if i == 0:
+            return (-s0 * (1.0 - u), a)
+        if i == 1:
+            phi = u * alpha
+            return (cx_a + r_a * math.sin(phi), cz_a - r_a * math.cos(phi))
+        if i == 2:
+            phi = alpha + u * (HALF_PI - alpha)
+            return (cx_b - r_b * math.sin(phi), cz_b + r_b * math.cos(phi))
+        return (b, -s0 * u)
+
+    points: list[tuple[float, float]] = []
+    for i, count in enumerate(counts):
+        start = 0 if i == 0 else 1
+        for j in range(start, count):
+            points.append(seg_point(i, j / (count - 1)))
+    return points

@@ -1,0 +1,667 @@
+"""The event-driven operator model (R. Filla, §4): a finite state machine over the phases.
+
+``OperatorModel.step(t_s, seen)`` takes simulated time and what the operator sees of the
+machine (a :class:`bus.signals.MachineState`, or None when the machine's state is missing
+or invalid) and returns the operator's :class:`bus.signals.Controls`. It needs no bus, no
+clock and no randomness: same inputs, bit-identical outputs.
+
+Phases, events and actions are listed in :mod:`operator_ecu.phases`. How the model works:
+
+- **Legs.** The outbound leg (phases 2-5, bank to receiver) and the return leg (phases
+  7-10, receiver to bank) are the same V-manoeuvre; the return leg is computed in a
+  mirrored frame ``(x', z', theta') = (z, x, 90 deg - theta)`` where it becomes an
+  outbound leg with ``a' = b_k``, ``b' = a`` (mirroring flips the steering sign).
+- **Dump position.** Cycle ``k`` dumps at ``b_k``, spread over the receiver length so that
+  ``passes`` buckets load it evenly: ``b_k = x_min + w/2 + (k mod passes + 1/2) (length -
+  w)/passes`` with ``w`` the bucket width the operator knows.
+- **Reaction time.** When a phase's exit event fires, the operator keeps the old phase's
+  actions for ``style.reaction_time`` and then enters the new phase (events are not
+  re-evaluated meanwhile). Servo actions (holding an articulation, a height) are not
+  delayed.
+- **Styles.** ``rough`` (the paper's): levers on/off with a dead band, throttle at its
+  maximum; ``smooth``: levers and pedals proportional to the error.
+- **Machine state missing** (``seen is None``): neutral, brakes on, no throttle, levers
+  centred, phase ``WAITING_FOR_MACHINE``. **Resume rule:** when state returns, the
+  operator re-enters the phase that was interrupted, with that phase's entry actions
+  and its exit events evaluated at once on the fresh state (the machine has been braked
+  meanwhile, so e.g. an interrupted retardation goes straight on to reversing); the
+  lift/drive estimation restarts from fresh samples. Before any state was seen the
+  operator starts in phase 0.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from bus.signals import Controls, MachineState, OperatorStatus
+from bus.workplace import Workplace
+from operator_ecu import estimation, geometry
+from operator_ecu.path_control import PIController, PlannedPath
+from operator_ecu.phases import Phase
+
+log = logging.getLogger(__name__)
+
+#: Most phase changes handled within one step when the reaction time is zero.
+MAX_CHAIN = 4
+
+Event = tuple[Phase, str] | None
+
+
+def _sign(v: float) -> float:
+    return (v > 0.0) - (v < 0.0)
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else hi if v > hi else v
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One V-manoeuvre in its own frame: leave along z' = a, arrive along x' = b."""
+
+    mirrored: bool
+    a: float
+    b: float
+    stop: float  # z' of the line where the front axle stops
+    r_reverse: float  # Eq. 5 radius of the reversing arc
+    r_forward: float  # Eq. 6 radius of the forward arc
+
+    @classmethod
+    def make(cls, mirrored: bool, a: float, b: float, stop: float) -> Leg:
+        r_a, r_b, _ = geometry.aim_at_origin(a, b)
+        return cls(mirrored, a, b, stop, r_a, r_b)
+
+    def pose(self, s: MachineState) -> tuple[float, float, float]:
+        """``(x', z', theta')`` in the leg's frame, theta' in radians."""
+        theta = math.radians(s.theta_deg)
+        if self.mirrored:
+            return s.z_m, s.x_m, geometry.angle_difference(geometry.HALF_PI - theta, 0.0)
+        return s.x_m, s.z_m, theta
+
+    @property
+    def steer_sign(self) -> float:
+        """Real articulation = ``steer_sign`` x leg-frame articulation."""
+        return -1.0 if self.mirrored else 1.0
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One phase change, for logs and tests."""
+
+    t_s: float
+    source: Phase
+    target: Phase
+    reason: str
+
+
+class OperatorModel:
+    """R. Filla's event-driven operator, extended to complete, repeated loading cycles."""
+
+    def __init__(self, params: Mapping[str, Any], workplace: Workplace) -> None:
+        self.params = params
+        self.workplace = workplace
+        p = params
+        self._style = str(p["style"]["mode"])
+        self._reaction = float(p["style"]["reaction_time"])
+        k = p["knowledge"]
+        self._gamma_max = float(k["max_articulation"])
+        self._lf = float(k["hinge_to_front_axle"])
+        self._lr = float(k["hinge_to_rear_axle"])
+        self.r_min = geometry.radius_for_articulation(
+            math.radians(self._gamma_max), self._lf, self._lr
+        ) * float(p["perception"]["radius_margin"])
+        self._rated = float(k["rated_payload"])
+        self.dump_height = workplace.receiver_height + float(k["dump_clearance"])
+        self._cycles_target = int(p["session"]["cycles"])
+        self.cycle_count = 0
+        self.phase = Phase.P0_INITIALISATION
+        self._resume = Phase.P0_INITIALISATION
+        self._pending: tuple[Phase, float, str] | None = None
+        self._t_last: float | None = None
+        self._phase_t0 = 0.0
+        self._travel = 0.0
+        self._ratio = estimation.LiftDriveRatio(float(p["estimation"]["window"]))
+        self._bearing_mode = False
+        self._lift_resumed = False
+        self._shifted = False
+        self._stall_since: float | None = None
+        self._last_angle: float | None = None
+        self._plan: PlannedPath | None = None
+        pc = p["path_control"]
+        self._pi = PIController(float(pc["kp"]), float(pc["ki"]), float(pc["limit"]))
+        self.b_k = self.dump_position(0)
+        self.leg = self._outbound_leg()
+        self.last_estimate: estimation.LiftEstimate | None = None
+        self.transitions: list[Transition] = []
+        self._handlers: dict[Phase, Callable[[float, MachineState, float], tuple[Controls, Event]]]
+        self._handlers = {
+            Phase.P0_INITIALISATION: self._p0,
+            Phase.P1_BUCKET_FILLING: self._p1,
+            Phase.P1A_TILT_BACK: self._p1a,
+            Phase.P2_LEAVING_BANK: self._p2,
+            Phase.P2A_TURN_LIMITED: self._p2,
+            Phase.P3_RETARDATION: self._p3,
+            Phase.P4_REVERSING: self._p4,
+            Phase.P5_TOWARDS_RECEIVER: self._p5,
+            Phase.P5A_LIFT_AT_RECEIVER: self._p5a,
+            Phase.P6_BUCKET_EMPTYING: self._p6,
+            Phase.P7_LEAVING_RECEIVER: self._p7,
+            Phase.P8_RETARDATION_AND_REVERSING: self._p8,
+            Phase.P9_TOWARDS_BANK: self._p9,
+            Phase.P10_RETARDATION_AT_BANK: self._p10,
+        }
+
+    # ------------------------------------------------------------------ public API
+
+    @property
+    def status(self) -> OperatorStatus:
+        return OperatorStatus(phase=self.phase.value, cycle_count=self.cycle_count)
+
+    @property
+    def finished(self) -> bool:
+        return self.phase is Phase.FINISHED
+
+    def dump_position(self, cycle: int) -> float:
+        """b_k: where along the receiver cycle ``cycle`` empties its bucket."""
+        wp = self.workplace
+        w = min(float(self.params["knowledge"]["bucket_width"]), wp.receiver_length)
+        passes = max(1, wp.passes)
+        span = wp.receiver_length - w
+        return wp.receiver_x_min + w / 2.0 + ((cycle % passes) + 0.5) * span / passes
+
+    def step(self, t_s: float, seen: MachineState | None) -> Controls:
+        """One decision step at simulated time ``t_s`` on what the operator sees."""
+        dt = 0.0 if self._t_last is None else max(0.0, t_s - self._t_last)
+        self._t_last = t_s
+        if self.phase is Phase.FINISHED:
+            return self._hold()
+        if seen is None:
+            if self.phase is not Phase.WAITING_FOR_MACHINE:
+                self._resume = self.phase
+                self._pending = None
+                self._set_phase(t_s, Phase.WAITING_FOR_MACHINE, "machine state missing")
+            return self._hold()
+        if self.phase is Phase.WAITING_FOR_MACHINE:
+            self._ratio.clear()
+            self._enter(t_s, self._resume, seen, "machine state returned")
+        else:
+            self._travel += abs(seen.speed_mps) * dt
+        self._ratio.update(t_s, seen.bucket_height_m, self._travel)
+        controls = self._hold()
+        for _ in range(MAX_CHAIN):
+            if self._pending is not None and t_s + 1e-9 >= self._pending[1]:
+                target, _, why = self._pending
+                self._pending = None
+                self._enter(t_s, target, seen, why)
+            controls, event = self._handlers[self.phase](t_s, seen, dt)
+            if event is None or self._pending is not None:
+                break
+            self._pending = (event[0], t_s + self._reaction, event[1])
+            if self._reaction > 0.0:
+                break
+        return controls
+
+    # ------------------------------------------------------------------ transitions
+
+    def _set_phase(self, t_s: float, target: Phase, why: str) -> None:
+        self.transitions.append(Transition(t_s, self.phase, target, why))
+        log.debug("t=%.2f %s -> %s (%s)", t_s, self.phase, target, why)
+        self.phase = target
+        self._phase_t0 = t_s
+
+    def _enter(self, t_s: float, target: Phase, seen: MachineState, why: str) -> None:
+        """Enter ``target`` and run its entry actions."""
+        source = self.phase
+        self._set_phase(t_s, target, why)
+        self._stall_since = None
+        self._last_angle = None
+        if target is Phase.P2_LEAVING_BANK and source is not Phase.P2A_TURN_LIMITED:
+            self.b_k = self.dump_position(self.cycle_count)
+            self.leg = self._outbound_leg()
+            self._bearing_mode = False
+            self._ratio.clear()
+            self._ratio.update(t_s, seen.bucket_height_m, self._travel)
+        elif target is Phase.P4_REVERSING:
+            self._lift_resumed = False
+        elif target is Phase.P7_LEAVING_RECEIVER:
+            self.leg = self._return_leg()
+            self._bearing_mode = False
+        elif target is Phase.P8_RETARDATION_AND_REVERSING:
+            self._shifted = False
+        elif target in (Phase.P5_TOWARDS_RECEIVER, Phase.P9_TOWARDS_BANK):
+            self._pi.reset()
+            if target is Phase.P9_TOWARDS_BANK:
+                self.leg = self._return_leg()
+            x, z, th = self.leg.pose(seen)
+            self._plan = PlannedPath.plan(x, z - self._stop_line(seen), th, self.leg.b)
+        elif target is Phase.FINISHED:
+            self._pending = None
+
+    def _outbound_leg(self) -> Leg:
+        stop = float(self.params["approach"]["stop_distance"])
+        return Leg.make(False, self.workplace.a, self.b_k, stop)
+
+    def _return_leg(self) -> Leg:
+        k = self.params["knowledge"]
+        r = self.params["return"]
+        stop = float(k["bucket_reach"]) + float(r["retard_distance"])
+        return Leg.make(True, self.b_k, self.workplace.a, stop)
+
+    # ------------------------------------------------------------------ actions
+
+    def _hold(self) -> Controls:
+        """Neutral, brakes on, no throttle, levers centred."""
+        return Controls(throttle=0.0, brake=1.0, direction=0)
+
+    def _servo(self, error: float, deadband: float, gain: float) -> float:
+        """A lever from an error: on/off outside a dead band (rough) or proportional."""
+        if self._style == "rough":
+            return 0.0 if abs(error) <= deadband else _sign(error)
+        return _clip(gain * error, -1.0, 1.0)
+
+    def _steer(self, seen: MachineState, gamma_target_deg: float) -> float:
+        st = self.params["style"]
+        target = _clip(gamma_target_deg, -self._gamma_max, self._gamma_max)
+        return self._servo(
+            target - seen.articulation_deg,
+            float(st["steering_deadband"]),
+            float(st["steering_gain"]),
+        )
+
+    def _lift_to(self, seen: MachineState, height: float) -> float:
+        st = self.params["style"]
+        return self._servo(
+            height - seen.bucket_height_m, float(st["lift_deadband"]), float(st["lift_gain"])
+        )
+
+    def _tilt_to(self, seen: MachineState, angle: float) -> float:
+        st = self.params["style"]
+        return self._servo(
+            angle - seen.bucket_angle_deg, float(st["tilt_deadband"]), float(st["tilt_gain"])
+        )
+
+    def _drive(self, speed: float, target: float) -> tuple[float, float]:
+        """``(throttle, brake)`` to hold a speed magnitude ``target``."""
+        st = self.params["style"]
+        band = float(st["speed_band"])
+        if self._style == "rough":
+            if speed < target - band:
+                return float(st["throttle_rough"]), 0.0
+            if speed > target + band:
+                return 0.0, float(st["brake_rough"])
+            return 0.0, 0.0
+        err = target - speed
+        throttle = _clip(float(st["throttle_gain"]) * err, 0.0, float(st["throttle_smooth"]))
+        brake = _clip(-float(st["brake_gain"]) * (err + band), 0.0, 1.0)
+        return throttle, brake
+
+    def _engine_throttle(self) -> float:
+        """Throttle the style uses when only engine speed (hydraulic flow) matters."""
+        st = self.params["style"]
+        key = "throttle_rough" if self._style == "rough" else "throttle_smooth"
+        return float(st[key])
+
+    def _stalled(self, t_s: float, dt: float, angle: float, rate_limit: float, hold: float) -> bool:
+        """True when ``angle`` has moved slower than ``rate_limit`` (deg/s) for ``hold`` s."""
+        last = self._last_angle
+        self._last_angle = angle
+        if last is None or dt <= 0.0:
+            return False
+        if abs(angle - last) > rate_limit * dt:
+            self._stall_since = None
+            return False
+        if self._stall_since is None:
+            self._stall_since = t_s
+        return t_s - self._stall_since >= hold
+
+    def _stop_line(self, seen: MachineState) -> float:
+        """z' of the stop line of the current leg: the safe line while the bucket is low."""
+        if self.leg.mirrored:
+            return self.leg.stop
+        ap = self.params["approach"]
+        if seen.bucket_height_m >= self.dump_height:
+            return float(ap["stop_distance"])
+        return float(ap["safe_distance"])
+
+    def _approach_articulation(self, seen: MachineState, dt: float) -> float:
+        """Leg-frame articulation (deg) on the way to the stop line (phases 5 and 9)."""
+        ap = self.params["approach"]
+        x, z, th = self.leg.pose(seen)
+        zr = z - self._stop_line(seen)
+        heading_error = math.degrees(geometry.HALF_PI - th)
+        k_heading = float(ap["heading_gain"])
+        if abs(heading_error) <= float(ap["final_heading_band"]):
+            return k_heading * heading_error
+        if bool(self.params["path_control"]["enabled"]) and self._plan is not None:
+            ff = self._plan.feed_forward_radius(x, zr)
+            gamma_ff = math.degrees(geometry.articulation_for_radius(ff, self._lf, self._lr))
+            err = self._plan.cross_track_error(x, zr)
+            return gamma_ff + self._pi.update(err, dt)
+        path = estimation.path_to_receiver(x, zr, th, self.leg.b)
+        if not path.exists:
+            return _clip(k_heading * heading_error, -self._gamma_max, self._gamma_max)
+        if path.straight > float(ap["steer_lead"]):
+            return 0.0
+        r_c = (
+            path.r_c if path.straight == 0.0 else geometry.remaining_path(x, zr, th, self.leg.b)[0]
+        )
+        return math.degrees(geometry.articulation_for_radius(r_c, self._lf, self._lr))
+
+    def _reversing_articulation(self, seen: MachineState) -> float:
+        """Real articulation (deg) while reversing away (phases 2, 2a, 7).
+
+        Steer to the Eq. 5 radius; once the loader aims at O (beta = theta) follow that
+        bearing line instead.
+        """
+        leg = self.leg
+        x, z, th = leg.pose(seen)
+        tol = math.radians(float(self.params["perception"]["aim_tolerance"]))
+        if not self._bearing_mode and geometry.aims_at_origin(x, z, th, tol):
+            self._bearing_mode = True
+        if self._bearing_mode:
+            err = math.degrees(geometry.angle_difference(geometry.bearing(x, z), th))
+            gamma = -float(self.params["perception"]["bearing_gain"]) * err
+        else:
+            gamma = -math.degrees(
+                geometry.articulation_for_radius(leg.r_reverse, self._lf, self._lr)
+            )
+        return leg.steer_sign * gamma
+
+    # ------------------------------------------------------------------ phases
+
+    def _p0(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Initialisation: bucket to the start pose, engine speed; machine held."""
+        p0 = self.params["phase0"]
+        c = Controls(
+            throttle=float(p0["throttle"]),
+            brake=1.0,
+            direction=0,
+            lift=self._lift_to(s, float(p0["bucket_height"])),
+            tilt=self._tilt_to(s, float(p0["bucket_angle"])),
+        )
+        ready = (
+            abs(s.bucket_height_m - float(p0["bucket_height"])) <= float(p0["height_tolerance"])
+            and abs(s.bucket_angle_deg - float(p0["bucket_angle"])) <= float(p0["angle_tolerance"])
+            and s.engine_speed_rpm >= float(p0["engine_speed"])
+        )
+        if not ready:
+            return c, None
+        if s.bucket_payload_kg >= float(self.params["filling"]["full_fraction"]) * self._rated:
+            return c, (Phase.P1A_TILT_BACK, "start pose reached, bucket full")
+        return c, (Phase.P1_BUCKET_FILLING, "start pose reached, bucket empty")
+
+    def _p1(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Bucket filling: kick-down, throttle into the pile, lift and curl."""
+        f = self.params["filling"]
+        k = self.params["knowledge"]
+        min_x = float(k["bucket_reach"]) - float(f["penetration"])
+        throttle = float(f["throttle"]) if s.x_m > min_x else 0.0
+        lift = float(f["lift"]) if s.bucket_height_m < float(f["max_height"]) else 0.0
+        stalled = abs(s.speed_mps) < float(f["stall_speed"])
+        tilt = float(f["tilt"]) if stalled or s.x_m <= min_x else 0.0
+        c = Controls(
+            throttle=throttle,
+            brake=0.0,
+            direction=1,
+            kickdown=True,
+            steering=self._steer(s, -float(self.params["approach"]["heading_gain"]) * s.theta_deg),
+            lift=lift,
+            tilt=tilt,
+        )
+        if s.bucket_payload_kg >= float(f["full_fraction"]) * self._rated:
+            return c, (Phase.P1A_TILT_BACK, "bucket full")
+        if t_s - self._phase_t0 >= float(f["max_time"]):
+            return c, (Phase.P1A_TILT_BACK, "filling time up")
+        if s.bucket_angle_deg >= float(k["rollback_angle"]) - float(f["angle_tolerance"]):
+            return c, (Phase.P1A_TILT_BACK, "bucket curled in")
+        return c, None
+
+    def _p1a(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Tilt back: roll the bucket back as far as it goes."""
+        k = self.params["knowledge"]
+        tb = self.params["tilt_back"]
+        c = Controls(throttle=self._engine_throttle(), brake=1.0, direction=0, tilt=1.0, lift=0.0)
+        if s.bucket_angle_deg >= float(k["rollback_angle"]) - float(tb["angle_tolerance"]):
+            return c, (Phase.P2_LEAVING_BANK, "bucket fully tilted back")
+        if self._stalled(
+            t_s, dt, s.bucket_angle_deg, float(tb["stall_rate"]), float(tb["stall_time"])
+        ):
+            return c, (Phase.P2_LEAVING_BANK, "bucket at its end stop")
+        return c, None
+
+    def _p2(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Leaving bank (and 2a, turn limited): reverse, full lift, Eq. 5 arc or bearing line."""
+        lb = self.params["leaving_bank"]
+        throttle, brake = self._drive(abs(s.speed_mps), float(lb["max_speed"]))
+        c = Controls(
+            throttle=throttle,
+            brake=brake,
+            direction=-1,
+            steering=self._steer(s, self._reversing_articulation(s)),
+            lift=self._lift_up(s),
+        )
+        x, _z, _th = self.leg.pose(s)
+        if x <= self.leg.b + float(self.params["estimation"]["pass_offset"]):
+            return c, None
+        est = self._estimate(s)
+        if self.phase is Phase.P2_LEAVING_BANK and not est.achievable:
+            return c, (Phase.P2A_TURN_LIMITED, "r_c not achievable")
+        if self.phase is Phase.P2A_TURN_LIMITED and est.achievable:
+            return c, (Phase.P2_LEAVING_BANK, "turn achievable")
+        if est.ready:
+            return c, (Phase.P3_RETARDATION, "remaining path suffices for the lift")
+        return c, None
+
+    def _estimate(self, s: MachineState) -> estimation.LiftEstimate:
+        x, z, th = self.leg.pose(s)
+        ap = self.params["approach"]
+        est = estimation.estimate(
+            x,
+            z - float(ap["stop_distance"]),
+            th,
+            self.leg.b,
+            r_min=self.r_min,
+            ratio=self._ratio.ratio()
+            if abs(s.speed_mps) >= float(self.params["estimation"]["min_speed"])
+            else None,
+            height=s.bucket_height_m,
+            dump_height=self.dump_height,
+            margin=float(self.params["estimation"]["margin"]),
+        )
+        self.last_estimate = est
+        return est
+
+    def _lift_up(self, s: MachineState) -> float:
+        """Lift towards dump height (full lever when rough), then hold."""
+        target = self.dump_height + float(self.params["approach"]["lift_overshoot"])
+        if s.bucket_height_m >= target:
+            return 0.0
+        return 1.0 if self._style == "rough" else self._lift_to(s, target)
+
+    def _p3(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Retardation: throttle off, articulation back to zero, brake; lift stays on."""
+        r = self.params["retardation"]
+        c = Controls(
+            throttle=0.0,
+            brake=float(r["brake"]),
+            direction=-1,
+            steering=self._steer(s, 0.0),
+            lift=self._lift_up(s),
+        )
+        if abs(s.speed_mps) <= float(r["shift_speed"]):
+            return c, (Phase.P4_REVERSING, "speed low enough to shift")
+        return c, None
+
+    def _p4(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Reversing: brakes off, forward, throttle; lifting stopped until speed builds."""
+        c = Controls(
+            throttle=self._engine_throttle(),
+            brake=0.0,
+            direction=1,
+            steering=self._steer(s, 0.0),
+            lift=0.0,
+        )
+        if s.speed_mps > float(self.params["reversing"]["forward_speed"]):
+            return c, (Phase.P5_TOWARDS_RECEIVER, "moving forward")
+        return c, None
+
+    def _approach_speed(self, s: MachineState, section: Mapping[str, Any]) -> float:
+        _x, z, _th = self.leg.pose(s)
+        remaining = max(0.0, z - self._stop_line(s))
+        target = math.sqrt(2.0 * float(section["decel"]) * remaining)
+        return _clip(target, float(section["creep_speed"]), float(section["max_speed"]))
+
+    def _arrived(self, s: MachineState) -> bool:
+        ap = self.params["approach"]
+        _x, z, _th = self.leg.pose(s)
+        remaining = z - self._stop_line(s)
+        if remaining <= float(ap["arrival_tolerance"]):
+            return True
+        return abs(s.speed_mps) < float(ap["stop_speed"]) and remaining <= float(
+            ap["arrival_window"]
+        )
+
+    def _p5(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Towards receiver: Eq. 8 steering, lift to dump height, stop perpendicular."""
+        ap = self.params["approach"]
+        if not self._lift_resumed and s.speed_mps >= float(self.params["reversing"]["lift_speed"]):
+            self._lift_resumed = True
+        throttle, brake = self._drive(s.speed_mps, self._approach_speed(s, ap))
+        c = Controls(
+            throttle=throttle,
+            brake=brake,
+            direction=1,
+            steering=self._steer(s, self.leg.steer_sign * self._approach_articulation(s, dt)),
+            lift=self._lift_up(s) if self._lift_resumed else 0.0,
+        )
+        if self._arrived(s):
+            if s.bucket_height_m >= self.dump_height:
+                return c, (Phase.P6_BUCKET_EMPTYING, "at the receiver, bucket high enough")
+            return c, (Phase.P5A_LIFT_AT_RECEIVER, "at the receiver, bucket too low")
+        return c, None
+
+    def _p5a(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Lift at receiver: hold the machine and lift to dump height."""
+        c = Controls(throttle=self._engine_throttle(), brake=1.0, direction=0, lift=1.0)
+        if s.bucket_height_m >= self.dump_height:
+            return c, (Phase.P6_BUCKET_EMPTYING, "bucket high enough")
+        return c, None
+
+    def _p6(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Bucket emptying: creep to the dump line, lift and dump together."""
+        e = self.params["emptying"]
+        k = self.params["knowledge"]
+        remaining = s.z_m - float(self.params["approach"]["stop_distance"])
+        if remaining > float(self.params["approach"]["arrival_tolerance"]):
+            throttle, brake = self._drive(s.speed_mps, float(e["creep_speed"]))
+            direction = 1
+        else:
+            throttle, brake, direction = self._engine_throttle(), 1.0, 0
+        lift = float(e["lift"]) if s.bucket_height_m < float(k["max_bucket_height"]) else 0.0
+        c = Controls(
+            throttle=throttle,
+            brake=brake,
+            direction=direction,
+            steering=self._steer(s, 0.0),
+            lift=lift,
+            tilt=-float(e["tilt"]),
+        )
+        if s.bucket_payload_kg <= float(e["empty_fraction"]) * self._rated and (
+            s.bucket_angle_deg <= float(k["dump_angle"]) + float(e["angle_tolerance"])
+            or self._stalled(t_s, dt, s.bucket_angle_deg, float(e["stall_rate"]), 0.5)
+        ):
+            self.cycle_count += 1
+            if self._cycles_target > 0 and self.cycle_count >= self._cycles_target:
+                return c, (Phase.FINISHED, "target number of cycles done")
+            return c, (Phase.P7_LEAVING_RECEIVER, "bucket emptied")
+        return c, None
+
+    def _lower_to_carry(self, s: MachineState, clear: bool) -> tuple[float, float]:
+        r = self.params["return"]
+        if not clear:
+            return 0.0, self._tilt_to(s, float(r["dig_angle"]))
+        return self._lift_to(s, float(r["carry_height"])), self._tilt_to(s, float(r["dig_angle"]))
+
+    def _p7(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Leaving receiver: reverse, lower the bucket once clear, mirrored Eq. 6 arc."""
+        r = self.params["return"]
+        throttle, brake = self._drive(abs(s.speed_mps), float(r["max_speed"]))
+        clear = s.z_m >= float(self.params["approach"]["safe_distance"])
+        lift, tilt = self._lower_to_carry(s, clear)
+        c = Controls(
+            throttle=throttle,
+            brake=brake,
+            direction=-1,
+            steering=self._steer(s, self._reversing_articulation(s)),
+            lift=lift,
+            tilt=tilt,
+        )
+        x, z, th = self.leg.pose(s)
+        if x <= self.leg.b + float(self.params["estimation"]["pass_offset"]):
+            return c, None
+        path = estimation.path_to_receiver(x, z - self.leg.stop, th, self.leg.b)
+        wanted = max(self.r_min, float(r["radius_factor"]) * self.leg.r_forward)
+        if path.exists and path.r_c >= wanted:
+            return c, (Phase.P8_RETARDATION_AND_REVERSING, "return path achievable")
+        return c, None
+
+    def _p8(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Retardation and reversing: brake, articulation to zero, then shift to forward."""
+        r = self.params["retardation"]
+        if not self._shifted and abs(s.speed_mps) <= float(r["shift_speed"]):
+            self._shifted = True
+        lift, tilt = self._lower_to_carry(s, True)
+        if self._shifted:
+            throttle, brake, direction = self._engine_throttle(), 0.0, 1
+        else:
+            throttle, brake, direction = 0.0, float(r["brake"]), -1
+        c = Controls(
+            throttle=throttle,
+            brake=brake,
+            direction=direction,
+            steering=self._steer(s, 0.0),
+            lift=lift,
+            tilt=tilt,
+        )
+        if self._shifted and s.speed_mps > float(self.params["reversing"]["forward_speed"]):
+            return c, (Phase.P9_TOWARDS_BANK, "moving forward")
+        return c, None
+
+    def _p9(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Towards bank: mirrored Eq. 8 steering, bucket down to the digging pose."""
+        r = self.params["return"]
+        throttle, brake = self._drive(s.speed_mps, float(r["max_speed"]))
+        c = Controls(
+            throttle=throttle,
+            brake=brake,
+            direction=1,
+            steering=self._steer(s, self.leg.steer_sign * self._approach_articulation(s, dt)),
+            lift=self._lift_to(s, float(r["dig_height"])),
+            tilt=self._tilt_to(s, float(r["dig_angle"])),
+        )
+        _x, z, _th = self.leg.pose(s)
+        if z - self.leg.stop <= 0.0:
+            return c, (Phase.P10_RETARDATION_AT_BANK, "near the bank")
+        return c, None
+
+    def _p10(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
+        """Retardation at bank: roll into the pile at entry speed, bucket flat on the ground."""
+        r = self.params["return"]
+        f = self.params["filling"]
+        throttle, brake = self._drive(s.speed_mps, float(f["entry_speed"]))
+        heading = -float(self.params["approach"]["heading_gain"]) * s.theta_deg
+        c = Controls(
+            throttle=throttle,
+            brake=brake,
+            direction=1,
+            steering=self._steer(s, heading),
+            lift=self._lift_to(s, float(r["dig_height"])),
+            tilt=self._tilt_to(s, float(r["dig_angle"])),
+        )
+        if s.x_m <= float(self.params["knowledge"]["bucket_reach"]):
+            return c, (Phase.P1_BUCKET_FILLING, "bucket at the pile face")
+        return c, None

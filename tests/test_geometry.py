@@ -1,0 +1,231 @@
+"""Path geometry (paper Eq. 1-11): checked values from paper-notes.md and invariants."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from operator_ecu import geometry as g
+
+D = math.radians
+
+# paper-notes.md "Checked values, Eq. 1-2"
+EQ12 = [
+    (10, 10, 30, 37.3205, 17.3205),
+    (10, 10, 45, 24.1421, 24.1421),
+    (10, 15, 45, 32.6777, 27.6777),
+    (20, 8, 60, 18.2487, 58.2487),
+]
+# "Checked values, Eq. 5-7"
+EQ57 = [
+    (10, 10, 24.1421, 24.1421, 45.000),
+    (10, 15, 40.0000, 22.5000, 36.870),
+    (20, 8, 17.0076, 63.5189, 62.641),
+    (5, 12, 37.5000, 10.6667, 28.072),
+]
+# "Checked values, Eq. 8-11 (b = 10)"
+EQ811 = [
+    (17.0711, 17.0711, 45, 24.1421, 18.9613, 0.0000, 18.9613),
+    (20, 12, 30, 20.0000, 20.9440, -5.3205, 15.6235),
+    (14, 6, 60, 29.8564, 15.6328, -8.9282, 6.7046),
+]
+
+lengths = st.floats(min_value=1.0, max_value=60.0, allow_nan=False)
+
+
+@pytest.mark.parametrize(("a", "b", "alpha", "r_a", "r_b"), EQ12)
+def test_arc_radii_checked_values(a: float, b: float, alpha: float, r_a: float, r_b: float) -> None:
+    got = g.arc_radii(a, b, D(alpha))
+    assert got == pytest.approx((r_a, r_b), abs=1e-4)
+
+
+@pytest.mark.parametrize(("a", "b", "alpha", "r_a", "r_b"), [r for r in EQ12 if r[2] == 45])
+def test_arc_radii_45_checked_values(
+    a: float, b: float, alpha: float, r_a: float, r_b: float
+) -> None:
+    assert g.arc_radii_45(a, b) == pytest.approx((r_a, r_b), abs=1e-4)
+
+
+@given(lengths, lengths)
+def test_eq3_4_are_eq1_2_at_45_degrees(a: float, b: float) -> None:
+    assert g.arc_radii_45(a, b) == pytest.approx(g.arc_radii(a, b, D(45)), rel=1e-9)
+
+
+@pytest.mark.parametrize(("a", "b", "r_a", "r_b", "alpha"), EQ57)
+def test_aim_at_origin_checked_values(
+    a: float, b: float, r_a: float, r_b: float, alpha: float
+) -> None:
+    got_a, got_b, got_alpha = g.aim_at_origin(a, b)
+    assert (got_a, got_b) == pytest.approx((r_a, r_b), abs=1e-4)
+    assert math.degrees(got_alpha) == pytest.approx(alpha, abs=1e-3)
+
+
+@pytest.mark.parametrize(("x", "z", "theta", "r_c", "L_c", "L_d", "L"), EQ811)
+def test_remaining_path_checked_values(
+    x: float, z: float, theta: float, r_c: float, L_c: float, L_d: float, L: float
+) -> None:
+    assert g.remaining_path(x, z, D(theta), 10.0) == pytest.approx((r_c, L_c, L_d, L), abs=2e-4)
+
+
+def test_cusp_of_equidistant_layout_is_first_eq8_row() -> None:
+    r_a, _, alpha = g.aim_at_origin(10.0, 10.0)
+    assert g.cusp(10.0, 10.0, r_a, alpha) == pytest.approx((17.0711, 17.0711), abs=1e-4)
+
+
+def _arc_point(centre: tuple[float, float], r: float, p: tuple[float, float]) -> float:
+    return math.hypot(p[0] - centre[0], p[1] - centre[1]) - r
+
+
+@given(lengths, lengths)
+def test_aim_at_origin_arcs_tangent_to_each_other_lines_and_through_origin(
+    a: float, b: float
+) -> None:
+    r_a, r_b, alpha = g.aim_at_origin(a, b)
+    assert 0.0 < alpha < math.pi / 2
+    c_a = (0.0, a + r_a)  # arc a tangent to z = a at (0, a): centre straight above
+    c_b = (b + r_b, 0.0)  # arc b tangent to x = b at (b, 0)
+    # arcs tangent to each other (externally): centre distance r_a + r_b
+    assert math.dist(c_a, c_b) == pytest.approx(r_a + r_b, rel=1e-9)
+    p = g.cusp(a, b, r_a, alpha)
+    assert _arc_point(c_a, r_a, p) == pytest.approx(0.0, abs=1e-7 * (r_a + r_b))
+    assert _arc_point(c_b, r_b, p) == pytest.approx(0.0, abs=1e-7 * (r_a + r_b))
+    # the shared tangent at the cusp (perpendicular to the line of centres) passes O
+    tx, tz = c_b[1] - c_a[1], c_a[0] - c_b[0]
+    cross = p[0] * tz - p[1] * tx
+    assert cross == pytest.approx(0.0, abs=1e-7 * (a + b) ** 2)
+    # and its angle is alpha, measured like theta; so the cusp aims at O
+    assert g.aims_at_origin(p[0], p[1], alpha, 1e-7)
+    # the two identities of paper-notes (tangent through O, arcs tangent)
+    assert r_a * r_b == pytest.approx(a * a + 2 * a * r_a, rel=1e-9)
+    assert r_a * r_b == pytest.approx(b * b + 2 * b * r_b, rel=1e-9)
+
+
+@given(lengths, lengths, st.floats(min_value=5.0, max_value=85.0))
+def test_eq1_2_arcs_tangent_for_any_alpha(a: float, b: float, alpha_deg: float) -> None:
+    alpha = D(alpha_deg)
+    r_a, r_b = g.arc_radii(a, b, alpha)
+    assume(r_a > 0 and r_b > 0)
+    c_a = (0.0, a + r_a)
+    c_b = (b + r_b, 0.0)
+    assert math.dist(c_a, c_b) == pytest.approx(r_a + r_b, rel=1e-9)
+    # the line of centres is perpendicular to the tangent of angle alpha
+    assert math.atan2(c_a[1] - c_b[1], c_b[0] - c_a[0]) == pytest.approx(math.pi / 2 - alpha)
+
+
+def _drive_arc(x: float, z: float, theta: float, r: float, length: float, n: int = 4000):
+    """Integrate a point driving forward on a circle of radius r (exact per step)."""
+    ds = length / n
+    for _ in range(n):
+        # midpoint heading: exact chord of a circular arc up to O(ds^3)
+        mid = theta + ds / (2 * r)
+        fx, fz = g.heading(mid)
+        chord = 2 * r * math.sin(ds / (2 * r))
+        x, z = x + chord * fx, z + chord * fz
+        theta += ds / r
+    return x, z, theta
+
+
+@settings(max_examples=60)
+@given(
+    st.floats(min_value=0.5, max_value=40.0),
+    st.floats(min_value=0.0, max_value=60.0),
+    st.floats(min_value=0.0, max_value=75.0),
+    st.floats(min_value=2.0, max_value=30.0),
+)
+def test_remaining_path_consistent_with_simulated_drive(
+    d: float, z: float, theta_deg: float, b: float
+) -> None:
+    theta = D(theta_deg)
+    x = b + d
+    r_c, L_c, L_d, L = g.remaining_path(x, z, theta, b)
+    xe, ze, te = _drive_arc(x, z, theta, r_c, L_c)
+    assert te == pytest.approx(math.pi / 2, abs=1e-9)
+    assert xe == pytest.approx(b, abs=1e-6 * (1 + r_c))
+    # then the straight along x = b, facing -z, reaches z = 0 after L_d
+    assert ze - L_d == pytest.approx(0.0, abs=1e-6 * (1 + r_c))
+    assert pytest.approx(L_c + L_d) == L
+
+
+@given(
+    st.floats(min_value=0.5, max_value=40.0),
+    st.floats(min_value=0.0, max_value=60.0),
+    st.floats(min_value=1.0, max_value=75.0),
+)
+def test_straight_first_reaches_line_with_no_straight_left(
+    d: float, z: float, theta_deg: float
+) -> None:
+    theta = D(theta_deg)
+    b = 10.0
+    path = g.straight_first_path(b + d, z, theta, b)
+    _, _, L_d, L = g.remaining_path(b + d, z, theta, b)
+    if path is None:
+        return
+    s, r_c, length = path
+    assert s == pytest.approx(max(0.0, -L_d))
+    fx, fz = g.heading(theta)
+    xs, zs = b + d + s * fx, z + s * fz
+    r2, L_c2, L_d2, _ = g.remaining_path(xs, zs, theta, b)
+    assert r2 == pytest.approx(r_c)
+    assert L_d2 == pytest.approx(max(0.0, L_d), abs=1e-7 * (1 + abs(L_d) + z))
+    assert length == pytest.approx(s + L_c2 + L_d2)
+    if L_d >= 0:
+        assert length == pytest.approx(L)
+
+
+def test_theta_90_degenerate_cases() -> None:
+    assert g.remaining_path(10.0, 5.0, D(90), 10.0) == (math.inf, 0.0, 5.0, 5.0)
+    r_c, L_c, _, L = g.remaining_path(12.0, 5.0, D(90), 10.0)
+    assert (r_c, L_c, L) == (math.inf, math.inf, math.inf)
+
+
+def test_bearing_measured_like_theta() -> None:
+    assert g.bearing(10.0, 0.0) == pytest.approx(0.0)  # O straight towards -x
+    assert g.bearing(0.0, 10.0) == pytest.approx(math.pi / 2)  # O straight towards -z
+    assert g.bearing(5.0, 5.0) == pytest.approx(math.pi / 4)
+    # a loader facing its bearing moves straight towards O
+    x, z = 7.0, 3.0
+    fx, fz = g.heading(g.bearing(x, z))
+    assert (x + math.hypot(x, z) * fx, z + math.hypot(x, z) * fz) == pytest.approx(
+        (0.0, 0.0), abs=1e-12
+    )
+    assert g.aims_at_origin(x, z, g.bearing(x, z) + D(0.5), D(1.0))
+    assert not g.aims_at_origin(x, z, g.bearing(x, z) + D(2.0), D(1.0))
+
+
+@given(st.floats(min_value=0.5, max_value=40.0), st.floats(0.8, 2.5), st.floats(0.8, 2.5))
+def test_articulation_radius_round_trip(gamma_deg: float, lf: float, lr: float) -> None:
+    r = g.radius_for_articulation(D(gamma_deg), lf, lr)
+    assert r > 0
+    assert math.degrees(g.articulation_for_radius(r, lf, lr)) == pytest.approx(gamma_deg)
+    assert g.articulation_for_radius(-r, lf, lr) == pytest.approx(-D(gamma_deg))
+
+
+def test_articulated_radius_geometry() -> None:
+    # equal half-wheelbase l: R = l / tan(gamma / 2)
+    assert g.radius_for_articulation(D(40), 1.7, 1.7) == pytest.approx(1.7 / math.tan(D(20)))
+    assert g.articulation_for_radius(math.inf, 1.7, 1.7) == 0.0
+
+
+@pytest.mark.parametrize(("a", "b"), [(10, 10), (10, 15), (20, 8), (5, 12)])
+def test_theoretical_path(a: float, b: float) -> None:
+    pts = g.theoretical_path(a, b, n=200)
+    assert len(pts) == 200
+    r_a, r_b, alpha = g.aim_at_origin(a, b)
+    assert (0.0, a) in pts and (b, 0.0) in [(round(x, 12), round(z, 12)) for x, z in pts]
+    cusp = g.cusp(a, b, r_a, alpha)
+    assert min(math.dist(p, cusp) for p in pts) == pytest.approx(0.0, abs=1e-9)
+    assert pts[0] == pytest.approx((-min(a, b) / 4, a))
+    assert pts[-1] == pytest.approx((b, -min(a, b) / 4))
+    # every arc point lies on its arc, inside the quadrant
+    for x, z in pts:
+        if x > 1e-9 and z > 1e-9:
+            on_a = abs(math.hypot(x, z - a - r_a) - r_a) < 1e-9
+            on_b = abs(math.hypot(x - b - r_b, z) - r_b) < 1e-9
+            assert on_a or on_b
+    # points advance monotonically along the path (no jumps)
+    steps = [math.dist(p, q) for p, q in itertools.pairwise(pts)]
+    assert max(steps) < 3 * sum(steps) / len(steps)
