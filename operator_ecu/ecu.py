@@ -8,8 +8,9 @@ the rule for re-entering a phase is the model's) and ``Dtc.MACHINE_STATE_LOST`` 
 reported in DM1_OPERATOR while the state is missing. The application sends
 MACHINE_CONTROLS, BJM1, OPERATOR_STATUS and DM1_OPERATOR (the runner adds SIM_TICK_ACK).
 
-With ``cycles`` set the application is done at the tick whose OPERATOR_STATUS first
-reports that many completed cycles (that status frame is still sent).
+With ``cycles`` set (it then also sets the model's ``session.cycles``) the application is
+done at the tick whose OPERATOR_STATUS first reports that many completed cycles (that
+status frame is still sent); without it, when the model has finished.
 """
 
 from __future__ import annotations
@@ -66,6 +67,9 @@ class OperatorApplication:
         model: OperatorModel | None = None,
         db: Database | None = None,
     ) -> None:
+        if cycles is not None and "cycles" in params.get("session", {}):
+            # the model's own session length follows the requested cycles
+            params = {**params, "session": {**params["session"], "cycles": cycles}}
         self.model = model if model is not None else OperatorModel(params, workplace)
         self.cycles = cycles
         self.receives = machine_state_messages(db)

@@ -1,0 +1,127 @@
+"""The operator ECU application: stepping on valid state, safe behaviour when it is lost."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from bus import contract
+from bus.codec import Packer, Parser
+from bus.diagnostics import Dtc
+from bus.ecu import TickInput
+from bus.schedule import Schedule
+from bus.signals import MachineState, dm1_faults, state_to_messages
+from bus.workplace import load_workplace
+from operator_ecu.ecu import OperatorApplication, machine_state_messages
+from operator_ecu.model import OperatorModel
+from operator_ecu.params import load_operator
+
+T_S = contract.tick_period_s()
+T_NS = round(T_S * 1e9)
+MACHINE_NODES = ("ENGINE", "TRANSMISSION", "IMPLEMENT", "VEHICLE")
+
+
+class SpyModel(OperatorModel):
+    """The real model, recording what it was given."""
+
+    def __init__(self, *a: Any) -> None:
+        super().__init__(*a)
+        self.given: list[MachineState | None] = []
+
+    def step(self, t_s: float, seen: MachineState | None) -> Any:
+        self.given.append(seen)
+        return super().step(t_s, seen)
+
+
+def make_app(cycles: int | None = None) -> tuple[OperatorApplication, SpyModel]:
+    params, site = load_operator(), load_workplace()
+    model = SpyModel(params, site)
+    return OperatorApplication(params, site, cycles=cycles, model=model), model
+
+
+def start_state() -> MachineState:
+    site = load_workplace()
+    return MachineState(
+        x_m=site.start_x,
+        z_m=site.a,
+        theta_deg=site.start_theta,
+        engine_speed_rpm=800.0,
+        bucket_payload_kg=5000.0,
+        bucket_height_m=0.5,
+    )
+
+
+def run_operator(
+    app: OperatorApplication, ticks: int, sending: Any, corrupt: Any = lambda k: False
+) -> list[dict[str, Any]]:
+    packer = Packer()
+    parser = Parser(messages=[*app.receives, contract.SIM_TICK])
+    sched = Schedule(MACHINE_NODES)
+    state = start_state()
+    outputs = []
+    for k in range(ticks):
+        got: dict[str, int] = {}
+        if sending(k):  # the plant's frames of tick k precede SIM_TICK(k)
+            values = state_to_messages(state, k * T_S)
+            for name in sched.due(k):
+                msg = packer.pack(name, values[name])
+                if corrupt(k) and packer.codec(name).protected:
+                    msg.data[0] ^= 0x55
+                if parser.update(k * T_NS, msg) is not None:
+                    got[name] = got.get(name, 0) + 1
+        outputs.append(app.tick(TickInput(k, k * T_S, k * T_NS, parser, got)))
+    return outputs
+
+
+def test_reads_every_machine_state_message_of_the_dbc() -> None:
+    names = set(machine_state_messages())
+    assert {"EEC1", "VEHICLE_POSE", "IMPLEMENT_STATE", "PAYLOAD", "ETC2", "CCVS1"} <= names
+    assert not names & {"MACHINE_CONTROLS", "SIM_TICK", "OPERATOR_STATUS"}
+
+
+def test_valid_state_is_seen_and_no_fault_reported() -> None:
+    app, model = make_app()
+    outputs = run_operator(app, 20, sending=lambda k: True)
+    assert all(s is not None for s in model.given)
+    assert model.given[-1] is not None and model.given[-1].z_m == load_workplace().a
+    assert all(dm1_faults(o["DM1_OPERATOR"]) == [] for o in outputs)
+    assert {"MACHINE_CONTROLS", "BJM1", "OPERATOR_STATUS", "DM1_OPERATOR"} <= set(outputs[0])
+
+
+def test_lost_state_commands_neutral_brakes_and_reports_dm1() -> None:
+    stop = 30
+    app, model = make_app()
+    outputs = run_operator(app, 60, sending=lambda k: k < stop)
+    lost_at = next(k for k, s in enumerate(model.given) if s is None)
+    # the 20 ms state messages go stale 10 cycles after their last frame, not before
+    assert lost_at == stop - 1 + 10 + 1
+    assert all(s is None for s in model.given[lost_at:])
+    for out in outputs[lost_at:]:
+        assert [f.spn for f in dm1_faults(out["DM1_OPERATOR"])] == [int(Dtc.MACHINE_STATE_LOST)]
+        mc = out["MACHINE_CONTROLS"]
+        assert mc["Direction"] == "NEUTRAL"
+        assert mc["ThrottleRequest"] == 0.0
+        assert mc["ServiceBrake"] > 0.0
+    assert all(dm1_faults(o["DM1_OPERATOR"]) == [] for o in outputs[:lost_at])
+    assert app.status.phase == "WAITING_FOR_MACHINE"
+
+
+def test_corrupted_state_counts_as_lost_and_recovery_clears_the_fault() -> None:
+    bad = range(10, 20)
+    app, model = make_app()
+    outputs = run_operator(app, 60, sending=lambda k: True, corrupt=lambda k: k in bad)
+    lost = [k for k, s in enumerate(model.given) if s is None]
+    assert lost, "corrupted frames must make the state invalid"
+    assert lost[0] > bad.start and lost[-1] < 60
+    assert model.given[-1] is not None
+    assert dm1_faults(outputs[-1]["DM1_OPERATOR"]) == []
+    assert app.lost_occurrences == 1
+
+
+def test_cycles_option_sets_the_model_session_length() -> None:
+    import copy
+
+    params, site = load_operator(), load_workplace()
+    before = copy.deepcopy(params)
+    app = OperatorApplication(params, site, cycles=7)
+    assert app.model.params["session"]["cycles"] == 7
+    assert params == before  # the caller's values are not modified
