@@ -56,10 +56,7 @@ def run(args: argparse.Namespace) -> int:
     if args.spawn:
         import subprocess
 
-        import rerun_cli
-
-        exe = Path(rerun_cli.__file__).parent / "rerun"
-        subprocess.Popen([str(exe), str(rrd)], start_new_session=True)
+        subprocess.Popen([str(rerun_log.viewer_binary()), str(rrd)], start_new_session=True)
     if args.serve:
         import rerun as rr
 

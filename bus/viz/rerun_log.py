@@ -65,6 +65,16 @@ _GREY = (150, 150, 150)
 _TEXT = (220, 220, 220)
 
 
+def viewer_binary() -> Path:
+    """The Rerun viewer/CLI binary shipped with rerun-sdk (``rerun_cli/rerun``)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or spec.origin is None:
+        raise FileNotFoundError("rerun_cli is not installed (it ships with rerun-sdk)")
+    return Path(spec.origin).parent / "rerun"
+
+
 def write_rrd(
     decoded: LogLike, path: str | Path, *, application_id: str = "loaderbus"
 ) -> dict[str, int]:

@@ -1,0 +1,48 @@
+"""``loaderbus report FILE.mcap [FILE2.mcap ...] -o DIR``: the paper's figures as PNGs."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    parser: argparse.ArgumentParser = subparsers.add_parser(
+        "report",
+        help="render the paper's figures (Fig. 13, 14, 5; overlays for several runs) as PNGs",
+        description="Fig. 13 (controls with phase), Fig. 14 (location plot and harmony "
+        "diagram) and Fig. 5 (bucket height over angle) per log; with several logs also "
+        "overlay figures comparing the runs (as the paper's Fig. 15-17).",
+    )
+    build_arguments(parser)
+    parser.set_defaults(func=run)
+    return parser
+
+
+def build_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("logs", type=Path, nargs="+", help="loaderbus MCAP logs")
+    parser.add_argument("-o", "--out", type=Path, default=Path("report"), help="output folder")
+    parser.add_argument(
+        "--names", nargs="*", default=None, help="run names for the overlay legends"
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="loaderbus report")
+    build_arguments(parser)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from bus.mcaplog.reader import load_log
+    from bus.viz.figures import write_report
+
+    logs = [load_log(p) for p in args.logs]
+    for path in write_report(logs, args.out, names=args.names):
+        print(path)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(build_parser().parse_args(argv))

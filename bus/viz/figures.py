@@ -1,0 +1,241 @@
+"""The paper's figures as PNGs (matplotlib, Agg), from decoded logs.
+
+One run: ``fig13_controls.png`` (control inputs over the cycle, phase below),
+``fig14_location_harmony.png`` (location plot and machine harmony diagram),
+``fig05_bucket.png`` (bucket height over bucket angle). Several runs, in addition:
+``compare_location_harmony.png`` and ``compare_bucket.png`` overlay the runs (as the
+paper's Fig. 15-17 compare runs).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.patches import Patch, Polygon, Rectangle
+
+from bus.viz import derive
+from bus.viz.derive import CycleSeries, LogLike
+
+log = logging.getLogger(__name__)
+
+DPI = 110
+FIG13, FIG14, FIG5 = "fig13_controls.png", "fig14_location_harmony.png", "fig05_bucket.png"
+COMPARE14, COMPARE5 = "compare_location_harmony.png", "compare_bucket.png"
+
+
+def _rgb(raw: int) -> tuple[float, float, float]:
+    r, g, b = derive.phase_colour(raw)
+    return (r / 255, g / 255, b / 255)
+
+
+def _phase_lines(ax: Axes, xs: np.ndarray, ys: np.ndarray, cs: CycleSeries) -> set[int]:
+    seen: set[int] = set()
+    for raw, (x, y) in derive.segments_by_phase([xs, ys], cs.phase_raw):
+        ax.plot(x, y, color=_rgb(raw), lw=2.0)
+        seen.add(raw)
+    return seen
+
+
+def _phase_legend(ax: Axes, raws: set[int], loc: str = "best") -> None:
+    names = derive.value_names(derive.database_from_text(""), "OPERATOR_STATUS", "Phase")
+    handles = [
+        Patch(color=_rgb(r), label=f"{derive.phase_label(r)} {names.get(r, '')}")
+        for r in sorted(raws)
+    ]
+    ax.legend(handles=handles, fontsize=7, title="phase", title_fontsize=8, loc=loc)  # type: ignore[call-overload]
+
+
+def _site(ax: Axes, decoded: LogLike) -> None:
+    wp = derive.workplace_of(decoded)
+    crest = -wp.pile_height / max(math.tan(math.radians(wp.pile_repose_angle)), 1e-6)
+    ax.axvline(0.0, color="saddlebrown", lw=1.5)
+    ax.axvspan(crest, 0.0, color="burlywood", alpha=0.5, label="pile")
+    ax.add_patch(
+        Rectangle(
+            (wp.receiver_x_min, -wp.receiver_width),
+            wp.receiver_length,
+            wp.receiver_width,
+            fill=False,
+            ec="tab:blue",
+            lw=1.5,
+            label="load receiver",
+        )
+    )
+    path = derive.theoretical_path(wp.a, wp.b)
+    if path is not None:
+        ax.plot(path[:, 0], path[:, 1], "k--", lw=1.0, label="theoretical path (Eq. 5-7)")
+
+
+def _location(ax: Axes, decoded: LogLike, cs: CycleSeries, *, site: bool = True) -> set[int]:
+    if site:
+        _site(ax, decoded)
+    seen = _phase_lines(ax, cs.x, cs.z, cs)
+    for rp in cs.reversing():
+        ax.plot(cs.x[rp.index], cs.z[rp.index], "rv", ms=8)
+    ok = ~np.isnan(cs.x)
+    if np.any(ok):
+        geo = derive.frame_geometry(decoded.config.get("plant"))
+        i = int(np.flatnonzero(ok)[-1])
+        frames = derive.frame_outlines(
+            cs.x[i], cs.z[i], cs.theta[i], float(np.nan_to_num(cs.articulation[i])), geo
+        )
+        for outline in frames.values():
+            ax.add_patch(Polygon(outline, closed=True, fill=False, ec="0.3", lw=0.8))
+    ax.set_xlabel("x [m] (bank face at x = 0)")
+    ax.set_ylabel("z [m] (receiver side at z = 0)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+    ax.set_title("Location plot")
+    return seen
+
+
+def _harmony(ax: Axes, cs: CycleSeries) -> set[int]:
+    seen = _phase_lines(ax, cs.distance, cs.bucket_height, cs)
+    for rp in cs.reversing():
+        ax.plot(cs.distance[rp.index], cs.bucket_height[rp.index], "rv", ms=8)
+    ax.set_xlabel("travelled distance ∫|v|dt [m]")
+    ax.set_ylabel("bucket height [m]")
+    ax.set_title("Machine harmony diagram")
+    ax.grid(alpha=0.3)
+    return seen
+
+
+def figure13(decoded: LogLike, path: Path) -> Path:
+    cs = derive.cycle_series(decoded)
+    fig, axes = plt.subplots(
+        len(derive.CONTROL_SIGNALS) + 1, 1, sharex=True, figsize=(9, 9), dpi=DPI
+    )
+    spans = cs.spans()
+    for ax, (attr, (label, unit)) in zip(axes, derive.CONTROL_SIGNALS.items(), strict=False):
+        for s in spans:
+            ax.axvspan(s.start_s, s.end_s, color=_rgb(s.raw), alpha=0.15, lw=0)
+        ax.step(cs.t, getattr(cs, attr), where="post", color="k", lw=1.2)
+        ax.set_ylabel(f"{label.split(' (')[0]}\n[{unit}]", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].set_title("Control input signals from the operator model (cf. paper Fig. 13)")
+    ax = axes[-1]
+    ax.step(cs.t, derive.phase_number(cs.phase_raw), where="post", color="k")
+    for s in spans:
+        ax.axvspan(s.start_s, s.end_s, color=_rgb(s.raw), alpha=0.6, lw=0)
+        ax.text(
+            (s.start_s + s.end_s) / 2,
+            0.5,
+            s.label,
+            ha="center",
+            va="bottom",
+            fontsize=7,
+            transform=ax.get_xaxis_transform(),
+        )
+    ax.set_ylabel("phase\n[#]", fontsize=8)
+    ax.set_xlabel("simulated time [s]")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def figure14(decoded: LogLike, path: Path) -> Path:
+    cs = derive.cycle_series(decoded)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 5), dpi=DPI)
+    seen = _location(a1, decoded, cs)
+    a1.legend(fontsize=7, loc="upper left")
+    seen |= _harmony(a2, cs)
+    _phase_legend(a2, seen, loc="lower right")
+    fig.suptitle("Machine location plot and harmony diagram (cf. paper Fig. 14)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def figure5(decoded: LogLike, path: Path) -> Path:
+    cs = derive.cycle_series(decoded)
+    fig, ax = plt.subplots(figsize=(6.5, 5), dpi=DPI)
+    seen = _phase_lines(ax, cs.bucket_angle, cs.bucket_height, cs)
+    ax.set_xlabel("bucket angle [deg] (+ tilted back)")
+    ax.set_ylabel("bucket height [m]")
+    ax.set_title("Bucket height over bucket angle (cf. paper Fig. 5)")
+    ax.grid(alpha=0.3)
+    _phase_legend(ax, seen, loc="best")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _run_label(i: int, decoded: LogLike, names: Sequence[str] | None) -> str:
+    if names is not None and i < len(names):
+        return names[i]
+    wp = derive.workplace_of(decoded)
+    return f"run {i + 1} (a = {wp.a:g} m, b = {wp.b:g} m)"
+
+
+def compare(
+    logs: Sequence[LogLike], out_dir: Path, names: Sequence[str] | None = None
+) -> list[Path]:
+    """Overlay figures of several runs: location + harmony, and bucket height over angle."""
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 5), dpi=DPI)
+    fig5, b1 = plt.subplots(figsize=(6.5, 5), dpi=DPI)
+    for i, decoded in enumerate(logs):
+        cs = derive.cycle_series(decoded)
+        c, label = colours[i % len(colours)], _run_label(i, decoded, names)
+        if i == 0:
+            _site(a1, decoded)
+        a1.plot(cs.x, cs.z, color=c, lw=1.8, label=label)
+        a2.plot(cs.distance, cs.bucket_height, color=c, lw=1.8, label=label)
+        b1.plot(cs.bucket_angle, cs.bucket_height, color=c, lw=1.8, label=label)
+        for rp in cs.reversing():
+            a1.plot(cs.x[rp.index], cs.z[rp.index], "v", color=c, ms=8)
+            a2.plot(cs.distance[rp.index], cs.bucket_height[rp.index], "v", color=c, ms=8)
+    a1.set(xlabel="x [m]", ylabel="z [m]", title="Location plot (▼ reversing point)")
+    a1.set_aspect("equal", adjustable="datalim")
+    a2.set(
+        xlabel="travelled distance ∫|v|dt [m]",
+        ylabel="bucket height [m]",
+        title="Machine harmony diagram",
+    )
+    b1.set(
+        xlabel="bucket angle [deg]",
+        ylabel="bucket height [m]",
+        title="Bucket height over bucket angle",
+    )
+    for ax in (a1, a2, b1):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("Runs compared (cf. paper Fig. 15-17)")
+    fig.tight_layout()
+    fig5.tight_layout()
+    p1, p2 = out_dir / COMPARE14, out_dir / COMPARE5
+    fig.savefig(p1)
+    fig5.savefig(p2)
+    plt.close(fig)
+    plt.close(fig5)
+    return [p1, p2]
+
+
+def write_report(
+    logs: Sequence[LogLike], out_dir: str | Path, names: Sequence[str] | None = None
+) -> list[Path]:
+    """Write the figures of ``logs`` into ``out_dir``: per run (suffix ``_<n>`` when there
+    are several) Fig. 13, 14 and 5; with several runs also the overlays. Returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+    for i, decoded in enumerate(logs):
+        suffix = "" if len(logs) == 1 else f"_{i + 1}"
+        for name, fn in ((FIG13, figure13), (FIG14, figure14), (FIG5, figure5)):
+            target = out / name.replace(".png", f"{suffix}.png")
+            paths.append(fn(decoded, target))
+    if len(logs) > 1:
+        paths += compare(logs, out, names)
+    return paths
