@@ -125,3 +125,51 @@ def test_cycles_option_sets_the_model_session_length() -> None:
     app = OperatorApplication(params, site, cycles=7)
     assert app.model.params["session"]["cycles"] == 7
     assert params == before  # the caller's values are not modified
+
+
+def test_operator_daemon_waits_without_state_and_sigterm_exits_0(hub: Any, tmp_path: Any) -> None:
+    """Real time with no plant on the bus: it reports MACHINE_STATE_LOST; SIGTERM stops it."""
+    import signal
+    import subprocess
+    import sys
+
+    import can
+    from helpers.processes import python_env, stop_process
+
+    from bus import transport
+    from bus.signals import dm1_faults
+
+    ready = tmp_path / "op.ready"
+    watch = transport.open_bus(hub.spec)
+    with open(tmp_path / "operator.log", "w") as log:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "operator_ecu.cli",
+                *("-i", "remote", "-c", hub.channel, "--ready-file", str(ready)),
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=python_env(),
+            start_new_session=True,
+        )
+        try:
+            dm1_id = contract.load_database().get_message_by_name("DM1_OPERATOR").frame_id
+            dm1: list[can.Message] = []
+            while not dm1:  # DM1_OPERATOR is sent once per second
+                msg = watch.recv(timeout=30.0)
+                assert msg is not None, "operator-ecu sent nothing"
+                if msg.arbitration_id == dm1_id:
+                    dm1.append(msg)
+            assert ready.exists()
+            values = contract.load_database().decode_message(
+                dm1_id, dm1[0].data, decode_choices=False
+            )
+            assert [f.spn for f in dm1_faults(values)] == [int(Dtc.MACHINE_STATE_LOST)]
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=30) == 0
+        finally:
+            stop_process(proc)
+            transport.close_bus(watch)

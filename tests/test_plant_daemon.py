@@ -191,3 +191,142 @@ def test_fresh_controls_leave_the_safe_state() -> None:
     assert not app.watchdog.fault_active
     assert _dtc(outputs[-1]) == []
     assert app.watchdog.occurrences == 1
+
+
+# ------------------------------------------------------------ daemons as processes
+def _start(args: list[str], log_path: Any) -> Any:
+    import subprocess
+    import sys
+
+    from helpers.processes import python_env
+
+    out = open(log_path, "w")  # noqa: SIM115 - closed by the caller
+    proc = subprocess.Popen(
+        [sys.executable, "-m", *args],
+        stdin=subprocess.DEVNULL,
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=python_env(),
+        start_new_session=True,
+    )
+    return proc, out
+
+
+def _wait_file(path: Any, proc: Any, timeout: float = 60.0) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        assert proc.poll() is None, f"exited with {proc.returncode} before it was ready"
+        assert time.monotonic() < deadline, "not ready in time"
+        time.sleep(0.02)
+
+
+class _Recorder:
+    """Keeps (name, tick number or None) of every frame, from a notifier thread."""
+
+    def __init__(self) -> None:
+        self.db = contract.load_database()
+        self.frames: list[tuple[str, int | None]] = []
+
+    def on_message_received(self, msg: Any) -> None:
+        m = self.db.get_message_by_frame_id(msg.arbitration_id)
+        tick = m.decode(msg.data)["TickNumber"] if "TICK" in m.name else None
+        self.frames.append((m.name, tick))
+
+    def stop(self) -> None:
+        pass
+
+    def on_error(self, exc: Exception) -> None:
+        raise exc
+
+
+def test_both_daemons_in_lockstep_over_a_hub(hub: Any, tmp_path: Any) -> None:
+    import signal
+
+    import can
+    from helpers.processes import stop_process
+
+    from bus import transport
+
+    ticks = 300
+    bus_args = ["-i", "remote", "-c", hub.channel, "--schedule", "lockstep", "--log-level", "INFO"]
+    recorder = _Recorder()
+    watch = transport.open_bus(hub.spec)
+    notifier = can.Notifier(watch, [recorder], timeout=0.05)  # type: ignore[list-item]
+    procs = []
+    try:
+        op, op_log = _start(
+            ["operator_ecu.cli", *bus_args, "--ready-file", str(tmp_path / "op.ready")],
+            tmp_path / "operator.log",
+        )
+        procs.append((op, op_log))
+        _wait_file(tmp_path / "op.ready", op)
+        plant, plant_log = _start(
+            ["plant_ecu.cli", *bus_args, "--duration", str(ticks * T_S)],
+            tmp_path / "plant.log",
+        )
+        procs.append((plant, plant_log))
+        assert plant.wait(timeout=120) == 0, (tmp_path / "plant.log").read_text()
+        op.send_signal(signal.SIGTERM)
+        assert op.wait(timeout=30) == 0, (tmp_path / "operator.log").read_text()
+    finally:
+        for p, f in procs:
+            stop_process(p)
+            f.close()
+        notifier.stop()
+        transport.close_bus(watch)
+    plant_text = (tmp_path / "plant.log").read_text()
+    assert f"stopped after {ticks} ticks" in plant_text and " 0 ACK timeouts" in plant_text
+    # every SIM_TICK(k) acknowledged, before SIM_TICK(k + 1), in tick order
+    lock = [(n, k) for n, k in recorder.frames if k is not None]
+    expected = []
+    for k in range(ticks):
+        expected += [(contract.SIM_TICK, k), (contract.SIM_TICK_ACK, k)]
+    assert lock == expected
+    # state frames precede their SIM_TICK; controls follow it
+    first_tick = recorder.frames.index((contract.SIM_TICK, 0))
+    assert {n for n, _ in recorder.frames[:first_tick]} >= {"EEC1", "VEHICLE_POSE", "DM1_VEHICLE"}
+    assert "MACHINE_CONTROLS" in {n for n, _ in recorder.frames[first_tick : first_tick + 6]}
+    assert "WARNING" not in plant_text.replace("WARNING bus.codec", ""), plant_text
+
+
+def test_sigterm_stops_a_realtime_plant_with_exit_0(hub: Any, tmp_path: Any) -> None:
+    import signal
+
+    from helpers.processes import stop_process
+
+    ready = tmp_path / "plant.ready"
+    plant, log = _start(
+        ["plant_ecu.cli", "-i", "remote", "-c", hub.channel, "--ready-file", str(ready)],
+        tmp_path / "plant.log",
+    )
+    try:
+        _wait_file(ready, plant)
+        plant.send_signal(signal.SIGTERM)
+        assert plant.wait(timeout=30) == 0, (tmp_path / "plant.log").read_text()
+    finally:
+        stop_process(plant)
+        log.close()
+
+
+def test_bad_configuration_is_one_error_line_and_exit_2() -> None:
+    import contextlib
+    import io
+
+    from plant_ecu.cli import main
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["--set", "no_such_section.key=1"]) == 2
+    lines = err.getvalue().strip().splitlines()
+    assert (
+        len(lines) == 1
+        and lines[0].startswith("plant-ecu: error:")
+        and "no_such_section" in lines[0]
+    )
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["--set", "workplace.layout.nope=1"]) == 2
+    assert "layout.nope" in err.getvalue()
