@@ -1,0 +1,136 @@
+"""``loaderbus replay``: send a logged session onto a bus, or verify it open-loop.
+
+Without ``--verify`` the logged frames (all, or those of ``--node`` / ``--message``)
+go onto the bus with their original spacing (``--speed`` scales it, ``--no-timing``
+sends back to back): e.g. ``--node OPERATOR`` drives a plant ECU or a real machine
+controller with the recorded operator.
+
+``--verify`` needs no bus: it replays the logged operator frames into a fresh plant ECU
+in lock-step (configured from the log) and compares every machine-state frame with the
+logged one; exit code 0 when all are bit-identical, 1 with the first divergence.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+from types import FrameType
+
+from bus.mcaplog.reader import LogFormatError
+from bus.replay import load_frames, replay, select_frames, verify
+from bus.transport import BusError, add_bus_arguments, close_bus, open_bus, spec_from_args
+
+log = logging.getLogger(__name__)
+
+
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser(
+        "replay",
+        help="send logged frames onto a bus, or --verify a log against a fresh plant",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", type=Path, help="a loaderbus .mcap log")
+    parser.add_argument(
+        "--verify",
+        action="store_true",
+        help="open-loop check: logged operator frames into a fresh plant, compare states",
+    )
+    parser.add_argument(
+        "--max-ticks", type=int, help="with --verify: compare only the first N ticks"
+    )
+    parser.add_argument(
+        "--node",
+        action="append",
+        default=[],
+        metavar="NODE",
+        help="only frames sent by this DBC node (repeatable), e.g. OPERATOR",
+    )
+    parser.add_argument(
+        "--message",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="only frames of this DBC message (repeatable), e.g. MACHINE_CONTROLS",
+    )
+    parser.add_argument(
+        "--speed", type=float, default=1.0, help="time scale: 2 = twice as fast (default 1)"
+    )
+    parser.add_argument("--no-timing", action="store_true", help="send the frames back to back")
+    add_bus_arguments(parser)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="loaderbus replay",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_arguments(parser)
+    return parser
+
+
+def _verify(args: argparse.Namespace) -> int:
+    result = verify(args.input, max_ticks=args.max_ticks)
+    note = "" if result.complete else " (the log is truncated)"
+    if result.divergence is not None:
+        print(
+            f"DIVERGED after {result.ticks} ticks, {result.frames} identical frames: "
+            f"{result.divergence}{note}"
+        )
+        return 1
+    print(
+        f"identical: {result.frames} machine-state frames over {result.ticks} ticks "
+        f"reproduced bit for bit{note}"
+    )
+    return 0 if result.ok else 1
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        if args.verify:
+            return _verify(args)
+        logged = load_frames(args.input)
+        frames = select_frames(logged, args.node, args.message)
+    except (OSError, ValueError, LogFormatError, RuntimeError) as exc:
+        print(f"loaderbus replay: {exc}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    bus = None
+    try:
+        spec = spec_from_args(args)
+        try:
+            bus = open_bus(spec)
+        except BusError as exc:
+            print(f"loaderbus replay: {exc}", file=sys.stderr)
+            return 1
+        stats = replay(bus, frames, speed=args.speed, timing=not args.no_timing, stop=stop)
+        print(
+            f"replayed {stats.frames} of {len(frames)} frames onto {spec.describe()} "
+            f"in {stats.duration_s:.3f} s",
+            file=sys.stderr,
+        )
+        return 0 if stats.frames == len(frames) else 130
+    finally:
+        close_bus(bus)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr)
+    return run(build_parser().parse_args(argv))

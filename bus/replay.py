@@ -1,0 +1,362 @@
+"""Replaying a logged session: onto a bus, and open-loop into a fresh plant.
+
+:func:`select_frames` picks logged frames by sending node (the senders in the DBC stored
+in the log) or by message; :func:`replay` sends them onto any bus with the original
+timing (scaled by ``speed``) or back to back.
+
+:func:`verify` is the open-loop check: it feeds the logged operator-side frames into a
+fresh plant ECU (``plant_ecu.ecu.PlantApplication`` on the runtime's
+:class:`~bus.ecu.EcuRunner`, lock-step master, in-process ``virtual`` bus, frozen clock)
+built from the configuration stored in the log, and compares every machine-state frame
+it sends with the logged one, bit for bit, tick by tick. It reports the first divergence
+(tick, message, signal, logged and replayed values). ``SIM_TICK`` frames are compared by
+tick number only: a plant waiting for a late operator resends ``SIM_TICK`` at start-up,
+which advances its alive counter without changing anything else.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, cast
+
+import can
+from cantools.database.can import Database
+
+from bus import contract
+from bus.codec import CHECKSUM, COUNTER
+from bus.ecu import Application, EcuRunner, Mode, Role
+from bus.mcaplog.reader import (
+    database_from_text,
+    read_contents,
+    stored_config,
+    stored_dbc_text,
+)
+from bus.mcaplog.schema import RAW_TOPIC, frame_from_json
+
+log = logging.getLogger(__name__)
+
+_verify_runs = itertools.count()
+
+
+@dataclass
+class LoggedFrames:
+    """The raw frames of a log with the DBC and configuration stored in it."""
+
+    frames: list[can.Message]
+    db: Database
+    dbc_text: str
+    config: dict[str, Any]
+    complete: bool
+
+    def message_name(self, msg: can.Message) -> str | None:
+        try:
+            m = self.db.get_message_by_frame_id(msg.arbitration_id)
+        except KeyError:
+            return None
+        return str(m.name) if m.is_extended_frame == msg.is_extended_id else None
+
+
+def load_frames(path: str | Path) -> LoggedFrames:
+    """Read a loaderbus log's raw frames (works on truncated files too)."""
+    contents = read_contents(path, topics=[RAW_TOPIC])
+    dbc_text = stored_dbc_text(contents)
+    return LoggedFrames(
+        frames=[frame_from_json(m.data) for m in contents.messages],
+        db=database_from_text(dbc_text),
+        dbc_text=dbc_text,
+        config=stored_config(contents),
+        complete=contents.complete,
+    )
+
+
+def select_frames(
+    logged: LoggedFrames, nodes: Iterable[str] = (), messages: Iterable[str] = ()
+) -> list[can.Message]:
+    """The frames sent by one of ``nodes`` or of one of ``messages`` (no filter: all).
+
+    Node and message names are checked against the DBC stored in the log.
+    """
+    nodes, messages = list(nodes), list(messages)
+    db = logged.db
+    known_nodes = {n.name for n in db.nodes}
+    known_messages = {m.name for m in db.messages}
+    bad = [n for n in nodes if n not in known_nodes]
+    if bad:
+        raise ValueError(f"unknown node(s) {bad}; the log's DBC has {sorted(known_nodes)}")
+    bad = [m for m in messages if m not in known_messages]
+    if bad:
+        raise ValueError(f"unknown message(s) {bad}; the log's DBC has {sorted(known_messages)}")
+    if not nodes and not messages:
+        return list(logged.frames)
+    wanted = set(messages) | {m.name for m in db.messages if any(s in nodes for s in m.senders)}
+    return [f for f in logged.frames if logged.message_name(f) in wanted]
+
+
+@dataclass
+class ReplayStats:
+    frames: int = 0
+    duration_s: float = 0.0  # wall-clock
+    max_lateness_s: float = 0.0  # worst send time behind schedule
+
+
+class _Stop(Protocol):
+    def is_set(self) -> bool: ...
+
+
+def replay(
+    bus: can.BusABC,
+    frames: Sequence[can.Message],
+    *,
+    speed: float = 1.0,
+    timing: bool = True,
+    stop: _Stop | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+) -> ReplayStats:
+    """Send ``frames`` onto ``bus``: with their logged spacing divided by ``speed``
+    (``timing``), else back to back. ``clock``/``sleep`` are injectable for tests."""
+    if speed <= 0:
+        raise ValueError(f"speed must be > 0, got {speed}")
+    stats = ReplayStats()
+    if not frames:
+        return stats
+    t0_log = frames[0].timestamp
+    start = clock()
+    for f in frames:
+        if stop is not None and stop.is_set():
+            break
+        if timing:
+            due = start + (f.timestamp - t0_log) / speed
+            wait = due - clock()
+            if wait > 0:
+                sleep(wait)
+            else:
+                stats.max_lateness_s = max(stats.max_lateness_s, -wait)
+        bus.send(
+            can.Message(
+                timestamp=f.timestamp,
+                arbitration_id=f.arbitration_id,
+                is_extended_id=f.is_extended_id,
+                is_remote_frame=f.is_remote_frame,
+                is_error_frame=f.is_error_frame,
+                is_fd=f.is_fd,
+                dlc=f.dlc,
+                data=bytes(f.data),
+                check=False,
+            )
+        )
+        stats.frames += 1
+    stats.duration_s = clock() - start
+    return stats
+
+
+# -- open-loop verification -------------------------------------------------------------
+
+
+@dataclass
+class TickFrames:
+    """What the log holds for one tick: the plant's output before ``SIM_TICK(k)`` and the
+    operator side's answer after it."""
+
+    tick: int
+    machine: list[can.Message] = field(default_factory=list)  # state frames, bus order
+    operator: list[can.Message] = field(default_factory=list)  # incl. SIM_TICK_ACK(k)
+
+
+def split_ticks(logged: LoggedFrames) -> list[TickFrames]:
+    """Group a lock-step log by tick (frames before the first ``SIM_TICK`` that are
+    operator-side are dropped; machine-side frames after the last tick too)."""
+    db = logged.db
+    follower = set(db.get_message_by_name(contract.SIM_TICK_ACK).senders)
+    tick_msg = db.get_message_by_name(contract.SIM_TICK)
+    operator_names = {m.name for m in db.messages if set(m.senders) & follower}
+    ticks: list[TickFrames] = []
+    pending: list[can.Message] = []
+    current: TickFrames | None = None
+    for f in logged.frames:
+        name = logged.message_name(f)
+        if name == contract.SIM_TICK:
+            try:
+                number = int(_decode(tick_msg, f.data)["TickNumber"])
+            except Exception:  # malformed tick: the plant never sends one
+                log.warning("malformed SIM_TICK in the log: %s", f)
+                continue
+            if current is not None and number == current.tick:
+                continue  # a start-up resend of the same tick
+            current = TickFrames(number, machine=pending)
+            pending = []
+            ticks.append(current)
+        elif name in operator_names:
+            if current is not None:
+                current.operator.append(f)
+        else:
+            pending.append(f)
+    return ticks
+
+
+@dataclass
+class Divergence:
+    """The first difference between a logged and a replayed machine frame."""
+
+    tick: int
+    message: str
+    signal: str | None  # None: frames differ in id/length/count, not in a signal
+    logged: Any
+    replayed: Any
+
+    def __str__(self) -> str:
+        what = self.message if self.signal is None else f"{self.message}.{self.signal}"
+        return f"tick {self.tick}: {what}: logged {self.logged!r}, replayed {self.replayed!r}"
+
+
+@dataclass
+class VerifyResult:
+    ticks: int  # ticks compared
+    frames: int  # machine frames compared
+    divergence: Divergence | None
+    complete: bool  # the log was finalised (not truncated)
+
+    @property
+    def ok(self) -> bool:
+        return self.divergence is None and self.ticks > 0
+
+
+#: Builds the plant application from the log's configuration and DBC database.
+PlantFactory = Callable[[Mapping[str, Any], Database], Application]
+
+
+def plant_from_config(config: Mapping[str, Any], db: Database) -> Application:
+    """A fresh plant ECU application from a log's stored configuration."""
+    from bus.workplace import Workplace
+    from plant_ecu.ecu import PlantApplication
+
+    if "plant" not in config or "workplace" not in config:
+        raise ValueError(
+            "the log holds no plant/workplace configuration (written without --config?)"
+        )
+    return PlantApplication(
+        config["plant"],
+        Workplace.from_values(config["workplace"]),
+        tick_period_s=contract.tick_period_s(db),
+    )
+
+
+def _decode(message: Any, data: bytes | bytearray) -> dict[str, Any]:
+    """Raw-int enums, physical values; raises on a malformed frame."""
+    return cast(dict[str, Any], message.decode(bytes(data), decode_choices=False))
+
+
+def _frozen_clock() -> int:
+    return 0
+
+
+def _describe(db: Database, msg: can.Message) -> str:
+    try:
+        return str(db.get_message_by_frame_id(msg.arbitration_id).name)
+    except KeyError:
+        return f"0x{msg.arbitration_id:X}"
+
+
+def _first_difference(
+    db: Database, tick: int, logged: list[can.Message], replayed: list[can.Message]
+) -> Divergence | None:
+    for a, b in zip(logged, replayed, strict=False):
+        if a.arbitration_id != b.arbitration_id or a.is_extended_id != b.is_extended_id:
+            return Divergence(tick, _describe(db, a), None, _describe(db, a), _describe(db, b))
+        if bytes(a.data) == bytes(b.data):
+            continue
+        name = _describe(db, a)
+        try:
+            msg = db.get_message_by_frame_id(a.arbitration_id)
+            va = _decode(msg, a.data)
+            vb = _decode(msg, b.data)
+        except Exception:
+            return Divergence(tick, name, None, bytes(a.data).hex(), bytes(b.data).hex())
+        # data signals first: a changed value also changes the frame's CRC
+        names = [s.name for s in msg.signals]
+        names.sort(key=lambda n: n in (CHECKSUM, COUNTER))
+        for sig in names:
+            if va[sig] != vb[sig]:
+                return Divergence(tick, name, sig, va[sig], vb[sig])
+        return Divergence(tick, name, None, bytes(a.data).hex(), bytes(b.data).hex())
+    if len(logged) != len(replayed):
+        longer = logged if len(logged) > len(replayed) else replayed
+        extra = _describe(db, longer[min(len(logged), len(replayed))])
+        return Divergence(
+            tick,
+            extra,
+            None,
+            f"{len(logged)} frames",
+            f"{len(replayed)} frames",
+        )
+    return None
+
+
+def verify(
+    source: str | Path | LoggedFrames,
+    *,
+    plant: PlantFactory = plant_from_config,
+    max_ticks: int | None = None,
+) -> VerifyResult:
+    """Replay the logged operator frames into a fresh plant in lock-step; compare states.
+
+    ``plant`` builds the plant application from the log's configuration (default: the
+    real plant ECU); ``max_ticks`` limits the comparison to the first ticks.
+    """
+    logged = source if isinstance(source, LoggedFrames) else load_frames(source)
+    db = logged.db
+    ticks = split_ticks(logged)
+    if max_ticks is not None:
+        ticks = ticks[:max_ticks]
+    if not ticks:
+        raise ValueError("the log holds no SIM_TICK frames: not a lock-step session")
+    if ticks[0].tick != 0:
+        raise ValueError(f"the log starts at tick {ticks[0].tick}, not 0: cannot replay")
+    tick_msg = db.get_message_by_name(contract.SIM_TICK)
+    channel = f"loaderbus-verify-{next(_verify_runs)}-{id(logged)}"
+    app = plant(logged.config, db)
+    buses: list[can.BusABC] = []
+    compared = 0
+    try:
+        for _ in range(2):
+            buses.append(can.Bus(interface="virtual", channel=channel, preserve_timestamps=True))
+        plant_bus, peer = buses
+        runner = EcuRunner(
+            plant_bus, app, role=Role.MASTER, mode=Mode.LOCKSTEP, clock=_frozen_clock, db=db
+        )
+        for i, expected in enumerate(ticks):
+            if expected.tick != i:
+                return VerifyResult(
+                    i,
+                    compared,
+                    Divergence(i, contract.SIM_TICK, "TickNumber", expected.tick, i),
+                    logged.complete,
+                )
+            if not runner.step(0.0):
+                raise RuntimeError(f"the plant did not run tick {i}")
+            replayed: list[can.Message] = []
+            while True:
+                msg = peer.recv(timeout=0.0)
+                if msg is None:
+                    raise RuntimeError(f"the plant sent no SIM_TICK at tick {i}")
+                if msg.arbitration_id == tick_msg.frame_id:
+                    number = int(_decode(tick_msg, msg.data)["TickNumber"])
+                    if number == i:
+                        break
+                    continue  # a resend of the previous tick
+                replayed.append(msg)
+            diff = _first_difference(db, i, expected.machine, replayed)
+            compared += min(len(expected.machine), len(replayed))
+            if diff is not None:
+                return VerifyResult(i + 1, compared, diff, logged.complete)
+            for f in expected.operator:
+                peer.send(f)
+        return VerifyResult(len(ticks), compared, None, logged.complete)
+    finally:
+        for b in buses:
+            b.shutdown()

@@ -1,0 +1,232 @@
+"""Replay: frame selection, timing, onto a bus, and the open-loop verification."""
+
+from __future__ import annotations
+
+import itertools
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+from cantools.database.can import Database
+from helpers.processes import run
+from test_mcap_log import session_frames, write_log
+
+from bus import contract
+from bus.ecu import EcuRunner, FrameValues, Mode, Role, TickInput
+from bus.hub import Hub
+from bus.mcaplog.writer import McapLogWriter
+from bus.replay import load_frames, replay, select_frames, split_ticks, verify
+from bus.signals import (
+    Controls,
+    MachineState,
+    OperatorStatus,
+    controls_from_values,
+    controls_to_messages,
+    state_to_messages,
+    status_to_messages,
+)
+from bus.transport import close_bus, open_bus
+
+_channels = itertools.count()
+
+
+@pytest.fixture(scope="module")
+def logged(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("replay") / "bus.mcap"
+    write_log(path, session_frames(60))
+    return path
+
+
+def _name(db: Database, m: can.Message) -> str | None:
+    try:
+        return str(db.get_message_by_frame_id(m.arbitration_id).name)
+    except KeyError:
+        return None
+
+
+def test_select_by_node_uses_the_senders_in_the_logs_dbc(logged: Path) -> None:
+    frames = load_frames(logged)
+    db = frames.db
+    ops = select_frames(frames, nodes=["OPERATOR"])
+    assert ops
+    names = {_name(db, m) for m in ops}
+    assert names == {m.name for m in db.messages if "OPERATOR" in m.senders}
+    controls = select_frames(frames, messages=["MACHINE_CONTROLS", "BJM1"])
+    assert {_name(db, m) for m in controls} == {"MACHINE_CONTROLS", "BJM1"}
+    assert len(controls) < len(ops) < len(frames.frames)
+    assert select_frames(frames) == frames.frames
+    with pytest.raises(ValueError, match="unknown node"):
+        select_frames(frames, nodes=["OPERATR"])
+    with pytest.raises(ValueError, match="unknown message"):
+        select_frames(frames, messages=["NOPE"])
+
+
+def test_replay_keeps_the_logged_spacing_scaled_by_speed(logged: Path) -> None:
+    frames = select_frames(load_frames(logged), nodes=["VEHICLE"])
+    now = [0.0]
+    sleeps: list[float] = []
+
+    def sleep(s: float) -> None:
+        sleeps.append(s)
+        now[0] += s
+
+    channel = f"replay-test-{next(_channels)}"
+    with (
+        can.Bus(interface="virtual", channel=channel) as tx,
+        can.Bus(interface="virtual", channel=channel) as rx,
+    ):
+        stats = replay(tx, frames, speed=4.0, clock=lambda: now[0], sleep=sleep)
+        got = []
+        while (m := rx.recv(0.0)) is not None:
+            got.append(m)
+    assert stats.frames == len(frames)
+    span = frames[-1].timestamp - frames[0].timestamp
+    assert sum(sleeps) == pytest.approx(span / 4.0)
+    assert [(m.arbitration_id, bytes(m.data)) for m in got] == [
+        (m.arbitration_id, bytes(m.data)) for m in frames
+    ]
+    # without timing nothing waits
+    sleeps.clear()
+    with can.Bus(interface="virtual", channel=channel) as tx:
+        replay(tx, frames, timing=False, clock=lambda: now[0], sleep=sleep)
+    assert sleeps == []
+    with pytest.raises(ValueError):
+        replay(tx, frames, speed=0)
+
+
+def test_loaderbus_replay_sends_the_chosen_node_onto_a_bus(logged: Path, hub: Hub) -> None:
+    expected = select_frames(load_frames(logged), nodes=["OPERATOR"])
+    listener = open_bus(hub.spec)
+    try:
+        cmd = [sys.executable, "-m", "bus.cli", "replay", str(logged), "--node", "OPERATOR"]
+        result = run([*cmd, "--no-timing", "-i", "remote", "-c", hub.channel], timeout=120)
+        assert result.returncode == 0, result.stderr
+        got = []
+        while len(got) < len(expected):
+            m = listener.recv(5.0)
+            if m is None:
+                break
+            got.append(m)
+    finally:
+        close_bus(listener)
+    assert [(m.arbitration_id, bytes(m.data)) for m in got] == [
+        (m.arbitration_id, bytes(m.data)) for m in expected
+    ]
+
+
+# -- open-loop verification with a small deterministic plant ------------------------------
+
+
+class ToyPlant:
+    """Speed = gain x throttle x direction; position integrates the previous speed."""
+
+    nodes = ("ENGINE", "TRANSMISSION", "IMPLEMENT", "VEHICLE")
+    receives = ("MACHINE_CONTROLS", "BJM1")
+
+    def __init__(self, gain: float, dt: float) -> None:
+        self.gain, self.dt = gain, dt
+        self.x = 0.0
+        self.speed = 0.0
+
+    @property
+    def done(self) -> bool:
+        return False
+
+    def tick(self, inp: TickInput) -> FrameValues:
+        if inp.tick > 0 and inp.rx.all_valid(inp.now_ns, self.receives):
+            c = controls_from_values(inp.rx.values)
+            self.x += self.speed * self.dt
+            self.speed = self.gain * c.throttle * c.direction
+        return state_to_messages(MachineState(x_m=self.x, speed_mps=self.speed), inp.t_s)
+
+
+class ToyOperator:
+    """Neutral for 50 ticks, then forward at half throttle."""
+
+    nodes = ("OPERATOR",)
+    receives: Sequence[str] = ()
+
+    @property
+    def done(self) -> bool:
+        return False
+
+    def tick(self, inp: TickInput) -> FrameValues:
+        go = inp.tick >= 50
+        controls = Controls(throttle=0.5 if go else 0.0, direction=1 if go else 0)
+        return {**controls_to_messages(controls), **status_to_messages(OperatorStatus(), [])}
+
+
+def _record_toy_session(path: Path, ticks: int, gain: float) -> None:
+    channel = f"replay-toy-{next(_channels)}"
+    dt = contract.tick_period_s()
+    buses = [can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in "pol"]
+    writer = McapLogWriter(path, config={"toy": {"gain": gain}}, background_flush=False)
+    try:
+        plant_bus, operator_bus, observer = buses
+        plant = EcuRunner(
+            plant_bus, ToyPlant(gain, dt), role=Role.MASTER, mode=Mode.LOCKSTEP, clock=lambda: 0
+        )
+        follower = EcuRunner(
+            operator_bus, ToyOperator(), role=Role.FOLLOWER, mode=Mode.LOCKSTEP, clock=lambda: 0
+        )
+        while plant.ticks_run < ticks:
+            assert plant.step() or follower.step()
+            follower.step()
+            while (m := observer.recv(0.0)) is not None:
+                writer(m)
+    finally:
+        writer.stop()
+        for b in buses:
+            b.shutdown()
+
+
+def _toy(gain: float | None = None) -> Any:
+    def make(config: Mapping[str, Any], db: Database) -> ToyPlant:
+        g = float(config["toy"]["gain"]) if gain is None else gain
+        return ToyPlant(g, contract.tick_period_s(db))
+
+    return make
+
+
+@pytest.fixture(scope="module")
+def toy_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("toy") / "toy.mcap"
+    _record_toy_session(path, ticks=120, gain=2.0)
+    return path
+
+
+def test_split_ticks_groups_a_lock_step_log(toy_log: Path) -> None:
+    ticks = split_ticks(load_frames(toy_log))
+    assert [t.tick for t in ticks] == list(range(120))
+    db = contract.load_database()
+    for t in ticks[:-1]:
+        assert _name(db, t.operator[-1]) == contract.SIM_TICK_ACK
+        assert {_name(db, m) for m in t.machine} >= {"VEHICLE_POSE", "VEHICLE_MOTION", "EEC1"}
+
+
+def test_verify_reproduces_a_logged_session_bit_for_bit(toy_log: Path) -> None:
+    result = verify(toy_log, plant=_toy())
+    assert result.divergence is None, str(result.divergence)
+    assert result.ok and result.ticks == 120
+    assert result.frames > 120 * 4
+
+
+def test_verify_reports_the_first_divergence(toy_log: Path) -> None:
+    """A plant with another gain departs at the first tick that uses a non-zero throttle."""
+    result = verify(toy_log, plant=_toy(gain=3.0))
+    assert not result.ok
+    d = result.divergence
+    assert d is not None
+    # controls of tick 50 act at tick 51: speed gain x 0.5 = 1.0 logged, 1.5 replayed
+    assert (d.tick, d.message, d.signal) == (51, "VEHICLE_MOTION", "Speed")
+    assert d.logged == pytest.approx(1.0) and d.replayed == pytest.approx(1.5)
+    assert "tick 51" in str(d)
+
+
+def test_verify_needs_a_lock_step_log(tmp_path: Path) -> None:
+    write_log(tmp_path / "x.mcap", session_frames(5, with_ticks=False))
+    with pytest.raises(ValueError, match="no SIM_TICK"):
+        verify(tmp_path / "x.mcap", plant=_toy(1.0))
