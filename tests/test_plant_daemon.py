@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import can
 import pytest
 
 from bus import contract
@@ -223,10 +224,11 @@ def _wait_file(path: Any, proc: Any, timeout: float = 60.0) -> None:
         time.sleep(0.02)
 
 
-class _Recorder:
+class _Recorder(can.Listener):
     """Keeps (name, tick number or None) of every frame, from a notifier thread."""
 
     def __init__(self) -> None:
+        self.errors: list[Exception] = []
         self.db = contract.load_database()
         self.frames: list[tuple[str, int | None]] = []
 
@@ -235,11 +237,8 @@ class _Recorder:
         tick = m.decode(msg.data)["TickNumber"] if "TICK" in m.name else None
         self.frames.append((m.name, tick))
 
-    def stop(self) -> None:
-        pass
-
     def on_error(self, exc: Exception) -> None:
-        raise exc
+        self.errors.append(exc)
 
 
 def test_both_daemons_in_lockstep_over_a_hub(hub: Any, tmp_path: Any) -> None:
@@ -254,7 +253,7 @@ def test_both_daemons_in_lockstep_over_a_hub(hub: Any, tmp_path: Any) -> None:
     bus_args = ["-i", "remote", "-c", hub.channel, "--schedule", "lockstep", "--log-level", "INFO"]
     recorder = _Recorder()
     watch = transport.open_bus(hub.spec)
-    notifier = can.Notifier(watch, [recorder], timeout=0.05)  # type: ignore[list-item]
+    notifier = can.Notifier(watch, [recorder], timeout=0.05)
     procs = []
     try:
         op, op_log = _start(
@@ -277,6 +276,7 @@ def test_both_daemons_in_lockstep_over_a_hub(hub: Any, tmp_path: Any) -> None:
             f.close()
         notifier.stop()
         transport.close_bus(watch)
+    assert recorder.errors == []
     plant_text = (tmp_path / "plant.log").read_text()
     assert f"stopped after {ticks} ticks" in plant_text and " 0 ACK timeouts" in plant_text
     # every SIM_TICK(k) acknowledged, before SIM_TICK(k + 1), in tick order
