@@ -52,7 +52,7 @@ Event = tuple[Phase, str] | None
 
 
 def _sign(v: float) -> float:
-    return (v > 0.0) - (v < 0.0)
+    return float((v > 0.0) - (v < 0.0))
 
 
 def _clip(v: float, lo: float, hi: float) -> float:
@@ -197,7 +197,10 @@ class OperatorModel:
                 target, _, why = self._pending
                 self._pending = None
                 self._enter(t_s, target, seen, why)
-            controls, event = self._handlers[self.phase](t_s, seen, dt)
+            handler = self._handlers.get(self.phase)
+            if handler is None:  # FINISHED
+                return self._hold()
+            controls, event = handler(t_s, seen, dt)
             if event is None or self._pending is not None:
                 break
             self._pending = (event[0], t_s + self._reaction, event[1])
@@ -587,7 +590,12 @@ class OperatorModel:
         return self._lift_to(s, float(r["carry_height"])), self._tilt_to(s, float(r["dig_angle"]))
 
     def _p7(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
-        """Leaving receiver: reverse, lower the bucket once clear, mirrored Eq. 6 arc."""
+        """Leaving receiver: reverse, lower the bucket once clear, mirrored Eq. 5 arc.
+
+        Left (phase 8) once past the bank line z = a, when the straight-first Eq. 8-11 path
+        to the bank is achievable and long enough for lowering to carry height at the
+        current lowering/driving ratio (the estimation routine, mirrored).
+        """
         r = self.params["return"]
         throttle, brake = self._drive(abs(s.speed_mps), float(r["max_speed"]))
         clear = s.z_m >= float(self.params["approach"]["safe_distance"])
@@ -603,10 +611,22 @@ class OperatorModel:
         x, z, th = self.leg.pose(s)
         if x <= self.leg.b + float(self.params["estimation"]["pass_offset"]):
             return c, None
-        path = estimation.path_to_receiver(x, z - self.leg.stop, th, self.leg.b)
-        wanted = max(self.r_min, float(r["radius_factor"]) * self.leg.r_forward)
-        if path.exists and path.r_c >= wanted:
-            return c, (Phase.P8_RETARDATION_AND_REVERSING, "return path achievable")
+        # the estimation routine, mirrored: the remaining path must suffice for lowering
+        ratio = self._ratio.ratio()
+        est = estimation.estimate(
+            x,
+            z - self.leg.stop,
+            th,
+            self.leg.b,
+            r_min=self.r_min,
+            ratio=None if ratio is None else -ratio,
+            height=-s.bucket_height_m,
+            dump_height=-float(r["carry_height"]) - float(self.params["style"]["lift_deadband"]),
+            margin=float(self.params["estimation"]["margin"]),
+        )
+        self.last_estimate = est
+        if est.ready:
+            return c, (Phase.P8_RETARDATION_AND_REVERSING, "return path achievable, bucket down")
         return c, None
 
     def _p8(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:

@@ -21,9 +21,10 @@ the event that enters it and what the operator does in it.
                                      dump height, stop perpendicular at the receiver
 5a    at the receiver, bucket low    hold, lift to dump height
 6     at the receiver, bucket high   creep forward, lift and dump together
-7     bucket emptied                 reverse, lower the bucket, steer to the Eq. 6 radius
+7     bucket emptied                 reverse, lower the bucket, steer to the Eq. 5 radius
                                      (mirrored), follow the bearing line once beta = theta
-8     return path achievable         throttle off, articulation to zero, brake; forward
+8     return path achievable, long   throttle off, articulation to zero, brake; forward
+      enough for the lowering
 9     speed > 0                      Eq. 8 steering (mirrored) to the bank, bucket to dig pose
 10    near the bank                  throttle off, roll into the pile with the bucket flat
 ====  =============================  ==========================================================
