@@ -7,6 +7,7 @@ transition fires on its event, and only then, and what the operator does in each
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -442,7 +443,7 @@ def test_second_cycle_dumps_further_along_the_receiver() -> None:
     assert bs == sorted(bs) and len(set(bs)) == wp.passes
     assert bs[0] - w / 2 >= wp.receiver_x_min - 1e-9
     assert bs[-1] + w / 2 <= wp.receiver_x_max + 1e-9
-    steps = [q - p for p, q in zip(bs, bs[1:], strict=False)]
+    steps = [q - p for p, q in itertools.pairwise(bs)]
     assert max(steps) == pytest.approx(min(steps))  # evenly spread
     assert sc.model.dump_position(wp.passes) == pytest.approx(bs[0])  # next truck
     assert (bs[0] + bs[-1]) / 2 == pytest.approx(wp.b)  # centred on the receiver
