@@ -330,3 +330,13 @@ def test_bad_configuration_is_one_error_line_and_exit_2() -> None:
     with contextlib.redirect_stderr(err):
         assert main(["--set", "workplace.layout.nope=1"]) == 2
     assert "layout.nope" in err.getvalue()
+
+
+def test_bench_subcommand_prints_json_without_a_bus(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from plant_ecu.cli import main
+
+    assert main(["bench", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert rows and {"name", "simulated", "spec", "ok"} <= set(rows[0])
