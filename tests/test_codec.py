@@ -379,3 +379,20 @@ def test_big_endian_signals_match_cantools(big: float, little: int, tail: int) -
     got = parser.values("MIXED")
     assert abs(got["Big"] - big) <= 0.25 + 1e-9
     assert (got["Little"], got["Tail"]) == (little, tail)
+
+
+def test_counters_are_per_message() -> None:
+    packer = Packer(DB)
+    seen: dict[str, list[int]] = {"VEHICLE_POSE": [], "SIM_TICK": []}
+    for k in range(20):
+        for name in ("VEHICLE_POSE", "SIM_TICK") if k % 3 else ("SIM_TICK",):
+            seen[name].append(packer.pack(name, example_values(name)).data[1] & 0x0F)
+    for counters in seen.values():
+        assert counters == [i % 15 for i in range(len(counters))]
+
+
+def test_stale_factor_is_configurable() -> None:
+    parser = Parser(DB, stale_factor=3.0)
+    parser.update(0, frames("ETC2", 1)[0])  # 100 ms cycle
+    assert parser.valid("ETC2", 300 * MS)
+    assert not parser.valid("ETC2", 301 * MS)
