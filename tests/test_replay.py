@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import signal
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -230,3 +231,91 @@ def test_verify_needs_a_lock_step_log(tmp_path: Path) -> None:
     write_log(tmp_path / "x.mcap", session_frames(5, with_ticks=False))
     with pytest.raises(ValueError, match="no SIM_TICK"):
         verify(tmp_path / "x.mcap", plant=_toy(1.0))
+
+
+# -- the real plant ECU ------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def plant_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Ten simulated seconds of the real plant and operator, logged in process."""
+    from bus import scenario
+    from bus.session import run_session
+
+    cfg = scenario.defaults()
+    path = tmp_path_factory.mktemp("plant") / "bus.mcap"
+    writer = McapLogWriter(path, config=cfg.to_dict(), background_flush=False)
+    try:
+        run_session(
+            cfg.plant,
+            cfg.operator,
+            cfg.workplace,
+            cycles=1,
+            max_sim_time_s=10.0,
+            listeners=[writer],
+        )
+    finally:
+        writer.stop()
+    return path
+
+
+def test_replaying_into_a_fresh_plant_gives_identical_states(plant_log: Path) -> None:
+    result = verify(plant_log)
+    assert result.divergence is None, str(result.divergence)
+    assert result.ticks == 501 and result.frames > 2000
+
+
+def test_a_plant_with_another_engine_diverges(plant_log: Path) -> None:
+    import copy
+
+    from bus.replay import plant_from_config
+
+    def heavier_engine(config: Mapping[str, Any], db: Database) -> Any:
+        changed = copy.deepcopy(dict(config))
+        changed["plant"]["engine"]["inertia"] *= 2.0
+        return plant_from_config(changed, db)
+
+    result = verify(plant_log, plant=heavier_engine)
+    d = result.divergence
+    assert d is not None and d.tick > 0
+    assert d.message == "EEC1" and d.signal is not None
+    assert d.logged != d.replayed
+
+
+def _wait_for(path: Path, proc: Any, what: str) -> None:
+    import time
+
+    deadline = time.monotonic() + 60
+    while not path.exists():
+        assert proc.poll() is None, f"{what} exited: {proc.communicate()[1]}"
+        assert time.monotonic() < deadline, f"{what} not ready"
+        time.sleep(0.02)
+
+
+def test_a_multi_process_session_replays_bit_for_bit(tmp_path: Path, hub: Hub) -> None:
+    """plant-ecu, operator-ecu and loaderbus log as processes over a hub; then --verify."""
+    import json
+
+    from helpers.processes import running
+
+    from bus import scenario
+
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps(scenario.defaults().to_dict()))
+    out = tmp_path / "bus.mcap"
+    bus_args = ["-i", "remote", "-c", hub.channel]
+    py = [sys.executable, "-m"]
+    log_cmd = [*py, "bus.cli", "log", "-o", str(out), "--config", str(config), *bus_args]
+    op_cmd = [*py, "operator_ecu.cli", "--schedule", "lockstep", *bus_args]
+    plant_cmd = [*py, "plant_ecu.cli", "--schedule", "lockstep", "--duration", "4", *bus_args]
+    with running([*log_cmd, "--ready-file", str(tmp_path / "log.ready")]) as logger:
+        _wait_for(tmp_path / "log.ready", logger, "logger")
+        with running([*op_cmd, "--ready-file", str(tmp_path / "op.ready")]) as operator:
+            _wait_for(tmp_path / "op.ready", operator, "operator-ecu")
+            plant = run(plant_cmd, timeout=300)
+            assert plant.returncode == 0, plant.stderr
+        logger.send_signal(signal.SIGTERM)
+        assert logger.wait(60) == 0
+    result = run([*py, "bus.cli", "replay", "--verify", str(out)], timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "identical" in result.stdout and "over 200 ticks" in result.stdout
