@@ -1,0 +1,122 @@
+"""Diesel engine: full-load curve, all-speed droop governor, rotating inertia, fuel map.
+
+Choices (numbers in ``machine.toml`` ``[engine]``):
+
+- Governor: all-speed, proportional (droop). The throttle sets the governed no-load speed
+  ``n_set = low_idle + throttle * (high_idle - low_idle)``; the fuel command is
+  ``u_cmd = clamp((n_set - n) / droop, 0, 1)``, so full fuel is reached ``droop`` rpm
+  below the set speed and a loaded engine settles on its full-load curve below that.
+  The delivered fuel fraction ``u`` follows ``u_cmd`` with a first-order lag
+  (``torque_lag``: fuel/boost build-up).
+- Torque: ``T = u * (T_full(n) + T_fric(n)) - T_fric(n)``: ``u = 1`` gives the full-load
+  (net) curve, ``u = 0`` the motoring (friction and pumping) torque, which is the engine
+  braking when the drive train pushes the engine.
+- Fuel: zero-torque consumption ``f0(n)`` (idle consumption) and a BSFC map over speed
+  and torque fraction: ``fuel = max(f0(n), bsfc(n, T/T_full) * P)`` for ``T >= 0``;
+  below zero net torque the fuel falls linearly with ``u`` to zero (overrun fuel cut).
+- Inertia: engine and torque converter impeller together (one rigid shaft).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from plant_ecu.tables import Table1D, Table2D
+
+#: rad/s to rpm
+RPM = 60.0 / (2.0 * math.pi)
+
+
+class Engine:
+    """The engine's state (``omega`` rad/s, fuel fraction ``u``) and its step."""
+
+    __slots__ = (
+        "_alt_w",
+        "_bsfc",
+        "_droop",
+        "_f0",
+        "_fan_k",
+        "_fric",
+        "_full",
+        "_inv_j",
+        "_lag",
+        "fuel_gps",
+        "high_idle",
+        "low_idle",
+        "omega",
+        "reference_torque",
+        "t_fric",
+        "t_full",
+        "torque",
+        "u",
+        "u_cmd",
+    )
+
+    def __init__(self, p: Mapping[str, Any], speed_rpm: float) -> None:
+        self._full = Table1D(p["torque_curve_rpm"], p["torque_curve_nm"], name="torque curve")
+        self._fric = Table1D(p["friction_rpm"], p["friction_nm"], name="friction torque")
+        self._bsfc = Table2D(
+            p["bsfc_rpm"], p["bsfc_torque_fraction"], p["bsfc_g_per_kwh"], name="BSFC map"
+        )
+        self._f0 = Table1D(p["zero_torque_fuel_rpm"], p["zero_torque_fuel_g_per_h"], name="f0")
+        self.low_idle = float(p["low_idle"])
+        self.high_idle = float(p["high_idle"])
+        self._droop = float(p["governor_droop"])
+        self._lag = float(p["torque_lag"])
+        self._inv_j = 1.0 / float(p["inertia"])
+        self.reference_torque = float(p["reference_torque"])
+        # fan power ~ n^3: P = k * omega^3, torque = k * omega^2
+        fan_w = float(p["fan_power_rated"]) * 1000.0
+        fan_omega = float(p["fan_rated_speed"]) / RPM
+        self._fan_k = fan_w / fan_omega**3
+        self._alt_w = float(p["alternator_power"]) * 1000.0
+        self.omega = speed_rpm / RPM
+        self.u = 0.0
+        self.u_cmd = 0.0
+        self.torque = 0.0
+        self.t_full = 0.0
+        self.t_fric = 0.0
+        self.fuel_gps = 0.0
+
+    def set_speed(self, throttle: float) -> float:
+        """The governed no-load speed (rpm) for a throttle 0..1."""
+        return self.low_idle + throttle * (self.high_idle - self.low_idle)
+
+    def aux_torque(self, omega: float) -> float:
+        """Fan (cube law in speed) and alternator (constant power) torque, N*m."""
+        return self._fan_k * omega * omega + self._alt_w / max(omega, 20.0)
+
+    def step(self, dt: float, throttle: float, load_torque: float) -> None:
+        """Advance by ``dt``: governor, torque, fuel, then the shaft speed (explicit Euler;
+        the governor loop's time constant is tens of ms, dt is 1-2 ms)."""
+        omega = self.omega
+        n = omega * RPM
+        u_cmd = (self.low_idle + throttle * (self.high_idle - self.low_idle) - n) / self._droop
+        if u_cmd < 0.0:
+            u_cmd = 0.0
+        elif u_cmd > 1.0:
+            u_cmd = 1.0
+        self.u_cmd = u_cmd
+        u = self.u + (u_cmd - self.u) * (dt / (self._lag + dt))
+        self.u = u
+        t_full = self._full(n)
+        t_fric = self._fric(n)
+        torque = u * (t_full + t_fric) - t_fric
+        self.torque = torque
+        self.t_full = t_full
+        self.t_fric = t_fric
+        f0 = self._f0(n) / 3600.0
+        if torque >= 0.0:
+            fuel = torque * omega * self._bsfc(n, torque / t_full) / 3.6e6
+            self.fuel_gps = fuel if fuel > f0 else f0
+        else:
+            u0 = t_fric / (t_full + t_fric)
+            self.fuel_gps = f0 * u / u0
+        omega += dt * (torque - load_torque) * self._inv_j
+        self.omega = omega if omega > 0.0 else 0.0
+
+    def demand_torque(self) -> float:
+        """The governor's torque demand (N*m) from the commanded fuel fraction."""
+        return self.u_cmd * (self.t_full + self.t_fric) - self.t_fric

@@ -1,0 +1,64 @@
+"""The physical site (from ``bus.workplace.Workplace``): ground, pile, load receiver.
+
+- Ground: flat, height 0.
+- Pile: the bank face is the line x = 0 and the material lies at x < 0; its surface rises
+  at the repose angle from the face up to the pile height: ``h(x) = min(H, -x tan(rep))``.
+- Receiver: a box at z in [-width, 0] and x in [b - length/2, b + length/2] with its side
+  board height; any machine point inside that footprint below that height is a collision.
+- Digging: the penetration resistance on the bucket is the Rankine passive earth force
+  over the bucket width for the submerged depth d: ``0.5 Kp rho g W d^2`` with
+  ``Kp = (1 + sin rep) / (1 - sin rep)``, scaled by ``[digging]`` factors.
+"""
+
+from __future__ import annotations
+
+import math
+
+from bus.workplace import Workplace
+
+G = 9.81
+
+
+class Site:
+    __slots__ = (
+        "_tan",
+        "density",
+        "kp",
+        "pile_height",
+        "receiver_height",
+        "rx_max",
+        "rx_min",
+        "rz_min",
+        "workplace",
+    )
+
+    def __init__(self, workplace: Workplace) -> None:
+        self.workplace = workplace
+        rep = math.radians(workplace.pile_repose_angle)
+        self._tan = math.tan(rep)
+        self.kp = (1.0 + math.sin(rep)) / (1.0 - math.sin(rep))
+        self.pile_height = workplace.pile_height
+        self.density = workplace.pile_density
+        self.rx_min = workplace.receiver_x_min
+        self.rx_max = workplace.receiver_x_max
+        self.rz_min = -workplace.receiver_width
+        self.receiver_height = workplace.receiver_height
+
+    def pile_surface(self, x: float) -> float:
+        """Height (m) of the pile surface at x (0 outside the pile)."""
+        if x >= 0.0:
+            return 0.0
+        h = -x * self._tan
+        return h if h < self.pile_height else self.pile_height
+
+    def over_receiver(self, x: float, z: float) -> bool:
+        """Whether (x, z) lies inside the receiver's footprint."""
+        return self.rx_min <= x <= self.rx_max and self.rz_min <= z <= 0.0
+
+    def near_receiver(self, x: float, z: float, reach: float) -> bool:
+        """Cheap test: could anything within ``reach`` of (x, z) touch the receiver?"""
+        return self.rx_min - reach <= x <= self.rx_max + reach and self.rz_min - reach <= z <= reach
+
+    def passive_force(self, depth: float, width: float) -> float:
+        """Rankine passive earth force (N) on a blade of ``width`` submerged ``depth``."""
+        return 0.5 * self.kp * self.density * G * width * depth * depth

@@ -1,0 +1,174 @@
+"""Working hydraulics: load-sensing pump, lift and tilt valves, cylinders, relief.
+
+Choices (``[working_hydraulics]``, ``[lift_control]``):
+
+- Pump: load-sensing variable displacement. It delivers the flow the valves ask for, up
+  to ``D * n * eta_v``; its pressure is the highest load pressure plus the LS margin
+  (standby pressure and flow when no function is active). Torque drawn from the engine:
+  ``T = p * Q / (omega * eta_total)`` (i.e. ``p * D_effective / (2 pi eta_hm)``).
+- Valves: flow proportional to the lever; the lift lever is multiplied by
+  ``lift_control.scale`` first (the paper's Fig. 16 experiment sets 0.5). When the demand
+  exceeds the pump's flow, every pumped function gets the same fraction (flow sharing).
+- Raising: pump flow into the lift cylinders' piston sides. Lowering: by gravity, the
+  valve meters the piston-side oil to tank (``lift_lower_max_flow``); the rod sides refill
+  through anti-cavitation valves, so lowering takes no pump flow.
+- Tilt: roll back = pump flow into the tilt cylinder's piston side; dump = pump flow into
+  its rod side (smaller area, faster).
+- Relief / end stops: a function whose load pressure would exceed the relief pressure, or
+  that is pushed against its end stop, does not move; the pump then stands at the relief
+  pressure (pressure cut-off) with standby flow, plus any flow it still gives the others.
+- Cylinder speeds follow from flow and area (incompressible oil, no valve dynamics).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+BAR = 1e5
+
+
+class WorkingHydraulics:
+    __slots__ = (
+        "_a_lift",
+        "_a_tilt_p",
+        "_a_tilt_r",
+        "_disp",
+        "_eta",
+        "_eta_v",
+        "_lift_q",
+        "_lower_q",
+        "_margin",
+        "_standby_p",
+        "_standby_q",
+        "_tilt_q",
+        "lift_flow",
+        "lift_relief",
+        "lift_scale",
+        "pump_flow",
+        "pump_flow_max",
+        "pump_pressure",
+        "pump_torque",
+        "relief",
+        "tilt_flow",
+        "tilt_relief",
+    )
+
+    def __init__(self, p: Mapping[str, Any], lift_scale: float) -> None:
+        self._disp = float(p["pump_displacement"]) * 1e-6 / (2.0 * math.pi)  # m^3/rad
+        self._eta_v = float(p["pump_volumetric_efficiency"])
+        self._eta = float(p["pump_total_efficiency"])
+        self._margin = float(p["ls_margin"]) * BAR
+        self._standby_p = float(p["standby_pressure"]) * BAR
+        self._standby_q = float(p["standby_flow"]) / 60000.0
+        self.relief = float(p["relief_pressure"]) * BAR
+        self._lift_q = float(p["lift_valve_max_flow"]) / 60000.0
+        self._lower_q = float(p["lift_lower_max_flow"]) / 60000.0
+        self._tilt_q = float(p["tilt_valve_max_flow"]) / 60000.0
+        n = float(p["lift_cylinder_count"])
+        self._a_lift = n * math.pi / 4.0 * float(p["lift_bore"]) ** 2
+        bore, rod = float(p["tilt_bore"]), float(p["tilt_rod"])
+        self._a_tilt_p = math.pi / 4.0 * bore * bore
+        self._a_tilt_r = math.pi / 4.0 * (bore * bore - rod * rod)
+        self.lift_scale = lift_scale
+        self.lift_flow = 0.0
+        self.tilt_flow = 0.0
+        self.pump_flow = 0.0
+        self.pump_flow_max = 0.0
+        self.pump_pressure = self._standby_p
+        self.pump_torque = 0.0
+        self.lift_relief = False
+        self.tilt_relief = False
+
+    @property
+    def lift_area(self) -> float:
+        return self._a_lift
+
+    @property
+    def tilt_areas(self) -> tuple[float, float]:
+        """(piston side, rod side) of the tilt cylinder, m^2."""
+        return self._a_tilt_p, self._a_tilt_r
+
+    def step(
+        self,
+        lift: float,
+        tilt: float,
+        omega_e: float,
+        p_lift: float,
+        p_tilt_rollback: float,
+        p_tilt_dump: float,
+        lift_at_top: bool,
+        lift_at_bottom: bool,
+        tilt_at_back: bool,
+        tilt_at_dump: bool,
+    ) -> tuple[float, float]:
+        """Cylinder speeds ``(lift, tilt)`` in m/s (+ = extend: raise / roll back) for the
+        levers (-1..1) and the load pressures (Pa) each motion must overcome."""
+        q_max = self._disp * omega_e * self._eta_v
+        self.pump_flow_max = q_max
+        lift *= self.lift_scale
+        if lift > 1.0:
+            lift = 1.0
+        elif lift < -1.0:
+            lift = -1.0
+        relief = self.relief
+        q_lift = 0.0  # pump flow asked for by lift
+        q_tilt = 0.0
+        p_load = 0.0  # highest load pressure among pumped functions
+        active = False
+        v_lift = 0.0
+        v_tilt = 0.0
+        self.lift_relief = False
+        self.tilt_relief = False
+        if lift > 0.0:
+            active = True
+            if lift_at_top or p_lift + self._margin > relief:
+                self.lift_relief = True
+                p_load = relief
+            else:
+                q_lift = lift * self._lift_q
+                p_load = p_lift
+        elif lift < 0.0 and not lift_at_bottom and p_lift > 0.0:
+            v_lift = lift * self._lower_q / self._a_lift  # gravity lowering, no pump flow
+        if tilt > 0.0:
+            active = True
+            if tilt_at_back or p_tilt_rollback + self._margin > relief:
+                self.tilt_relief = True
+                p_load = relief
+            else:
+                q_tilt = tilt * self._tilt_q
+                p_load = max(p_load, p_tilt_rollback)
+        elif tilt < 0.0:
+            active = True
+            if tilt_at_dump or p_tilt_dump + self._margin > relief:
+                self.tilt_relief = True
+                p_load = relief
+            else:
+                q_tilt = -tilt * self._tilt_q
+                p_load = max(p_load, p_tilt_dump)
+        demand = q_lift + q_tilt
+        if demand > q_max:
+            share = q_max / demand
+            q_lift *= share
+            q_tilt *= share
+            demand = q_max
+        if q_lift > 0.0:
+            v_lift = q_lift / self._a_lift
+        if q_tilt > 0.0:
+            v_tilt = q_tilt / self._a_tilt_p if tilt > 0.0 else -q_tilt / self._a_tilt_r
+        self.lift_flow = q_lift if q_lift > 0.0 else -v_lift * self._a_lift
+        self.tilt_flow = q_tilt
+        if active:
+            p = p_load + self._margin
+            if p > relief:
+                p = relief
+            if p < self._standby_p:
+                p = self._standby_p
+        else:
+            p = self._standby_p
+        q = demand + (self._standby_q if self._standby_q < q_max else q_max)
+        self.pump_pressure = p
+        self.pump_flow = q
+        self.pump_torque = p * q / ((omega_e if omega_e > 1.0 else 1.0) * self._eta)
+        return v_lift, v_tilt

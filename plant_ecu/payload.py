@@ -1,0 +1,68 @@
+"""Bucket contents: filling in the pile, emptying by bucket angle, receiver and spill.
+
+- Filling (``[digging]``): material enters while the cutting edge is below the pile
+  surface, at a volume rate ``eta * W * d * (v_in + k_curl * v_curl + k_lift * v_up)``
+  (submerged depth d, the edge's speed into the pile, and the scooping by curling and
+  lifting), up to the heaped capacity.
+- Emptying (``[emptying]``): past ``start_angle`` the material slides out at a rate
+  (fraction of the content per second) rising linearly to ``full_rate`` at
+  ``full_rate_angle``. What leaves the bucket over the receiver's footprint lands in the
+  receiver (it accumulates over cycles); elsewhere it is spilled.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+
+class Payload:
+    __slots__ = (
+        "_full_angle",
+        "_full_rate",
+        "_start_angle",
+        "bucket_kg",
+        "capacity_m3",
+        "receiver_kg",
+        "spilled_kg",
+    )
+
+    def __init__(self, emptying: Mapping[str, Any], capacity_m3: float) -> None:
+        self._start_angle = math.radians(float(emptying["start_angle"]))
+        self._full_angle = math.radians(float(emptying["full_rate_angle"]))
+        self._full_rate = float(emptying["full_rate"])
+        self.capacity_m3 = capacity_m3
+        self.bucket_kg = 0.0
+        self.receiver_kg = 0.0
+        self.spilled_kg = 0.0
+
+    def discharge_rate(self, beta: float) -> float:
+        """Fraction of the content leaving per second at bucket angle beta (rad)."""
+        if beta >= self._start_angle:
+            return 0.0
+        f = (self._start_angle - beta) / (self._start_angle - self._full_angle)
+        return self._full_rate * (f if f < 1.0 else 1.0)
+
+    def empty(self, dt: float, beta: float, over_receiver: bool) -> float:
+        """Discharge for ``dt`` at bucket angle beta; returns the mass moved (kg)."""
+        if self.bucket_kg <= 0.0:
+            return 0.0
+        rate = self.discharge_rate(beta)
+        if rate == 0.0:
+            return 0.0
+        out = self.bucket_kg * rate * dt
+        if self.bucket_kg - out < 0.5:  # the last half kilogram goes with it
+            out = self.bucket_kg
+        self.bucket_kg -= out
+        if over_receiver:
+            self.receiver_kg += out
+        else:
+            self.spilled_kg += out
+        return out
+
+    def fill(self, mass: float, capacity_kg: float) -> None:
+        """Add material (kg) up to the heaped capacity (kg)."""
+        room = capacity_kg - self.bucket_kg
+        if room > 0.0:
+            self.bucket_kg += mass if mass < room else room
