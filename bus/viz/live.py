@@ -79,7 +79,11 @@ class RerunLiveListener(can.Listener):
         self._operator_ids = {m.frame_id for m in contract.messages_sent_by("OPERATOR", db=self.db)}
         tick = self.db.get_message_by_name(contract.SIM_TICK)
         self._tick_id, self._tick_msg = tick.frame_id, tick
-        self._period = contract.tick_period_s(self.db)
+        self._period_ns = round(contract.tick_period_s(self.db) * 1e9)
+        self._last_tick = 0
+        self._before_first_tick = 0
+        #: Frames without a SIM_TICK after which the bus counts as one without lock-step.
+        self.frames_before_first_tick = 4 * len(self.db.messages)
         self._last_tick_s: float | None = None
         self._t0: float | None = None
         self._series: dict[str, _Series] = {}
@@ -90,16 +94,20 @@ class RerunLiveListener(can.Listener):
         self.frames = 0
 
     def _sim_time(self, msg: can.Message, is_tick: bool, values: Mapping[str, float]) -> float:
-        if is_tick:
-            self._last_tick_s = float(values.get("SimTime", 0.0))
+        if is_tick:  # times from tick numbers in ns, so that equal ticks give equal floats
+            self._last_tick = int(values.get("TickNumber", 0))
+            self._last_tick_s = self._last_tick * self._period_ns / 1e9
             return self._last_tick_s
         if self._last_tick_s is None:
-            if self._t0 is None:
+            self._before_first_tick += 1
+            if self._before_first_tick <= self.frames_before_first_tick:
+                return 0.0  # tick 0's machine frames come before SIM_TICK(0)
+            if self._t0 is None:  # no SIM_TICK on this bus: frame timestamps
                 self._t0 = float(msg.timestamp)
             return float(msg.timestamp) - self._t0
         if msg.arbitration_id in self._operator_ids:
             return self._last_tick_s
-        return self._last_tick_s + self._period
+        return (self._last_tick + 1) * self._period_ns / 1e9
 
     def on_message_received(self, msg: can.Message) -> None:
         m = self._decoders.get((msg.arbitration_id, bool(msg.is_extended_id)))
@@ -118,7 +126,7 @@ class RerunLiveListener(can.Listener):
                 series.values.setdefault(k, []).append(v)
             self.frames += 1
             # at SIM_TICK(k) every frame with t < k*T has arrived (the bus keeps order)
-            complete = m.frame_id == self._tick_id or self._last_tick_s is None
+            complete = m.frame_id == self._tick_id or self._t0 is not None
             if complete and t >= self._next_flush:
                 self._flush_locked(t)
 

@@ -359,7 +359,7 @@ def _dm1_texts(
         )
         if k in signals
     ]
-    if not keys:
+    if not keys or np.asarray(series_t).size == 0:
         return np.zeros(0), [], []
     table = np.column_stack([np.asarray(signals[k], dtype=np.int64) for k in keys])
     change = np.concatenate([[True], np.any(table[1:] != table[:-1], axis=1)])
