@@ -222,6 +222,8 @@ class OperatorModel:
         self._set_phase(t_s, target, why)
         self._stall_since = None
         self._last_angle = None
+        if source is Phase.P6_BUCKET_EMPTYING:
+            self.cycle_count += 1  # a cycle completes when its bucket has been emptied
         if target is Phase.P2_LEAVING_BANK and source is not Phase.P2A_TURN_LIMITED:
             self.b_k = self.dump_position(self.cycle_count)
             self.leg = self._outbound_leg()
@@ -402,14 +404,15 @@ class OperatorModel:
         f = self.params["filling"]
         k = self.params["knowledge"]
         min_x = float(k["bucket_reach"]) - float(f["penetration"])
-        throttle = float(f["throttle"]) if s.x_m > min_x else 0.0
+        advancing = s.x_m > min_x
+        throttle = float(f["throttle"])
         lift = float(f["lift"]) if s.bucket_height_m < float(f["max_height"]) else 0.0
         stalled = abs(s.speed_mps) < float(f["stall_speed"])
-        tilt = float(f["tilt"]) if stalled or s.x_m <= min_x else 0.0
+        tilt = float(f["tilt"]) if stalled or not advancing else 0.0
         c = Controls(
             throttle=throttle,
-            brake=0.0,
-            direction=1,
+            brake=0.0 if advancing else 1.0,
+            direction=1 if advancing else 0,
             kickdown=True,
             steering=self._steer(s, -float(self.params["approach"]["heading_gain"]) * s.theta_deg),
             lift=lift,
@@ -565,23 +568,28 @@ class OperatorModel:
         else:
             throttle, brake, direction = self._engine_throttle(), 1.0, 0
         lift = float(e["lift"]) if s.bucket_height_m < float(k["max_bucket_height"]) else 0.0
+        # tilt forward while the bucket's cutting edge stays above the side board
+        edge_floor = self.workplace.receiver_height + float(e["edge_clearance"])
+        tilt = -float(e["tilt"]) if self.edge_height(s) > edge_floor else 0.0
         c = Controls(
             throttle=throttle,
             brake=brake,
             direction=direction,
-            steering=self._steer(s, 0.0),
             lift=lift,
-            tilt=-float(e["tilt"]),
+            tilt=tilt,
         )
-        if s.bucket_payload_kg <= float(e["empty_fraction"]) * self._rated and (
-            s.bucket_angle_deg <= float(k["dump_angle"]) + float(e["angle_tolerance"])
-            or self._stalled(t_s, dt, s.bucket_angle_deg, float(e["stall_rate"]), 0.5)
-        ):
-            self.cycle_count += 1
-            if self._cycles_target > 0 and self.cycle_count >= self._cycles_target:
+        if s.bucket_payload_kg <= float(e["empty_fraction"]) * self._rated:
+            if self._cycles_target > 0 and self.cycle_count + 1 >= self._cycles_target:
                 return c, (Phase.FINISHED, "target number of cycles done")
             return c, (Phase.P7_LEAVING_RECEIVER, "bucket emptied")
         return c, None
+
+    def edge_height(self, s: MachineState) -> float:
+        """Height of the bucket's cutting edge as the operator judges it from the bucket."""
+        k = self.params["knowledge"]
+        beta = math.radians(s.bucket_angle_deg)
+        fwd, below = float(k["edge_forward_of_pin"]), float(k["edge_below_pin"])
+        return s.bucket_height_m + fwd * math.sin(beta) - below * math.cos(beta)
 
     def _lower_to_carry(self, s: MachineState, clear: bool) -> tuple[float, float]:
         r = self.params["return"]

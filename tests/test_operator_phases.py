@@ -157,7 +157,8 @@ def test_filling_until_bucket_full_and_never_beyond_the_bucket() -> None:
     limit = k["bucket_reach"] - sc.params["filling"]["penetration"]
     sc.set(x_m=limit - 0.01, bucket_angle_deg=10.0, speed_mps=0.0)
     sc.stays(Phase.P1_BUCKET_FILLING, n=10)
-    assert sc.last.throttle == 0.0  # the machine itself stays out of the pile
+    # the machine itself stays out of the pile: no traction, held; throttle for the pump
+    assert (sc.last.direction, sc.last.brake) == (0, 1.0)
     assert sc.last.tilt > 0  # curls instead
     sc.set(bucket_payload_kg=0.9 * k["rated_payload"])
     sc.step()
