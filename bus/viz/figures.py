@@ -20,6 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 from matplotlib.patches import Patch, Polygon, Rectangle
 
 from bus.viz import derive
@@ -109,7 +110,7 @@ def _harmony(ax: Axes, cs: CycleSeries) -> set[int]:
     return seen
 
 
-def figure13(decoded: LogLike, path: Path) -> Path:
+def build_figure13(decoded: LogLike) -> Figure:
     cs = derive.cycle_series(decoded)
     fig, axes = plt.subplots(
         len(derive.CONTROL_SIGNALS) + 1, 1, sharex=True, figsize=(9, 9), dpi=DPI
@@ -138,12 +139,10 @@ def figure13(decoded: LogLike, path: Path) -> Path:
     ax.set_ylabel("phase\n[#]", fontsize=8)
     ax.set_xlabel("simulated time [s]")
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def figure14(decoded: LogLike, path: Path) -> Path:
+def build_figure14(decoded: LogLike) -> Figure:
     cs = derive.cycle_series(decoded)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 5), dpi=DPI)
     seen = _location(a1, decoded, cs)
@@ -152,12 +151,10 @@ def figure14(decoded: LogLike, path: Path) -> Path:
     _phase_legend(a2, seen, loc="lower right")
     fig.suptitle("Machine location plot and harmony diagram (cf. paper Fig. 14)")
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def figure5(decoded: LogLike, path: Path) -> Path:
+def build_figure5(decoded: LogLike) -> Figure:
     cs = derive.cycle_series(decoded)
     fig, ax = plt.subplots(figsize=(6.5, 5), dpi=DPI)
     seen = _phase_lines(ax, cs.bucket_angle, cs.bucket_height, cs)
@@ -167,6 +164,10 @@ def figure5(decoded: LogLike, path: Path) -> Path:
     ax.grid(alpha=0.3)
     _phase_legend(ax, seen, loc="best")
     fig.tight_layout()
+    return fig
+
+
+def _save(fig: Figure, path: Path) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
@@ -233,9 +234,12 @@ def write_report(
     paths: list[Path] = []
     for i, decoded in enumerate(logs):
         suffix = "" if len(logs) == 1 else f"_{i + 1}"
-        for name, fn in ((FIG13, figure13), (FIG14, figure14), (FIG5, figure5)):
-            target = out / name.replace(".png", f"{suffix}.png")
-            paths.append(fn(decoded, target))
+        for name, build in (
+            (FIG13, build_figure13),
+            (FIG14, build_figure14),
+            (FIG5, build_figure5),
+        ):
+            paths.append(_save(build(decoded), out / name.replace(".png", f"{suffix}.png")))
     if len(logs) > 1:
         paths += compare(logs, out, names)
     return paths
