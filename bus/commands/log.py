@@ -17,6 +17,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+import can
+
 from bus.mcaplog.writer import DEFAULT_FLUSH_INTERVAL_S, McapLogWriter
 from bus.transport import BusError, add_bus_arguments, close_bus, open_bus, spec_from_args
 
@@ -53,6 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"seconds between flushes to disk (default {DEFAULT_FLUSH_INTERVAL_S})",
     )
     parser.add_argument(
+        "--rerun", action="store_true", help="also stream the bus live to a Rerun viewer"
+    )
+    parser.add_argument(
         "--ready-file",
         type=Path,
         help="create this file once the bus is open and the log started",
@@ -84,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
     spec = spec_from_args(args)
     bus = None
     writer: McapLogWriter | None = None
+    listeners: list[can.Listener] = []
     try:
         try:
             config = _read_config(args.config)
@@ -103,6 +109,13 @@ def run(args: argparse.Namespace) -> int:
             append=args.append,
             flush_interval_s=args.flush_interval,
         )
+        listeners.append(writer)
+        if args.rerun:
+            from bus.viz.live import RerunLiveListener
+
+            listeners.append(
+                RerunLiveListener(config=config, db=writer.db, dbc_text=writer.db_text)
+            )
         print(f"loaderbus log: recording {spec.describe()} into {args.output}", file=sys.stderr)
         sys.stderr.flush()
         if args.ready_file is not None:
@@ -111,13 +124,17 @@ def run(args: argparse.Namespace) -> int:
         while not stop and (deadline is None or time.monotonic() < deadline):
             msg = bus.recv(timeout=0.1)
             if msg is not None:
-                writer.on_message_received(msg)
+                for listener in listeners:
+                    listener.on_message_received(msg)
         # frames already delivered to our side of the bus still belong to the log
         drain_until = time.monotonic() + DRAIN_S
         while time.monotonic() < drain_until and (msg := bus.recv(timeout=0.0)) is not None:
-            writer.on_message_received(msg)
+            for listener in listeners:
+                listener.on_message_received(msg)
         return 0
     finally:
+        for listener in listeners[1:]:
+            listener.stop()
         if writer is not None:
             writer.stop()
             stats = writer.stats
