@@ -7,7 +7,7 @@ Autouse (every test, nothing to request):
   ended; the leftovers are killed first so they cannot disturb later tests. The test
   process is made a child subreaper, so grandchildren whose parent died (a hub left
   behind by a killed CLI) are caught as well. Processes from wider-scoped fixtures exist
-  before each test and are not counted.
+  before each test and are not counted, nor are multiprocessing's session helpers.
 - **no leaked buses**: a test fails when a bus it opened with ``bus.transport.open_bus``
   (closed first), or any python-can ``virtual`` bus, is still open after it.
 
@@ -39,6 +39,8 @@ from bus.hub import free_port as _free_port
 
 #: Seconds a child may take to finish after its test ended before it counts as leaked.
 LEAK_GRACE_S = 2.0
+#: Long-lived helpers a library starts once per session on purpose (not leaks).
+SESSION_HELPERS = ("multiprocessing.resource_tracker", "multiprocessing.forkserver")
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -58,7 +60,11 @@ def _no_leaks(request: pytest.FixtureRequest) -> Iterator[None]:
     yield
     problems: list[str] = []
 
-    new = [p for p in descendants() if p.pid not in before]
+    new = [
+        p
+        for p in descendants()
+        if p.pid not in before and not any(h in p.cmdline for h in SESSION_HELPERS)
+    ]
     if new:
         still = set(wait_gone([p.pid for p in new], LEAK_GRACE_S))
         leaked = [p for p in new if p.pid in still]
