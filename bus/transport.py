@@ -62,6 +62,22 @@ SOURCES = ("flag", "environment", "config file", "default")
 _open_buses: weakref.WeakSet[can.BusABC] = weakref.WeakSet()
 
 
+def _link_errors() -> tuple[type[BaseException], ...]:
+    errors: list[type[BaseException]] = [can.CanError, OSError]
+    try:
+        from can_remote.websocket import WebsocketClosed
+    except ImportError:  # pragma: no cover - python-can-remote is a dependency
+        pass
+    else:
+        errors.append(WebsocketClosed)
+    return tuple(errors)
+
+
+#: What ``recv``/``send`` raise when the link is gone (a dead hub: python-can-remote's
+#: ``WebsocketClosed`` on recv, ``BrokenPipeError`` on send); ``except LINK_ERRORS``.
+LINK_ERRORS: tuple[type[BaseException], ...] = _link_errors()
+
+
 class BusError(can.CanInitializationError):
     """A bus could not be opened; the message names interface, channel and a remedy."""
 

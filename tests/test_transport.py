@@ -20,6 +20,7 @@ from helpers.processes import ROOT, python_env, running
 from bus.hub import Hub
 from bus.transport import (
     DEFAULT_CHANNEL,
+    LINK_ERRORS,
     BusError,
     BusSpec,
     add_bus_arguments,
@@ -195,6 +196,10 @@ def test_failing_interface_names_interface_and_channel() -> None:
 def test_close_bus_after_the_hub_died_does_not_raise(hub: Hub) -> None:
     bus = open_bus(hub.spec)
     hub.stop()
+    with pytest.raises(LINK_ERRORS):  # what an ECU loop has to catch
+        for _ in range(3):
+            bus.recv(0.5)
+            bus.send(frame("x", 0))
     close_bus(bus)  # python-can-remote's own shutdown raises OSError 107 here
     close_bus(bus)  # and twice is fine
     close_bus(None)
