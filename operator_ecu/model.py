@@ -552,7 +552,8 @@ class OperatorModel:
 
     def _p5a(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
         """Lift at receiver: hold the machine and lift to dump height."""
-        c = Controls(throttle=self._engine_throttle(), brake=1.0, direction=0, lift=1.0)
+        lift = 1.0 if self._engine_ready(s) else 0.0
+        c = Controls(throttle=self._engine_throttle(), brake=1.0, direction=0, lift=lift)
         if s.bucket_height_m >= self.dump_height:
             return c, (Phase.P6_BUCKET_EMPTYING, "bucket high enough")
         return c, None
@@ -571,6 +572,8 @@ class OperatorModel:
         # tilt forward while the bucket's cutting edge stays above the side board
         edge_floor = self.workplace.receiver_height + float(e["edge_clearance"])
         tilt = -float(e["tilt"]) if self.edge_height(s) > edge_floor else 0.0
+        if not self._engine_ready(s):  # rev up first, then lift and dump
+            lift, tilt = 0.0, 0.0
         c = Controls(
             throttle=throttle,
             brake=brake,
@@ -583,6 +586,10 @@ class OperatorModel:
                 return c, (Phase.FINISHED, "target number of cycles done")
             return c, (Phase.P7_LEAVING_RECEIVER, "bucket emptied")
         return c, None
+
+    def _engine_ready(self, s: MachineState) -> bool:
+        """The operator hears whether the engine has revved up enough for the hydraulics."""
+        return s.engine_speed_rpm >= float(self.params["perception"]["hydraulics_engine_speed"])
 
     def edge_height(self, s: MachineState) -> float:
         """Height of the bucket's cutting edge as the operator judges it from the bucket."""

@@ -1,0 +1,270 @@
+"""Closed loop: the operator model drives the plant model (in one process, lock-step 20 ms).
+
+From the paper's start pose the loader completes phases 0-6 and full cycles, never enters
+the receiver or drives into the pile, arrives perpendicular with the bucket at dump
+height; and the paper's adaptation results hold as directions (Fig. 15-17).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cache
+
+import pytest
+
+from bus import contract
+from bus.signals import Controls, MachineState
+from bus.workplace import load_values, load_workplace
+from operator_ecu.model import OperatorModel
+from operator_ecu.params import load_operator
+from operator_ecu.phases import PAPER_PHASES, Phase
+
+plant_loader = pytest.importorskip("plant_ecu.loader")
+plant_params = pytest.importorskip("plant_ecu.params")
+
+#: Largest heading error on arrival at the receiver (deg), the stated tolerance.
+PERPENDICULAR_TOL_DEG = 6.0
+
+
+@dataclass
+class Run:
+    model: OperatorModel
+    t: list[float]
+    states: list[MachineState]
+    controls: list[Controls]
+    phases: list[Phase]
+
+    def sequence(self) -> list[Phase]:
+        out: list[Phase] = []
+        for p in self.phases:
+            if not out or out[-1] is not p:
+                out.append(p)
+        return out
+
+    def first(self, phase: Phase, after: int = 0) -> int:
+        """Index of the first step in ``phase`` at or after ``after``."""
+        return next(i for i in range(after, len(self.phases)) if self.phases[i] is phase)
+
+    def travelled(self, i0: int, i1: int) -> float:
+        dt = self.t[1] - self.t[0]
+        return sum(abs(s.speed_mps) * dt for s in self.states[i0:i1])
+
+
+@cache
+def run(
+    machine: Sequence[str] = (),
+    operator: Sequence[str] = (),
+    workplace: Sequence[str] = (),
+    cycles: int = 1,
+    max_time: float = 60.0,
+) -> Run:
+    wp = load_workplace(sets=list(workplace))
+    plant = plant_loader.WheelLoader(plant_params.load_machine(sets=list(machine)), wp)
+    model = OperatorModel(load_operator(sets=[f"session.cycles={cycles}", *operator]), wp)
+    dt = contract.tick_period_s()
+    out = Run(model, [], [], [], [])
+    k = 0
+    while k * dt < max_time and not model.finished:
+        s = plant.state()
+        c = model.step(k * dt, s)
+        out.t.append(k * dt)
+        out.states.append(s)
+        out.controls.append(c)
+        out.phases.append(model.phase)
+        plant.step(c, dt)
+        k += 1
+    return out
+
+
+def _assert_safe(r: Run) -> None:
+    collisions = {s.collision for s in r.states}
+    assert collisions == {"NONE"}, "touched the receiver or drove the machine into the pile"
+    assert min(s.z_m for s in r.states) > 0.0  # never in the receiver (z < 0)
+    assert min(s.x_m for s in r.states) > 0.0  # front axle never past the bank face
+
+
+def _arrival(r: Run, after: int = 0) -> tuple[MachineState, bool]:
+    """State on arrival at the receiver (end of phase 5), and whether 5a was needed."""
+    i5 = r.first(Phase.P5_TOWARDS_RECEIVER, after)
+    i = next(j for j in range(i5, len(r.phases)) if r.phases[j] is not Phase.P5_TOWARDS_RECEIVER)
+    return r.states[i], r.phases[i] is Phase.P5A_LIFT_AT_RECEIVER
+
+
+def reversing_point(r: Run) -> tuple[float, float]:
+    i = r.first(Phase.P4_REVERSING)
+    return r.states[i].x_m, r.states[i].z_m
+
+
+def loading_path(r: Run) -> float:
+    """Distance driven from leaving the bank to arriving at the receiver."""
+    return r.travelled(r.first(Phase.P2_LEAVING_BANK), _arrival_index(r))
+
+
+def _arrival_index(r: Run) -> int:
+    i5 = r.first(Phase.P5_TOWARDS_RECEIVER)
+    return next(j for j in range(i5, len(r.phases)) if r.phases[j] is not Phase.P5_TOWARDS_RECEIVER)
+
+
+def test_paper_cycle_phases_0_to_6() -> None:
+    r = run()
+    assert r.model.finished and r.model.cycle_count == 1
+    seq = [p for p in r.sequence() if p in PAPER_PHASES]
+    # the paper's order; 2a and 5a are intermediate phases that may appear
+    core: list[Phase] = []
+    for p in seq:
+        if p not in (Phase.P2A_TURN_LIMITED, Phase.P5A_LIFT_AT_RECEIVER) and (
+            not core or core[-1] is not p
+        ):
+            core.append(p)
+    assert core[:2] == [Phase.P0_INITIALISATION, Phase.P1A_TILT_BACK]
+    assert core[2:] == [
+        Phase.P2_LEAVING_BANK,
+        Phase.P3_RETARDATION,
+        Phase.P4_REVERSING,
+        Phase.P5_TOWARDS_RECEIVER,
+        Phase.P6_BUCKET_EMPTYING,
+    ]
+    _assert_safe(r)
+    arrival, needed_5a = _arrival(r)
+    assert abs(arrival.theta_deg - 90.0) <= PERPENDICULAR_TOL_DEG
+    assert abs(arrival.x_m - r.model.b_k) < 1.0  # on the approach line
+    i6 = r.first(Phase.P6_BUCKET_EMPTYING)
+    assert r.states[i6].bucket_height_m >= r.model.dump_height  # on arrival or after 5a
+    if not needed_5a:
+        assert arrival.bucket_height_m >= r.model.dump_height
+    # the material went into the receiver, none spilled on the way
+    start_payload = r.states[0].bucket_payload_kg
+    assert r.states[-1].receiver_payload_kg >= 0.9 * start_payload
+    # reversed beyond the receiver (x > b), where the estimation routine runs
+    assert reversing_point(r)[0] > r.model.b_k
+
+
+def test_reversing_leg_follows_the_v_pattern() -> None:
+    r = run()
+    i2, i4 = r.first(Phase.P2_LEAVING_BANK), r.first(Phase.P4_REVERSING)
+    reverse = r.states[i2:i4]
+    assert all(s.speed_mps <= 0.05 for s in reverse)
+    # theta turns from facing the bank towards the receiver while reversing (arc a)
+    assert reverse[-1].theta_deg > 15.0
+    # the loader moves away from the bank and the receiver line
+    assert reverse[-1].x_m > reverse[0].x_m and reverse[-1].z_m > reverse[0].z_m
+    # lifting all the way (rough style: full lever) until dump height
+    lifts = [c.lift for c in r.controls[i2:i4]]
+    assert max(lifts) == 1.0
+
+
+def test_full_cycles_load_the_receiver_evenly() -> None:
+    r = run(cycles=3, max_time=150.0)
+    assert r.model.finished and r.model.cycle_count == 3
+    seq = r.sequence()
+    for p in (
+        Phase.P7_LEAVING_RECEIVER,
+        Phase.P8_RETARDATION_AND_REVERSING,
+        Phase.P9_TOWARDS_BANK,
+        Phase.P10_RETARDATION_AT_BANK,
+        Phase.P1_BUCKET_FILLING,
+    ):
+        assert p in seq
+    _assert_safe(r)
+    # each cycle dumps further along the receiver, spread over its length
+    dumps = [
+        i
+        for i in range(1, len(r.phases))
+        if r.phases[i] is Phase.P6_BUCKET_EMPTYING
+        and r.phases[i - 1] is not Phase.P6_BUCKET_EMPTYING
+    ]
+    assert len(dumps) == 3
+    xs = [r.states[i].x_m for i in dumps]
+    assert xs == sorted(xs) and xs[-1] - xs[0] > 0.6
+    wp = load_workplace()
+    assert wp.receiver_x_min < xs[0] and xs[-1] < wp.receiver_x_max
+    # the receiver's load grows every cycle; later buckets come from the pile (phase 1)
+    loads = [r.states[i].receiver_payload_kg for i in dumps] + [r.states[-1].receiver_payload_kg]
+    assert all(b > a + 1000.0 for a, b in itertools.pairwise(loads))
+    for i in dumps[1:]:
+        arrival, _ = _arrival(r, after=i - 400)
+        assert abs(arrival.theta_deg - 90.0) <= PERPENDICULAR_TOL_DEG
+    # the return leg arrives at the bank perpendicular to it, on z = a
+    for i in [
+        j
+        for j in range(1, len(r.phases))
+        if r.phases[j] is Phase.P1_BUCKET_FILLING and r.phases[j - 1] is not Phase.P1_BUCKET_FILLING
+    ]:
+        assert abs(r.states[i].theta_deg) < 8.0
+        assert abs(r.states[i].z_m - wp.a) < 1.0
+
+
+def test_fig15_two_receiver_positions_two_successful_paths() -> None:
+    near = run()
+    far = run(workplace=("layout.b=14.0",))
+    for r in (near, far):
+        assert r.model.finished
+        _assert_safe(r)
+        arrival, _ = _arrival(r)
+        assert abs(arrival.theta_deg - 90.0) <= PERPENDICULAR_TOL_DEG
+        assert abs(arrival.x_m - r.model.b_k) < 1.0
+    assert far.model.b_k - near.model.b_k == pytest.approx(4.0)
+    assert _arrival(far)[0].x_m > _arrival(near)[0].x_m + 3.0
+    assert reversing_point(far) != reversing_point(near)
+
+
+def test_fig16_slower_lift_reverses_later_on_a_longer_path() -> None:
+    base = run()
+    slow = run(machine=("lift_control.scale=0.5",))
+    assert slow.model.finished
+    _assert_safe(slow)
+    assert math.hypot(*reversing_point(slow)) > math.hypot(*reversing_point(base)) + 0.5
+    assert loading_path(slow) > loading_path(base) + 1.0
+    # the slower lift still reaches dump height at the receiver (5a only if misjudged)
+    assert (
+        slow.states[slow.first(Phase.P6_BUCKET_EMPTYING)].bucket_height_m >= slow.model.dump_height
+    )
+
+
+def test_fig17_higher_bucket_at_phase_2_gives_a_shorter_path() -> None:
+    low = run(machine=("lift_control.scale=0.5",))
+    high = run(machine=("lift_control.scale=0.5",), operator=("phase0.bucket_height=1.8",))
+    assert high.model.finished
+    _assert_safe(high)
+    h2 = [r.states[r.first(Phase.P2_LEAVING_BANK)].bucket_height_m for r in (low, high)]
+    assert h2[1] > h2[0] + 0.5
+    assert math.hypot(*reversing_point(high)) < math.hypot(*reversing_point(low)) - 0.5
+    assert loading_path(high) < loading_path(low) - 1.0
+
+
+def test_smooth_style_completes_the_cycle() -> None:
+    r = run(operator=("style.mode=smooth",))
+    assert r.model.finished
+    _assert_safe(r)
+    levers = {c.lift for c in r.controls} | {c.steering for c in r.controls}
+    assert any(0.0 < abs(v) < 1.0 for v in levers)  # proportional, not only on/off
+
+
+def test_path_controller_completes_the_cycle() -> None:
+    r = run(operator=("path_control.enabled=true",))
+    assert r.model.finished
+    _assert_safe(r)
+    arrival, _ = _arrival(r)
+    assert abs(arrival.theta_deg - 90.0) <= PERPENDICULAR_TOL_DEG
+
+
+def test_closed_loop_is_deterministic() -> None:
+    a = run.__wrapped__()
+    b = run()
+    assert a.states == b.states and a.controls == b.controls
+
+
+def test_session_over_the_virtual_bus_completes_the_paper_cycle() -> None:
+    session = pytest.importorskip("bus.session")
+    result = session.run_session(
+        plant_params.load_machine(),
+        load_operator(),
+        load_values(),
+        cycles=1,
+        max_sim_time_s=60.0,
+    )
+    assert result.completed
+    assert result.status.cycle_count == 1
