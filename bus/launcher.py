@@ -1,0 +1,382 @@
+"""The main job: a loading session as separate processes over the bus, logged to MCAP.
+
+``loaderbus run`` starts, as separate processes, the hub (when the transport needs one),
+the MCAP logger, ``operator-ecu`` and ``plant-ecu``; it watches the bus for progress,
+stops everything when the operator has completed its cycles, and writes the run folder::
+
+    runs/<timestamp>/
+        bus.mcap        every frame, raw and decoded, with the DBC and the configuration
+        config.toml     the effective configuration (plant, operator, workplace)
+        plant.toml operator.toml workplace.toml   what each process was started with
+        summary.json    per-cycle and total figures (bus.summary)
+        *.log           each process's stderr
+
+Start order matters in lock-step: the logger and the operator must be listening before
+the plant sends its first tick, so each child signals readiness by creating the file
+given with ``--ready-file`` once its bus is open.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import logging
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import can
+
+from bus import contract, scenario, transport
+from bus.codec import Parser
+from bus.summary import SessionSummary, format_summary, summarize
+
+log = logging.getLogger(__name__)
+
+#: Wall-clock seconds a child may take to open its bus and say it is ready.
+READY_TIMEOUT_S = 60.0
+#: Wall-clock seconds a child may take to stop after SIGTERM before it is killed.
+STOP_TIMEOUT_S = 10.0
+
+
+@dataclass
+class Progress:
+    cycles_done: int
+    cycles_target: int
+    sim_time_s: float
+    wall_time_s: float
+    phase: str
+    final: bool = False  # the last report of the run
+
+    @property
+    def speed_up(self) -> float:
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else 0.0
+
+
+@dataclass
+class RunOptions:
+    out_dir: Path | None = None
+    cycles: int | None = None  # None: the workplace's passes per receiver
+    realtime: bool = False
+    scenario_file: Path | None = None
+    sets: Sequence[str] = ()
+    bus: transport.BusSpec | None = None  # None: a private hub on a free loopback port
+    max_sim_time_s: float = 1800.0
+    rerun: bool = False
+    report: bool = True
+    on_progress: Callable[[Progress], None] | None = None
+
+
+@dataclass
+class ChildResult:
+    name: str
+    returncode: int | None
+    log_path: Path
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    children: list[ChildResult]
+    summary: SessionSummary | None
+    interrupted: bool = False
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return (
+            not self.interrupted
+            and not self.errors
+            and all(c.returncode == 0 for c in self.children)
+        )
+
+
+class _Child:
+    def __init__(self, name: str, argv: list[str], out_dir: Path) -> None:
+        self.name = name
+        self.log_path = out_dir / f"{name}.log"
+        self.ready_file = out_dir / f".{name}.ready"
+        self.ready_file.unlink(missing_ok=True)
+        self._log: IO[bytes] = open(self.log_path, "wb")  # noqa: SIM115 - closed in wait()
+        log.info("starting %s: %s", name, " ".join(argv))
+        self.proc = subprocess.Popen(
+            [*argv, "--ready-file", str(self.ready_file)],
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # Ctrl-C reaches us; we stop the children in order
+        )
+
+    def wait_ready(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while not self.ready_file.exists():
+            if self.proc.poll() is not None:
+                raise RuntimeError(
+                    f"{self.name} exited with {self.proc.returncode} before it was ready; "
+                    f"see {self.log_path}"
+                )
+            if time.monotonic() > deadline:
+                raise RuntimeError(
+                    f"{self.name} not ready after {timeout:.0f} s; see {self.log_path}"
+                )
+            time.sleep(0.02)
+
+    def stop(self, timeout: float = STOP_TIMEOUT_S) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop within %.0f s; killing it", self.name, timeout)
+                self.proc.kill()
+                self.proc.wait()
+        return self.wait()
+
+    def wait(self, timeout: float | None = None) -> int | None:
+        try:
+            rc = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return None
+        self._log.close()
+        self.ready_file.unlink(missing_ok=True)
+        return rc
+
+    def result(self) -> ChildResult:
+        return ChildResult(self.name, self.proc.returncode, self.log_path)
+
+
+def default_out_dir(root: Path = Path("runs")) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = root / stamp
+    n = 1
+    while out.exists():
+        n += 1
+        out = root / f"{stamp}-{n}"
+    return out
+
+
+def _bus_argv(spec: transport.BusSpec) -> list[str]:
+    argv = ["-i", spec.interface]
+    if spec.channel is not None:
+        argv += ["-c", str(spec.channel)]
+    if spec.bitrate is not None:
+        argv += ["-b", str(spec.bitrate)]
+    return argv
+
+
+class _Monitor(can.Listener):
+    """Follows the operator's cycle count and the simulated time, for progress and stop."""
+
+    def __init__(self) -> None:
+        self.parser = Parser(messages=["OPERATOR_STATUS", contract.SIM_TICK])
+        self.cycles = 0
+        self.sim_time_s = 0.0
+        self.phase = "-"
+
+    def on_message_received(self, msg: can.Message) -> None:
+        name = self.parser.update(time.monotonic_ns(), msg)
+        if name == "OPERATOR_STATUS":
+            v = self.parser.values(name)
+            self.cycles = int(v["CycleCount"])
+            self.phase = str(v["Phase"])
+        elif name == contract.SIM_TICK:
+            self.sim_time_s = float(self.parser.values(name)["SimTime"])
+
+
+def run(options: RunOptions) -> RunResult:
+    """Run one loading session as separate processes and summarise its log."""
+    cfg = scenario.build(options.scenario_file, options.sets)
+    cycles = (
+        options.cycles if options.cycles is not None else int(cfg.workplace["receiver"]["passes"])
+    )
+    out_dir = options.out_dir or default_out_dir()
+    paths = scenario.write(cfg, out_dir)
+    config_json = out_dir / ".config.json"
+    config_json.write_text(json.dumps(cfg.to_dict()), encoding="utf-8")
+
+    from bus.hub import Hub
+
+    hub: Hub | None = None
+    spec = options.bus
+    if spec is None:
+        hub = Hub(port=0).start()
+        spec = hub.spec
+    else:
+        hub = _ensure_hub(spec)
+
+    py = sys.executable
+    busargv = _bus_argv(spec)
+    schedule = ["--schedule", "realtime" if options.realtime else "lockstep"]
+    children: list[_Child] = []
+    interrupted = threading.Event()
+    errors: list[str] = []
+    monitor = _Monitor()
+    old_int = signal.getsignal(signal.SIGINT)
+    old_term = signal.getsignal(signal.SIGTERM)
+
+    def _interrupt(signum: int, frame: Any) -> None:
+        interrupted.set()
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _interrupt)
+        signal.signal(signal.SIGTERM, _interrupt)
+    watch_bus: can.BusABC | None = None
+    notifier: can.Notifier | None = None
+    t_wall0 = time.monotonic()
+    try:
+        logger = _Child(
+            "logger",
+            [
+                py,
+                "-m",
+                "bus.cli",
+                "log",
+                "-o",
+                str(out_dir / "bus.mcap"),
+                "--config",
+                str(config_json),
+                *busargv,
+            ],
+            out_dir,
+        )
+        children.append(logger)
+        logger.wait_ready(READY_TIMEOUT_S)
+        listeners: list[can.Listener] = [monitor]
+        if options.rerun:
+            from bus.viz.live import RerunLiveListener
+
+            listeners.append(RerunLiveListener(config=cfg.to_dict()))
+        watch_bus = transport.open_bus(spec)
+        notifier = can.Notifier(watch_bus, listeners, timeout=0.1)
+        operator = _Child(
+            "operator-ecu",
+            [
+                py,
+                "-m",
+                "operator_ecu.cli",
+                *busargv,
+                *schedule,
+                "--operator",
+                str(paths["operator"]),
+                "--workplace",
+                str(paths["workplace"]),
+                "--cycles",
+                str(cycles),
+            ],
+            out_dir,
+        )
+        children.append(operator)
+        operator.wait_ready(READY_TIMEOUT_S)
+        plant = _Child(
+            "plant-ecu",
+            [
+                py,
+                "-m",
+                "plant_ecu.cli",
+                *busargv,
+                *schedule,
+                "--machine",
+                str(paths["plant"]),
+                "--workplace",
+                str(paths["workplace"]),
+                "--duration",
+                str(options.max_sim_time_s),
+            ],
+            out_dir,
+        )
+        children.append(plant)
+        plant.wait_ready(READY_TIMEOUT_S)
+        while not interrupted.is_set():
+            if operator.proc.poll() is not None or plant.proc.poll() is not None:
+                break
+            _report(options, monitor, cycles, t_wall0)
+            time.sleep(0.25)
+        _report(options, monitor, cycles, t_wall0, final=True)
+    except RuntimeError as e:
+        errors.append(str(e))
+    finally:
+        # Operator first (it stops commanding), then the plant, then the logger, which
+        # finalises the MCAP file, then the hub.
+        for child in reversed(children):
+            child.stop()
+        if notifier is not None:
+            notifier.stop()
+        if watch_bus is not None:
+            transport.close_bus(watch_bus)
+        if hub is not None:
+            hub.stop()
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
+    config_json.unlink(missing_ok=True)
+
+    summary: SessionSummary | None = None
+    mcap_path = out_dir / "bus.mcap"
+    if mcap_path.exists():
+        try:
+            from bus.mcaplog.reader import load_log
+
+            decoded = load_log(mcap_path)
+            summary = summarize(decoded)
+            (out_dir / "summary.json").write_text(
+                json.dumps(summary.to_dict(), indent=2), encoding="utf-8"
+            )
+            if options.report:
+                _write_report(decoded, out_dir, errors)
+        except Exception as e:  # a broken log must not hide the children's results
+            errors.append(f"summarising {mcap_path}: {e}")
+    else:
+        errors.append(f"no log written ({mcap_path})")
+    if (
+        summary is not None
+        and summary.totals.cycles_completed < cycles
+        and not interrupted.is_set()
+    ):
+        errors.append(f"only {summary.totals.cycles_completed} of {cycles} cycles completed")
+    return RunResult(out_dir, [c.result() for c in children], summary, interrupted.is_set(), errors)
+
+
+def _report(
+    options: RunOptions, monitor: _Monitor, cycles: int, t_wall0: float, final: bool = False
+) -> None:
+    if options.on_progress is not None:
+        wall = time.monotonic() - t_wall0
+        p = Progress(monitor.cycles, cycles, monitor.sim_time_s, wall, monitor.phase, final)
+        options.on_progress(p)
+
+
+def _write_report(decoded: Any, out_dir: Path, errors: list[str]) -> None:
+    try:
+        from bus.viz.figures import write_report
+    except ImportError:  # figures are optional until bus.viz lands
+        return
+    try:
+        write_report([decoded], out_dir)
+    except Exception as e:
+        errors.append(f"figures: {e}")
+
+
+def _ensure_hub(spec: transport.BusSpec) -> Any:
+    from bus.hub import ensure_hub
+
+    return ensure_hub(spec)
+
+
+def print_result(result: RunResult, stream: IO[str] = sys.stdout) -> None:
+    if result.summary is not None:
+        print(format_summary(result.summary), file=stream)
+    for c in result.children:
+        state = "ok" if c.returncode == 0 else f"exit {c.returncode}"
+        if c.returncode != 0:
+            print(f"{c.name}: {state} (see {c.log_path})", file=stream)
+    for e in result.errors:
+        print(f"error: {e}", file=stream)
+    if result.interrupted:
+        print("interrupted: every process was stopped; the log is finalised", file=stream)
+    print(f"run folder: {result.out_dir}", file=stream)

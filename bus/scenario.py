@@ -1,0 +1,110 @@
+"""The effective configuration of a session: plant, operator and workplace values.
+
+A session's configuration is the packaged defaults (``plant_ecu/machine.toml``,
+``operator_ecu/operator.toml``, ``bus/workplace.toml``), then a scenario file, then
+``--set`` items. A scenario file has up to three tables, each shaped like the file it
+overrides (plain values or ``{ value, unit, source }``)::
+
+    [plant.lift_control]
+    scale = 0.5            # the paper's Fig. 16 experiment
+
+    [workplace.layout]
+    b = 15.0               # the paper's Fig. 15: another receiver position
+
+A ``--set`` item names its side explicitly (``plant.lift_control.scale=0.5``) or just a
+section that only one side has (``lift_control.scale=0.5``, ``layout.b=15``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from bus import config, workplace
+
+SIDES = ("plant", "operator", "workplace")
+
+
+@dataclass
+class EffectiveConfig:
+    plant: dict[str, Any]
+    operator: dict[str, Any]
+    workplace: dict[str, Any]
+
+    def side(self, name: str) -> dict[str, Any]:
+        return {"plant": self.plant, "operator": self.operator, "workplace": self.workplace}[name]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"plant": self.plant, "operator": self.operator, "workplace": self.workplace}
+
+
+def defaults() -> EffectiveConfig:
+    from operator_ecu.params import load_operator
+    from plant_ecu.params import load_machine
+
+    return EffectiveConfig(load_machine(), load_operator(), workplace.load_values())
+
+
+def route(item: str, cfg: EffectiveConfig, sides: Sequence[str] = SIDES) -> tuple[str, str]:
+    """``(side, item without the side prefix)`` for one ``--set`` item."""
+    key = item.partition("=")[0].strip()
+    first = key.split(".", 1)[0]
+    if first in sides and "." in key:
+        return first, item.strip()[len(first) + 1 :]
+    owners = [s for s in sides if first in cfg.side(s)]
+    if len(owners) == 1:
+        return owners[0], item
+    if not owners:
+        raise config.ConfigError(
+            f"--set {item!r}: no section {first!r} in the {', '.join(sides)} parameters"
+        )
+    raise config.ConfigError(
+        f"--set {item!r}: section {first!r} exists in {' and '.join(owners)}; "
+        f"prefix it, e.g. {owners[0]}.{item}"
+    )
+
+
+def apply_sets(cfg: EffectiveConfig, sets: Sequence[str]) -> EffectiveConfig:
+    out = EffectiveConfig(dict(cfg.plant), dict(cfg.operator), dict(cfg.workplace))
+    for item in sets:
+        side, rest = route(item, out)
+        setattr(out, side, config.apply_overrides(out.side(side), [rest]))
+    return out
+
+
+def apply_scenario(cfg: EffectiveConfig, doc: Mapping[str, Any], label: str) -> EffectiveConfig:
+    unknown = set(doc) - set(SIDES)
+    if unknown:
+        raise config.ConfigError(
+            f"{label}: unknown table(s) {sorted(unknown)}; use [plant.*], [operator.*], "
+            "[workplace.*]"
+        )
+    out = EffectiveConfig(dict(cfg.plant), dict(cfg.operator), dict(cfg.workplace))
+    for side in SIDES:
+        if side in doc:
+            upd = config.apply_mapping(out.side(side), doc[side], f"{label} [{side}]")
+            setattr(out, side, upd)
+    return out
+
+
+def build(scenario: str | Path | None = None, sets: Sequence[str] = ()) -> EffectiveConfig:
+    """Defaults, then the scenario file, then the ``--set`` items."""
+    cfg = defaults()
+    if scenario is not None:
+        cfg = apply_scenario(cfg, config.read_toml(scenario), str(scenario))
+    return apply_sets(cfg, sets)
+
+
+def write(cfg: EffectiveConfig, out_dir: Path) -> dict[str, Path]:
+    """Write ``config.toml`` (all three sides) and one plain-value file per side."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {"config": out_dir / "config.toml"}
+    paths["config"].write_text(tomli_w.dumps(cfg.to_dict()), encoding="utf-8")
+    for side in SIDES:
+        paths[side] = out_dir / f"{side}.toml"
+        paths[side].write_text(tomli_w.dumps(cfg.side(side)), encoding="utf-8")
+    return paths

@@ -1,0 +1,187 @@
+"""``loaderbus run`` end to end: hub, logger, operator-ecu and plant-ecu as processes."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers.processes import run, running
+
+from bus.config import ConfigError
+from bus.mcaplog.reader import load_log
+from bus.scenario import build, route
+
+RUN = [sys.executable, "-m", "bus.cli", "run", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    out = tmp_path_factory.mktemp("run") / "session"
+    scenario = out.parent / "scenario.toml"
+    scenario.write_text("[workplace.receiver]\nheight = 3.0\n")
+    done = run(
+        [
+            *RUN,
+            "--cycles",
+            "2",
+            "--out",
+            str(out),
+            "--scenario",
+            str(scenario),
+            "--set",
+            "workplace.layout.b=11",
+            "--set",
+            "lift_control.scale=0.9",
+        ],
+        timeout=240,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    return out, done.stdout
+
+
+def test_the_run_folder_has_log_summary_config_and_figures(session: tuple[Path, str]) -> None:
+    out, stdout = session
+    for name in (
+        "bus.mcap",
+        "summary.json",
+        "config.toml",
+        "plant.toml",
+        "operator.toml",
+        "workplace.toml",
+        "plant-ecu.log",
+        "operator-ecu.log",
+        "logger.log",
+    ):
+        assert (out / name).is_file(), name
+    assert list(out.glob("*.png")), "figures are written into the run folder"
+    assert "t/h" in stdout and "run folder" in stdout
+
+
+def test_scenario_and_set_reach_the_effective_configuration(session: tuple[Path, str]) -> None:
+    out, _ = session
+    cfg = tomllib.loads((out / "config.toml").read_text())
+    assert cfg["workplace"]["layout"]["b"] == 11.0
+    assert cfg["workplace"]["receiver"]["height"] == 3.0
+    assert cfg["plant"]["lift_control"]["scale"] == 0.9
+    plant = tomllib.loads((out / "plant.toml").read_text())
+    assert plant["lift_control"]["scale"] == 0.9
+    # the log is self-describing: the same configuration is stored in it
+    assert load_log(out / "bus.mcap").config["workplace"]["layout"]["b"] == 11.0
+
+
+def test_summary_json_has_the_documented_keys_and_sensible_values(
+    session: tuple[Path, str],
+) -> None:
+    out, _ = session
+    s = json.loads((out / "summary.json").read_text())
+    assert [c["completed"] for c in s["cycles"]] == [True, True]
+    bucket_max_t = 12.0  # far above a 5-6 m^3 bucket of gravel: a sanity bound
+    for c in s["cycles"]:
+        assert 5.0 < c["duration_s"] < 200.0
+        assert 5.0 < c["distance_m"] < 150.0
+        rp = c["reversing_point"]
+        assert rp["x_m"] > 0.0 and rp["z_m"] > 0.0, "reverses inside the quadrant"
+        assert 0.0 < c["reverse_distance_m"] < c["distance_m"]
+        ar = c["arrival"]
+        assert ar["z_m"] > 0.0, "never enters the receiver"
+        assert abs(ar["theta_deg"] - 90.0) < 20.0, "arrives about perpendicular"
+        assert ar["bucket_height_m"] > 2.5
+        assert c["wait_at_receiver_s"] >= 0.0
+        assert 0.0 < c["fuel_l"] < 2.0
+        assert 1.0 < c["payload_t"] < bucket_max_t
+        starts = [p["start_s"] for p in c["phases"]]
+        assert starts == sorted(starts)
+        assert all(p["end_s"] >= p["start_s"] for p in c["phases"])
+    t = s["totals"]
+    assert t["tonnes"] == pytest.approx(sum(c["payload_t"] for c in s["cycles"]))
+    assert 50.0 < t["tonnes_per_hour"] < 2000.0
+    assert t["tonnes_per_litre"] > 1.0
+    assert math.isclose(t["duration_s"], sum(c["duration_s"] for c in s["cycles"]), rel_tol=1e-6)
+
+
+def test_every_side_spoke_on_the_bus(session: tuple[Path, str]) -> None:
+    out, _ = session
+    log = load_log(out / "bus.mcap")
+    for name in (
+        "MACHINE_CONTROLS",
+        "BJM1",
+        "OPERATOR_STATUS",
+        "SIM_TICK_ACK",
+        "EEC1",
+        "ETC2",
+        "LFE1",
+        "CCVS1",
+        "VEHICLE_POSE",
+        "VEHICLE_MOTION",
+        "IMPLEMENT_STATE",
+        "PAYLOAD",
+        "SIM_TICK",
+    ):
+        assert len(log.messages[name].t_s) > 10, name
+
+
+def test_two_runs_give_identical_decoded_logs(tmp_path: Path) -> None:
+    logs = []
+    for i in range(2):
+        out = tmp_path / f"r{i}"
+        done = run([*RUN, "--cycles", "1", "--out", str(out), "--no-report"], timeout=240)
+        assert done.returncode == 0, done.stdout + done.stderr
+        logs.append(load_log(out / "bus.mcap"))
+    a, b = logs
+    assert set(a.messages) == set(b.messages)
+    for name, sa in a.messages.items():
+        sb = b.messages[name]
+        assert np.array_equal(sa.t_s, sb.t_s), name
+        for sig, values in sa.signals.items():
+            assert np.array_equal(values, sb.signals[sig]), f"{name}.{sig}"
+
+
+def _poses(mcap: Path) -> int:
+    if not mcap.exists():
+        return 0
+    try:
+        return len(load_log(mcap).messages["VEHICLE_POSE"].t_s)
+    except Exception:  # header not flushed yet
+        return 0
+
+
+def test_ctrl_c_stops_every_child_and_leaves_a_readable_log(tmp_path: Path) -> None:
+    out = tmp_path / "interrupted"
+    with running([*RUN, "--cycles", "100", "--out", str(out), "--no-report"]) as proc:
+        mcap = out / "bus.mcap"
+        deadline = time.monotonic() + 120
+        while _poses(mcap) < 200:  # about 4 s of simulated driving, flushed to disk
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the run never got going"
+            time.sleep(0.5)
+        os.kill(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stdout + stderr
+    assert "interrupted" in stdout
+    log = load_log(mcap)
+    assert len(log.messages["VEHICLE_POSE"].t_s) >= 200
+
+
+def test_bad_parameters_are_one_clear_error(tmp_path: Path) -> None:
+    done = run([*RUN, "--set", "nosuch.key=1", "--out", str(tmp_path / "x")], timeout=60)
+    assert done.returncode == 2
+    assert "no section 'nosuch'" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+
+
+def test_set_items_route_to_the_side_that_has_the_section() -> None:
+    cfg = build()
+    assert route("layout.b=12", cfg) == ("workplace", "layout.b=12")
+    assert route("plant.lift_control.scale=0.5", cfg) == ("plant", "lift_control.scale=0.5")
+    assert route("lift_control.scale=0.5", cfg)[0] == "plant"
+    shared = next(s for s in cfg.plant if s in cfg.operator)
+    with pytest.raises(ConfigError, match="prefix it"):
+        route(f"{shared}.x=1", cfg)
