@@ -259,9 +259,14 @@ def test_frame_outlines_follow_heading_and_articulation() -> None:
 
 def test_frame_geometry_from_plant_config_or_stated_default() -> None:
     assert derive.frame_geometry({}) is derive.DEFAULT_FRAME
-    geo = derive.frame_geometry({"geometry": {"hinge_to_front_axle": 1.5, "width": 2.5}})
-    assert (geo.hinge_to_front_axle, geo.width) == (1.5, 2.5)
-    assert geo.hinge_to_rear_axle == derive.DEFAULT_FRAME.hinge_to_rear_axle
+    from plant_ecu.params import load_machine
+
+    machine = load_machine()
+    geo = derive.frame_geometry(machine)
+    assert geo.hinge_to_front_axle == machine["chassis"]["front_to_hinge"]
+    assert geo.width == machine["chassis"]["width"]
+    assert geo.bucket_width == machine["bucket"]["width"]
+    assert geo.front_overhang == derive.DEFAULT_FRAME.front_overhang  # not in the plant config
     assert "plant config" in geo.source
 
 

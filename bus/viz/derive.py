@@ -393,31 +393,27 @@ DEFAULT_FRAME = FrameGeometry(
     source="default: estimate for a 20-25 t wheel loader (wheelbase 3.6 m, width 2.9 m)",
 )
 
-#: Where the plant configuration may carry the frame geometry: field -> candidate keys.
-_FRAME_KEYS: dict[str, tuple[str, ...]] = {
-    "hinge_to_front_axle": ("hinge_to_front_axle", "front_axle_to_hinge", "l_front"),
-    "hinge_to_rear_axle": ("hinge_to_rear_axle", "rear_axle_to_hinge", "l_rear"),
-    "width": ("width", "frame_width", "track_width"),
-    "bucket_width": ("bucket_width",),
+#: Where the plant configuration (``plant_ecu/machine.toml`` values) carries the frame
+#: geometry: field -> dotted key.
+_FRAME_KEYS: dict[str, str] = {
+    "hinge_to_front_axle": "chassis.front_to_hinge",
+    "hinge_to_rear_axle": "chassis.hinge_to_rear",
+    "rear_overhang": "chassis.rear_overhang",
+    "width": "chassis.width",
+    "bucket_width": "bucket.width",
 }
 
 
 def frame_geometry(plant: Mapping[str, Any] | None) -> FrameGeometry:
-    """Frame dimensions from the plant config (any section naming the keys above), else
+    """Frame dimensions from the plant config (:data:`_FRAME_KEYS`), else
     :data:`DEFAULT_FRAME` for the missing ones."""
     found: dict[str, float] = {}
-
-    def visit(node: Mapping[str, Any]) -> None:
-        for key, val in node.items():
-            if isinstance(val, Mapping):
-                visit(val)
-                continue
-            for field_name, keys in _FRAME_KEYS.items():
-                if key in keys and field_name not in found and isinstance(val, int | float):
-                    found[field_name] = float(val)
-
-    if plant:
-        visit(plant)
+    for field_name, dotted in _FRAME_KEYS.items():
+        node: Any = plant or {}
+        for part in dotted.split("."):
+            node = node.get(part) if isinstance(node, Mapping) else None
+        if isinstance(node, int | float) and not isinstance(node, bool):
+            found[field_name] = float(node)
     if not found:
         return DEFAULT_FRAME
     base: dict[str, Any] = asdict(DEFAULT_FRAME) | found
