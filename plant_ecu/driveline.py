@@ -6,7 +6,9 @@ reflected onto it when a gear is engaged) and the vehicle speed ``v`` (m/s, fron
 The tyre force is linear in the slip speed ``r*w - v`` up to the traction limit
 ``mu * (N_front + N_rear)`` (each axle's normal load, clamped at 0), then saturates.
 Brakes (on the wheels) and rolling resistance / penetration resistance (on the vehicle)
-are Coulomb forces, regularised within a small speed band around standstill.
+are Coulomb forces, regularised within a small speed band around standstill; within
+that band the brakes hold the wheels exactly (static friction) when their torque
+suffices.
 
 Integration: linearly implicit (backward) Euler of the coupled pair, so the stiff tyre
 and the Coulomb bands are stable at any step; a Coulomb term outside its band is taken
@@ -52,6 +54,16 @@ def solve(
     else:
         bv, fv = (resist_forward if v >= 0.0 else resist_backward) / band, 0.0
     c = slip_stiffness
+    if bw != 0.0:
+        # static brake: try the wheels held (w' = 0); accept if the brake can hold them
+        v1 = (mass * v - dt * fv) / (mass + dt * (bv + c))
+        f = -c * v1
+        if f > traction_limit or f < -traction_limit:
+            f = traction_limit if f > 0.0 else -traction_limit
+            v1 = (mass * v + dt * (f - fv)) / (mass + dt * bv)
+        hold = drive_torque - radius * f + inertia * w / dt
+        if -brake_torque <= hold <= brake_torque:
+            return 0.0, v1, f
     a11 = inertia + dt * (bw + c * radius * radius)
     a12 = -dt * c * radius
     a21 = -dt * c * radius

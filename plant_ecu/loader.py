@@ -119,10 +119,22 @@ class WheelLoader:
             self.linkage.delta_max - self.linkage.delta_min
         )
         self._a_tilt_p, self._a_tilt_r = tp, tr
-        # reach of the machine from the front axle (for the cheap "near" tests)
-        self._reach = (
-            self.linkage.pivot_d + self.linkage.length + 2.0 + self._wb + self._rear_overhang
+        # reach of every checked point from the hinge (for the cheap "near" tests)
+        bkp = self.linkage.bucket
+        self._bucket_half_width = 0.5 * bkp["width"]
+        self._bucket_points = (
+            (bkp["edge_d"], bkp["edge_y"]),
+            (bkp["heel_d"], bkp["heel_y"]),
+            (0.0, 0.0),
         )
+        front = self._l_f + self.linkage.pivot_d + self.linkage.length
+        front += max(math.hypot(d, y) for d, y in self._bucket_points)
+        self._reach_hinge = math.hypot(
+            max(front, self._l_r + self._rear_overhang),
+            max(self._bucket_half_width, self._half_width, self._tyre_s),
+        )
+        self._pin_d = self._pin_y = 0.0
+        self._cb, self._sb = 1.0, 0.0
         # --- state ---
         wp = workplace
         self.x = wp.start_x
@@ -330,15 +342,17 @@ class WheelLoader:
     # ------------------------------------------------------------------ geometry
     def _refresh_geometry(self) -> None:
         lk = self.linkage
-        self._phi = lk.arm_angle(self.lift_length)
-        self._beta = lk.bucket_angle(self._phi, self.delta)
+        phi = lk.arm_angle(self.lift_length)
+        self._phi = phi
+        beta = lk.bucket_angle(phi, self.delta)
+        self._beta = beta
+        self._pin_d, self._pin_y = lk.pin(phi)
+        self._cb, self._sb = math.cos(beta), math.sin(beta)
 
     def _bucket_local(self, d: float, y: float) -> tuple[float, float]:
         """A bucket point (relative to the pin, floor flat) in front-frame coordinates."""
-        lk = self.linkage
-        pin_d, pin_y = lk.pin(self._phi)
-        cb, sb = math.cos(self._beta), math.sin(self._beta)
-        return pin_d + d * cb - y * sb, pin_y + d * sb + y * cb
+        cb, sb = self._cb, self._sb
+        return self._pin_d + d * cb - y * sb, self._pin_y + d * sb + y * cb
 
     def _edge_world(self) -> tuple[float, float, float]:
         bk = self.linkage.bucket
@@ -347,43 +361,54 @@ class WheelLoader:
         return self.x - d * ct, self.z - d * st, y
 
     def _collision_kind(self) -> str:
-        """What the machine's present pose touches: "RECEIVER", "PILE" or "NONE"."""
+        """What the machine's present pose touches: "RECEIVER", "PILE" or "NONE".
+
+        Checked points: bucket cutting edge, heel and pin at both bucket corners (against
+        the receiver below its side board height), the front tyres' fronts and the rear
+        corners (body: against the receiver and the pile)."""
         site = self.site
         x, z, th = self.x, self.z, self.theta
-        near_rec = site.near_receiver(x, z, self._reach)
-        near_pile = x - self._reach < 0.0
+        ct, st = math.cos(th), math.sin(th)
+        # hinge point; everything lies within _reach_hinge of it
+        hx, hz = x + self._l_f * ct, z + self._l_f * st
+        rr = self._reach_hinge
+        near_rec = site.rx_min - rr <= hx <= site.rx_max + rr and site.rz_min - rr <= hz <= rr
+        near_pile = hx - rr < 0.0
         if not near_rec and not near_pile:
             return "NONE"
-        ct, st = math.cos(th), math.sin(th)
         # front frame: forward u = (-ct, -st), left n = (st, -ct)
-        bk = self.linkage.bucket
-        half_w = 0.5 * bk["width"]
-        pts: list[tuple[float, float, float, bool]] = []  # x, z, height, is_body
-        for bd, by in ((bk["edge_d"], bk["edge_y"]), (bk["heel_d"], bk["heel_y"]), (0.0, 0.0)):
-            d, y = self._bucket_local(bd, by)
-            for s in (-half_w, half_w):
-                pts.append((x - d * ct + s * st, z - d * st - s * ct, y, False))
-        d = self._r
-        for s in (-self._tyre_s, self._tyre_s):
-            pts.append((x - d * ct + s * st, z - d * st - s * ct, self._body_y, True))
-        # rear frame
         thr = th - self.gamma
         cr, sr = math.cos(thr), math.sin(thr)
-        hx, hz = x + self._l_f * ct, z + self._l_f * st
-        rx, rz = (
-            hx + (self._l_r + self._rear_overhang) * cr,
-            hz + (self._l_r + self._rear_overhang) * sr,
+        back = self._l_r + self._rear_overhang
+        rx, rz = hx + back * cr, hz + back * sr
+        hw = self._half_width
+        dt_ = self._r
+        ts = self._tyre_s
+        body = (
+            (x - dt_ * ct + ts * st, z - dt_ * st - ts * ct),
+            (x - dt_ * ct - ts * st, z - dt_ * st + ts * ct),
+            (rx + hw * sr, rz - hw * cr),
+            (rx - hw * sr, rz + hw * cr),
         )
-        for s in (-self._half_width, self._half_width):
-            pts.append((rx + s * sr, rz - s * cr, self._body_y, True))
         if near_rec:
             h = site.receiver_height
-            for px, pz, py, _ in pts:
-                if py < h and site.over_receiver(px, pz):
-                    return "RECEIVER"
+            if self._body_y < h:
+                for px, pz in body:
+                    if site.over_receiver(px, pz):
+                        return "RECEIVER"
+            bw = self._bucket_half_width
+            for bd, by in self._bucket_points:
+                d, y = self._bucket_local(bd, by)
+                if y < h:
+                    cx, cz = x - d * ct, z - d * st
+                    if site.over_receiver(cx + bw * st, cz - bw * ct) or site.over_receiver(
+                        cx - bw * st, cz + bw * ct
+                    ):
+                        return "RECEIVER"
         if near_pile:
-            for px, _pz, _py, body in pts:
-                if body and site.pile_surface(px) > self._body_pile:
+            lim = self._body_pile
+            for px, _pz in body:
+                if site.pile_surface(px) > lim:
                     return "PILE"
         return "NONE"
 
