@@ -67,10 +67,14 @@ def test_controls_round_trip(c: Controls) -> None:
     got = controls_from_values(parser.values)
     half = 0.5 / 100.0  # one step in %, as a fraction of the lever, halved
     assert (
-        abs(got.throttle - c.throttle) <= resolution("MACHINE_CONTROLS", "ThrottleRequest") * half
+        abs(got.throttle - c.throttle)
+        <= resolution("MACHINE_CONTROLS", "ThrottleRequest") * half + 1e-12
     )
-    assert abs(got.brake - c.brake) <= resolution("MACHINE_CONTROLS", "ServiceBrake") * half
-    assert abs(got.steering - c.steering) <= resolution("MACHINE_CONTROLS", "SteeringLever") * half
+    assert abs(got.brake - c.brake) <= resolution("MACHINE_CONTROLS", "ServiceBrake") * half + 1e-12
+    assert (
+        abs(got.steering - c.steering)
+        <= resolution("MACHINE_CONTROLS", "SteeringLever") * half + 1e-12
+    )
     assert abs(got.lift - c.lift) <= resolution("BJM1", "Y_AxisPosition") * half + 1e-12
     assert abs(got.tilt - c.tilt) <= resolution("BJM1", "X_AxisPosition") * half + 1e-12
     assert (got.direction, got.gear_request, got.kickdown) == (
