@@ -27,15 +27,23 @@ runs one to completion.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 
 import can.interfaces.virtual
 import pytest
 from helpers.processes import become_subreaper, descendants, kill_all, wait_gone
+from hypothesis import settings
 
 from bus import transport
 from bus.hub import Hub
 from bus.hub import free_port as _free_port
+
+# CI runs must be reproducible: the same examples on every run (a failure found locally
+# keeps its seed in .hypothesis/; CI has none).
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 #: Seconds a child may take to finish after its test ended before it counts as leaked.
 LEAK_GRACE_S = 2.0
