@@ -21,6 +21,10 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
 
+import numpy as np
+from cantools.database.can import Database
+from numpy.typing import ArrayLike
+
 from bus.contract import load_database
 from bus.diagnostics import fmi_number, join_spn, split_spn
 
@@ -101,36 +105,83 @@ _DIRECTION_FROM_BUS = {"FORWARD": 1, "NEUTRAL": 0, "REVERSE": -1}
 _MPS_TO_KMH = 3.6
 
 
-def _axis(
-    lever: float, prefix: str, negative: str, positive: str, negative_is_plus: bool
-) -> SignalValues:
-    """BJM1 status and position of one joystick axis for a lever command in -1..1.
+@dataclass(frozen=True)
+class _Axis:
+    """One BJM1 joystick axis that carries a lever command (J1939-71: an unsigned position
+    and which side of neutral the lever is on)."""
 
-    ``negative_is_plus``: a positive lever command is the axis's negative side.
-    """
-    on_negative = lever > 0 if negative_is_plus else lever < 0
-    on_positive = lever < 0 if negative_is_plus else lever > 0
+    prefix: str  # "Y_Axis"
+    negative: str  # the negative side's status name part, e.g. "Back"
+    positive: str  # the positive side's, e.g. "Forward"
+    negative_is_plus: bool  # a positive lever command is the axis's negative side
+
+    @property
+    def neutral_signal(self) -> str:
+        return f"{self.prefix}NeutralStatus"
+
+    @property
+    def negative_signal(self) -> str:
+        return f"{self.prefix}{self.negative}Status"
+
+    @property
+    def positive_signal(self) -> str:
+        return f"{self.prefix}{self.positive}Status"
+
+    @property
+    def position_signal(self) -> str:
+        return f"{self.prefix}Position"
+
+
+#: Lift is the Y axis (raise = back, the negative side; lower = forward), tilt the X axis
+#: (roll back = left, the negative side; dump = right).
+_LIFT_AXIS = _Axis("Y_Axis", "Back", "Forward", negative_is_plus=True)
+_TILT_AXIS = _Axis("X_Axis", "Left", "Right", negative_is_plus=True)
+#: The status values (DBC value names) the lever rule reads.
+_IN_NEUTRAL, _ON_NEGATIVE, _ON_POSITIVE = "IN_NEUTRAL", "ON_NEGATIVE_SIDE", "ON_POSITIVE_SIDE"
+#: MACHINE_CONTROLS signals in % carrying a Controls field as a fraction (field -> signal).
+_PERCENT_FIELDS = {
+    "throttle": "ThrottleRequest",
+    "brake": "ServiceBrake",
+    "steering": "SteeringLever",
+}
+#: The messages carrying Controls.
+CONTROL_MESSAGES = ("MACHINE_CONTROLS", "BJM1")
+
+
+def _axis(lever: float, axis: _Axis) -> SignalValues:
+    """BJM1 status and position of one joystick axis for a lever command in -1..1."""
+    on_negative = lever > 0 if axis.negative_is_plus else lever < 0
+    on_positive = lever < 0 if axis.negative_is_plus else lever > 0
     return {
-        f"{prefix}NeutralStatus": "IN_NEUTRAL" if lever == 0 else "NOT_IN_NEUTRAL",
-        f"{prefix}{negative}Status": "ON_NEGATIVE_SIDE" if on_negative else "NOT_ON_NEGATIVE_SIDE",
-        f"{prefix}{positive}Status": "ON_POSITIVE_SIDE" if on_positive else "NOT_ON_POSITIVE_SIDE",
-        f"{prefix}Position": abs(lever) * 100.0,
+        axis.neutral_signal: _IN_NEUTRAL if lever == 0 else "NOT_IN_NEUTRAL",
+        axis.negative_signal: _ON_NEGATIVE if on_negative else "NOT_ON_NEGATIVE_SIDE",
+        axis.positive_signal: _ON_POSITIVE if on_positive else "NOT_ON_POSITIVE_SIDE",
+        axis.position_signal: abs(lever) * 100.0,
     }
 
 
-def _axis_lever(
-    v: Mapping[str, Any], prefix: str, negative: str, positive: str, negative_is_plus: bool
-) -> float:
-    """The lever command (-1..1) of one BJM1 axis; 0 in neutral or when not plausible."""
-    if v[f"{prefix}NeutralStatus"] == "IN_NEUTRAL":
-        return 0.0
-    on_negative = v[f"{prefix}{negative}Status"] == "ON_NEGATIVE_SIDE"
-    on_positive = v[f"{prefix}{positive}Status"] == "ON_POSITIVE_SIDE"
-    if on_negative == on_positive:  # neither side or both: no plausible deflection
-        return 0.0
-    magnitude = float(v[f"{prefix}Position"]) / 100.0
-    plus = on_negative if negative_is_plus else on_positive
-    return magnitude if plus else -magnitude
+def _lever(neutral: Any, on_negative: Any, on_positive: Any, position_pct: Any, axis: _Axis) -> Any:
+    """The one rule for reading a lever (-1..1) off a BJM1 axis, for scalars (bools, float)
+    and numpy arrays alike: 0 in neutral, and 0 when neither or both sides are reported (no
+    plausible deflection); else +-position / 100 with the sign of the side."""
+    plus, minus = (
+        (on_negative, on_positive) if axis.negative_is_plus else (on_positive, on_negative)
+    )
+    sign = (plus * 1.0 - minus * 1.0) * (1.0 - neutral * 1.0)
+    return sign * (position_pct / 100.0) + 0.0  # + 0.0: no negative zero
+
+
+def _axis_lever(v: Mapping[str, Any], axis: _Axis) -> float:
+    """The lever command (-1..1) of one BJM1 axis from decoded values (enums as names)."""
+    return float(
+        _lever(
+            v[axis.neutral_signal] == _IN_NEUTRAL,
+            v[axis.negative_signal] == _ON_NEGATIVE,
+            v[axis.positive_signal] == _ON_POSITIVE,
+            float(v[axis.position_signal]),
+            axis,
+        )
+    )
 
 
 def controls_to_messages(c: Controls) -> dict[str, SignalValues]:
@@ -143,15 +194,10 @@ def controls_to_messages(c: Controls) -> dict[str, SignalValues]:
         "MACHINE_CONTROLS": {
             "Direction": _DIRECTION_TO_BUS[(c.direction > 0) - (c.direction < 0)],
             "KickDown": "ON" if c.kickdown else "OFF",
-            "ThrottleRequest": c.throttle * 100.0,
-            "ServiceBrake": c.brake * 100.0,
-            "SteeringLever": c.steering * 100.0,
+            **{signal: getattr(c, f) * 100.0 for f, signal in _PERCENT_FIELDS.items()},
             "GearRequest": int(c.gear_request),
         },
-        "BJM1": {
-            **_axis(c.tilt, "X_Axis", "Left", "Right", negative_is_plus=True),
-            **_axis(c.lift, "Y_Axis", "Back", "Forward", negative_is_plus=True),
-        },
+        "BJM1": {**_axis(c.tilt, _TILT_AXIS), **_axis(c.lift, _LIFT_AXIS)},
     }
 
 
@@ -171,15 +217,79 @@ def controls_from_values(values: ValuesOf) -> Controls:
     mc = values("MACHINE_CONTROLS")
     bjm = values("BJM1")
     return Controls(
-        throttle=float(mc["ThrottleRequest"]) / 100.0,
-        brake=float(mc["ServiceBrake"]) / 100.0,
-        steering=float(mc["SteeringLever"]) / 100.0,
+        **{f: float(mc[signal]) / 100.0 for f, signal in _PERCENT_FIELDS.items()},
         direction=_DIRECTION_FROM_BUS.get(str(mc["Direction"]), 0),
         gear_request=_gear_request(mc["GearRequest"]),
         kickdown=mc["KickDown"] == "ON",
-        lift=_axis_lever(bjm, "Y_Axis", "Back", "Forward", negative_is_plus=True),
-        tilt=_axis_lever(bjm, "X_Axis", "Left", "Right", negative_is_plus=True),
+        lift=_axis_lever(bjm, _LIFT_AXIS),
+        tilt=_axis_lever(bjm, _TILT_AXIS),
     )
+
+
+def controls_arrays_from_values(
+    values: Mapping[str, Mapping[str, ArrayLike]], db: Database | None = None
+) -> dict[str, dict[str, np.ndarray]]:
+    """The vectorised :func:`controls_from_values`, for logs: ``values`` maps a message name
+    to its signals as arrays of raw values (enums as raw numbers, as in
+    ``bus.mcaplog.reader.DecodedLog.messages[name].signals``); value names are looked up
+    in ``db`` (default: the contract).
+
+    Returns the Controls fields per carrying message, each an array over that message's
+    samples (floats; direction, gear request and kick-down as numbers), for the messages
+    in ``values``: ``{"MACHINE_CONTROLS": {throttle, brake, steering, direction,
+    gear_request, kickdown}, "BJM1": {lift, tilt}}``. Same rules as the scalar function.
+    """
+    db = db or load_database()
+    out: dict[str, dict[str, np.ndarray]] = {}
+    if "MACHINE_CONTROLS" in values:
+        mc = {k: np.asarray(v, dtype=np.float64) for k, v in values["MACHINE_CONTROLS"].items()}
+
+        def lookup(
+            signal: str, number_of: Callable[[str], float], unnamed_as_raw: bool
+        ) -> np.ndarray:
+            """Per sample, the number a value name reads as; an unnamed raw value reads as
+            itself (the scalar path's int(raw)) or as a name that matches nothing."""
+            raw = mc[signal]
+            result = raw.copy() if unnamed_as_raw else np.full(raw.shape, number_of(""))
+            for number, name in _choices(db, "MACHINE_CONTROLS", signal).items():
+                result[raw == number] = number_of(name)
+            return result
+
+        out["MACHINE_CONTROLS"] = {
+            **{f: mc[signal] / 100.0 for f, signal in _PERCENT_FIELDS.items()},
+            "direction": lookup("Direction", lambda n: float(_DIRECTION_FROM_BUS.get(n, 0)), False),
+            "gear_request": lookup("GearRequest", lambda n: float(_gear_request(n)), True),
+            "kickdown": lookup("KickDown", lambda n: float(n == "ON"), False),
+        }
+    if "BJM1" in values:
+        bjm = {k: np.asarray(v, dtype=np.float64) for k, v in values["BJM1"].items()}
+
+        def is_value(signal: str, name: str) -> np.ndarray:
+            raws = [k for k, n in _choices(db, "BJM1", signal).items() if n == name]
+            return np.isin(bjm[signal], raws)
+
+        out["BJM1"] = {
+            field_name: np.asarray(
+                _lever(
+                    is_value(axis.neutral_signal, _IN_NEUTRAL),
+                    is_value(axis.negative_signal, _ON_NEGATIVE),
+                    is_value(axis.positive_signal, _ON_POSITIVE),
+                    bjm[axis.position_signal],
+                    axis,
+                ),
+                dtype=np.float64,
+            )
+            for field_name, axis in (("lift", _LIFT_AXIS), ("tilt", _TILT_AXIS))
+        }
+    return out
+
+
+def _choices(db: Database, message: str, signal: str) -> dict[float, str]:
+    """Raw value -> value name of an enum signal in ``db``."""
+    choices: Mapping[Any, Any] = (
+        db.get_message_by_name(message).get_signal_by_name(signal).choices or {}
+    )
+    return {float(k): str(v) for k, v in choices.items()}
 
 
 def dm1_values(faults: Sequence[Fault]) -> SignalValues:

@@ -135,6 +135,8 @@ def synthetic_log(a: float = A, start_height: float = 1.0, t_emptying: float = 3
                 "ServiceBrake": brake,
                 "SteeringLever": steering,
                 "Direction": direction,
+                "GearRequest": np.zeros(n, dtype=np.int64),  # AUTO
+                "KickDown": (phase == 11).astype(np.int64),  # ON while tilting back
             },
         ),
         "BJM1": Series(

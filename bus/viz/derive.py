@@ -13,7 +13,8 @@ Pure functions on numpy arrays and on a decoded log (:class:`LogLike`, which
 - :func:`frame_outlines`: the loader's two frames drawn at a pose and articulation.
 
 Signal names are the DBC's; enum values are looked up by their DBC value names, never as
-a second table of raw numbers.
+a second table of raw numbers. The control inputs are read with ``bus.signals`` (the one
+mapping of which signal carries which control), not re-derived here.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import cantools
 import numpy as np
 from cantools.database.can import Database
 
-from bus import contract
+from bus import contract, signals
 from bus import workplace as workplace_mod
 
 log = logging.getLogger(__name__)
@@ -202,9 +203,6 @@ _HELD: tuple[tuple[str, str, str], ...] = (
     ("engine_speed", "EEC1", "EngineSpeed"),
     ("fuel_rate", "LFE1", "EngineFuelRate"),
     ("bucket_payload", "PAYLOAD", "BucketPayload"),
-    ("throttle", "MACHINE_CONTROLS", "ThrottleRequest"),
-    ("brake", "MACHINE_CONTROLS", "ServiceBrake"),
-    ("steering", "MACHINE_CONTROLS", "SteeringLever"),
     ("phase_raw", PHASE_MESSAGE, PHASE_SIGNAL),
 )
 
@@ -266,32 +264,31 @@ def _signal(log: LogLike, message: str, signal: str) -> tuple[np.ndarray, np.nda
     return np.asarray(series.t_s, dtype=float), np.asarray(series.signals[signal])
 
 
-def _signed_axis(
-    log: LogLike, db: Database, t: np.ndarray, axis: str, plus_status: str, minus_status: str
-) -> FloatArray:
-    """A BJM1 axis as a signed deflection: + on ``plus_status``'s side, - on the other.
+def controls(decoded: LogLike, t: np.ndarray, db: Database | None = None) -> dict[str, FloatArray]:
+    """Fig. 13's control inputs (:data:`CONTROL_SIGNALS`) held on the time base ``t``.
 
-    BJM1 (J1939-71) sends an unsigned position and which side of neutral the lever is on.
+    Read with :func:`bus.signals.controls_arrays_from_values`, the same mapping the plant
+    applies to the frames (one definition of which signal carries which control and of
+    the BJM1 side logic); levers and pedals in % (100 x the ``Controls`` fraction),
+    direction +1 / 0 / -1. NaN where the carrying message is missing or not yet seen.
     """
-    pos = _signal(log, "BJM1", f"{axis}_AxisPosition")
-    plus = _signal(log, "BJM1", f"{axis}_Axis{plus_status}Status")
-    minus = _signal(log, "BJM1", f"{axis}_Axis{minus_status}Status")
-    if pos is None or plus is None or minus is None:
-        return np.full(t.shape, np.nan)
-    on_plus = raw_of(db, "BJM1", f"{axis}_Axis{plus_status}Status", "ON_NEGATIVE_SIDE")
-    on_minus = raw_of(db, "BJM1", f"{axis}_Axis{minus_status}Status", "ON_POSITIVE_SIDE")
-    sign = np.where(plus[1] == on_plus, 1.0, 0.0) - np.where(minus[1] == on_minus, 1.0, 0.0)
-    return hold(pos[0], np.asarray(pos[1], dtype=float) * sign, t)
-
-
-def _direction(log: LogLike, db: Database, t: np.ndarray) -> FloatArray:
-    d = _signal(log, "MACHINE_CONTROLS", "Direction")
-    if d is None:
-        return np.full(t.shape, np.nan)
-    fwd = raw_of(db, "MACHINE_CONTROLS", "Direction", "FORWARD")
-    rev = raw_of(db, "MACHINE_CONTROLS", "Direction", "REVERSE")
-    sign = np.where(d[1] == fwd, 1.0, 0.0) - np.where(d[1] == rev, 1.0, 0.0)
-    return hold(d[0], sign, t)
+    db = db or database_from_text(decoded.dbc_text)
+    present = {
+        m: decoded.messages[m].signals for m in signals.CONTROL_MESSAGES if m in decoded.messages
+    }
+    out = {attr: np.full(t.shape, np.nan) for attr in CONTROL_SIGNALS}
+    try:
+        per_message = signals.controls_arrays_from_values(present, db)
+    except KeyError as e:  # a log from another DBC version: no control inputs
+        log.warning("control inputs not plotted: signal %s missing in the log", e)
+        return out
+    for message, fields in per_message.items():
+        t_src = np.asarray(decoded.messages[message].t_s, dtype=float)
+        for attr, (_, unit) in CONTROL_SIGNALS.items():
+            if attr in fields:  # a "%" is 100 x the Controls fraction; direction as is
+                scale = 100.0 if unit == "%" else 1.0
+                out[attr] = hold(t_src, fields[attr] * scale, t)
+    return out
 
 
 def time_base(log: LogLike) -> FloatArray:
@@ -305,7 +302,7 @@ def time_base(log: LogLike) -> FloatArray:
 
 
 def _used_messages() -> list[str]:
-    return sorted({m for _, m, _ in _HELD} | {"BJM1"})
+    return sorted({m for _, m, _ in _HELD} | set(signals.CONTROL_MESSAGES))
 
 
 def cycle_series(log: LogLike) -> CycleSeries:
@@ -322,14 +319,7 @@ def cycle_series(log: LogLike) -> CycleSeries:
     else:
         d_native = travelled_distance(motion[0], motion[1])
         distance = np.interp(t, motion[0], d_native, left=np.nan)
-    return CycleSeries(
-        t=t,
-        lift=_signed_axis(log, db, t, "Y", "Back", "Forward"),
-        tilt=_signed_axis(log, db, t, "X", "Left", "Right"),
-        direction=_direction(log, db, t),
-        distance=distance,
-        **held,
-    )
+    return CycleSeries(t=t, distance=distance, **controls(log, t, db), **held)
 
 
 # --- workplace and machine geometry ---------------------------------------------------------
