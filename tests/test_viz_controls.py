@@ -5,6 +5,7 @@ allows (implausible joystick states, "not available", error values included)."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict
 from typing import Any
 
@@ -113,9 +114,9 @@ def test_array_mapping_reads_back_what_the_operator_sent(sent: list[Controls]) -
     for c in sent:
         for name, values in controls_to_messages(c).items():
             frame = packer.pack(name, values)
-            for s, v in DB.decode_message(
-                frame.arbitration_id, frame.data, decode_choices=False
-            ).items():
+            raw = DB.get_message_by_name(name).decode(bytes(frame.data), decode_choices=False)
+            assert isinstance(raw, dict)
+            for s, v in raw.items():
                 columns[name].setdefault(s, []).append(float(v))  # type: ignore[arg-type]
     arrays = controls_arrays_from_values(
         {m: {s: np.array(v) for s, v in sig.items()} for m, sig in columns.items()}
@@ -140,11 +141,11 @@ def test_views_plot_the_controls_the_plant_reads() -> None:
     cs = derive.cycle_series(log)
     db = derive.database_from_text(log.dbc_text)
 
-    def named(message: str, i: int) -> dict[str, Any]:
+    def named(message: str, *, i: int) -> dict[str, Any]:
         m = db.get_message_by_name(message)
         out: dict[str, Any] = {}
         for s, v in log.messages[message].signals.items():
-            choices = m.get_signal_by_name(s).choices or {}
+            choices: dict[Any, Any] = dict(m.get_signal_by_name(s).choices or {})
             out[s] = str(choices[int(v[i])]) if int(v[i]) in choices else float(v[i])
         return out
 
@@ -152,7 +153,7 @@ def test_views_plot_the_controls_the_plant_reads() -> None:
     idx = np.searchsorted(cs.t, log.messages["BJM1"].t_s)
     assert np.array_equal(cs.t[idx], log.messages["BJM1"].t_s)
     for i in range(0, idx.size, 7):
-        c = controls_from_values(lambda m, i=i: named(m, i))
+        c = controls_from_values(functools.partial(named, i=i))
         k = idx[i]
         assert cs.lift[k] == 100.0 * c.lift
         assert cs.tilt[k] == 100.0 * c.tilt
