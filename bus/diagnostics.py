@@ -78,6 +78,14 @@ class Dtc(IntEnum):
     )
     #: Bucket payload above the rated load.
     BUCKET_OVERLOAD = (520198, "ABOVE_NORMAL_MODERATELY_SEVERE", "bucket payload above rated")
+    #: The engine has stalled (dragged below its stall speed); it restarts when the operator
+    #: holds neutral, the service brake, a released throttle and centred levers (the
+    #: start interlock).
+    ENGINE_STALLED = (
+        520199,
+        "BELOW_NORMAL_MOST_SEVERE",
+        "engine stalled: restart with neutral, brake, throttle released, levers centred",
+    )
 
     @property
     def fmi(self) -> int:

@@ -20,6 +20,14 @@ Phases, events and actions are listed in :mod:`operator_ecu.phases`. How the mod
   delayed.
 - **Styles.** ``rough`` (the paper's): levers on/off with a dead band, throttle at its
   maximum; ``smooth``: levers and pedals proportional to the error.
+- **Levers at end stops** (:mod:`operator_ecu.end_stops`): whatever the phase commands,
+  a lift or tilt lever is released when the bucket height / angle has stopped changing
+  while it is held (end stop or relief), or has reached a known end position (maximum
+  height, full roll back, full dump); held again only when the command changes.
+- **Engine stalled** (the operator hears it: engine speed below
+  ``perception.engine_stopped_speed``): the phase is kept, the operator holds the
+  machine (neutral, brake, throttle released, levers centred: the restart action the
+  plant's start interlock asks for) until the engine runs again, then carries on.
 - **Machine state missing** (``seen is None``): neutral, brakes on, no throttle, levers
   centred, phase ``WAITING_FOR_MACHINE``. **Resume rule:** when state returns, the
   operator re-enters the phase that was interrupted, with that phase's entry actions
@@ -40,6 +48,7 @@ from typing import Any
 from bus.signals import Controls, MachineState, OperatorStatus
 from bus.workplace import Workplace
 from operator_ecu import estimation, geometry
+from operator_ecu.end_stops import LeverRelease
 from operator_ecu.path_control import PIController, PlannedPath
 from operator_ecu.phases import Phase
 
@@ -133,6 +142,10 @@ class OperatorModel:
         self._plan: PlannedPath | None = None
         pc = p["path_control"]
         self._pi = PIController(float(pc["kp"]), float(pc["ki"]), float(pc["limit"]))
+        es = p["end_stops"]
+        self._lift_release = LeverRelease(float(es["lift_motion"]), float(es["hold_time"]))
+        self._tilt_release = LeverRelease(float(es["tilt_motion"]), float(es["hold_time"]))
+        self._engine_stopped = float(p["perception"]["engine_stopped_speed"])
         self.b_k = self.dump_position(0)
         self.leg = self._outbound_leg()
         self.last_estimate: estimation.LiftEstimate | None = None
@@ -191,6 +204,14 @@ class OperatorModel:
         else:
             self._travel += abs(seen.speed_mps) * dt
         self._ratio.update(t_s, seen.bucket_height_m, self._travel)
+        if seen.engine_speed_rpm < self._engine_stopped:
+            self._lift_release.reset()
+            self._tilt_release.reset()
+            return self._hold()  # the restart action; the phase carries on afterwards
+        return self._release_at_end_stops(t_s, seen, self._decide(t_s, seen, dt))
+
+    def _decide(self, t_s: float, seen: MachineState, dt: float) -> Controls:
+        """The current phase's controls (with its transitions)."""
         controls = self._hold()
         for _ in range(MAX_CHAIN):
             if self._pending is not None and t_s + 1e-9 >= self._pending[1]:
@@ -208,6 +229,31 @@ class OperatorModel:
                 break
         return controls
 
+    def _release_at_end_stops(self, t_s: float, s: MachineState, c: Controls) -> Controls:
+        k = self.params["knowledge"]
+        lift = self._lift_release.apply(
+            t_s, c.lift, s.bucket_height_m, high_end=float(k["max_bucket_height"])
+        )
+        tilt = self._tilt_release.apply(
+            t_s,
+            c.tilt,
+            s.bucket_angle_deg,
+            low_end=float(k["dump_angle"]),
+            high_end=float(k["rollback_angle"]),
+        )
+        if lift == c.lift and tilt == c.tilt:
+            return c
+        return Controls(
+            throttle=c.throttle,
+            brake=c.brake,
+            steering=c.steering,
+            direction=c.direction,
+            gear_request=c.gear_request,
+            kickdown=c.kickdown,
+            lift=lift,
+            tilt=tilt,
+        )
+
     # ------------------------------------------------------------------ transitions
 
     def _set_phase(self, t_s: float, target: Phase, why: str) -> None:
@@ -222,6 +268,8 @@ class OperatorModel:
         self._set_phase(t_s, target, why)
         self._stall_since = None
         self._last_angle = None
+        self._lift_release.reset()
+        self._tilt_release.reset()
         if source is Phase.P6_BUCKET_EMPTYING:
             self.cycle_count += 1  # a cycle completes when its bucket has been emptied
         if target is Phase.P2_LEAVING_BANK and source is not Phase.P2A_TURN_LIMITED:

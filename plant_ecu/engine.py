@@ -15,6 +15,12 @@ Choices (numbers in ``machine.toml`` ``[engine]``):
   and torque fraction: ``fuel = max(f0(n), bsfc(n, T/T_full) * P)`` for ``T >= 0``;
   below zero net torque the fuel falls linearly with ``u`` to zero (overrun fuel cut).
 - Inertia: engine and torque converter impeller together (one rigid shaft).
+- Stall and restart: a running engine dragged below ``stall_speed`` stalls (the ECU cuts
+  fuel: no combustion torque, no fuel; ``running`` False, ``stalls`` counted) and stays
+  stopped: friction brings it to rest. With ``crank`` the starter drives it with
+  ``starter_torque`` until ``firing_speed``, where injection starts again (``running``);
+  the stall check is armed again once the engine has passed ``stall_speed``. The loader
+  decides when the starter cranks (the operator's restart action).
 """
 
 from __future__ import annotations
@@ -34,19 +40,25 @@ class Engine:
 
     __slots__ = (
         "_alt_w",
+        "_armed",
         "_bsfc",
         "_droop",
         "_f0",
         "_fan_k",
+        "_firing",
         "_fric",
         "_full",
         "_inv_j",
         "_lag",
+        "_stall",
+        "_starter",
         "fuel_gps",
         "high_idle",
         "low_idle",
         "omega",
         "reference_torque",
+        "running",
+        "stalls",
         "t_fric",
         "t_full",
         "torque",
@@ -72,7 +84,13 @@ class Engine:
         fan_omega = float(p["fan_rated_speed"]) / RPM
         self._fan_k = fan_w / fan_omega**3
         self._alt_w = float(p["alternator_power"]) * 1000.0
+        self._stall = float(p["stall_speed"])
+        self._firing = float(p["firing_speed"])
+        self._starter = float(p["starter_torque"])
         self.omega = speed_rpm / RPM
+        self.running = speed_rpm > self._stall
+        self._armed = self.running
+        self.stalls = 0
         self.u = 0.0
         self.u_cmd = 0.0
         self.torque = 0.0
@@ -88,11 +106,33 @@ class Engine:
         """Fan (cube law in speed) and alternator (constant power) torque, N*m."""
         return self._fan_k * omega * omega + self._alt_w / max(omega, 20.0)
 
-    def step(self, dt: float, throttle: float, load_torque: float) -> None:
+    def step(self, dt: float, throttle: float, load_torque: float, crank: bool = False) -> None:
         """Advance by ``dt``: governor, torque, fuel, then the shaft speed (explicit Euler;
-        the governor loop's time constant is tens of ms, dt is 1-2 ms)."""
+        the governor loop's time constant is tens of ms, dt is 1-2 ms). ``crank``: the
+        starter is engaged (it only acts on a stopped engine)."""
         omega = self.omega
         n = omega * RPM
+        if self.running:
+            if n >= self._stall:
+                self._armed = True
+            elif self._armed:
+                self.running = False
+                self._armed = False
+                self.stalls += 1
+                self.u = 0.0
+        elif crank and n >= self._firing:
+            self.running = True
+        if not self.running:
+            t_fric = self._fric(n) if n > 1.0 else 0.0
+            starter = self._starter if crank else 0.0
+            self.u_cmd = self.u = 0.0
+            self.t_full = self._full(n)
+            self.t_fric = t_fric
+            self.torque = -t_fric
+            self.fuel_gps = 0.0
+            omega += dt * (starter - t_fric - load_torque) * self._inv_j
+            self.omega = omega if omega > 0.0 else 0.0
+            return
         u_cmd = (self.low_idle + throttle * (self.high_idle - self.low_idle) - n) / self._droop
         if u_cmd < 0.0:
             u_cmd = 0.0

@@ -16,7 +16,15 @@ Choices (``[working_hydraulics]``, ``[lift_control]``):
   its rod side (smaller area, faster).
 - Relief / end stops: a function whose load pressure would exceed the relief pressure, or
   that is pushed against its end stop, does not move; the pump then stands at the relief
-  pressure (pressure cut-off) with standby flow, plus any flow it still gives the others.
+  pressure (pressure cut-off) with standby flow, plus any flow it still gives the others
+  (an LS pump delivering another function's flow at the stalled function's relief
+  pressure: the loss a real operator avoids by releasing the lever at the end stop).
+- Torque limiter with engine-speed sensing (anti-stall): the pump controller reduces the
+  displacement so that the pump torque stays below ``torque_limit`` (the hydro-mechanical
+  torque/power limiter), and, below ``antistall_speed_full``, below a limit falling
+  linearly to zero at ``antistall_speed_zero`` (the electronic anti-stall of loader pump
+  controllers, which read the engine speed): a lugging engine sheds hydraulic load before
+  it dies. Every pumped function then gets the same fraction of its flow, as above.
 - Cylinder speeds follow from flow and area (incompressible oil, no valve dynamics).
 """
 
@@ -34,6 +42,8 @@ class WorkingHydraulics:
         "_a_lift",
         "_a_tilt_p",
         "_a_tilt_r",
+        "_as_full",
+        "_as_zero",
         "_disp",
         "_eta",
         "_eta_v",
@@ -42,6 +52,7 @@ class WorkingHydraulics:
         "_margin",
         "_standby_p",
         "_standby_q",
+        "_t_limit",
         "_tilt_q",
         "lift_flow",
         "lift_relief",
@@ -53,6 +64,7 @@ class WorkingHydraulics:
         "relief",
         "tilt_flow",
         "tilt_relief",
+        "torque_limited",
     )
 
     def __init__(self, p: Mapping[str, Any], lift_scale: float) -> None:
@@ -71,6 +83,11 @@ class WorkingHydraulics:
         bore, rod = float(p["tilt_bore"]), float(p["tilt_rod"])
         self._a_tilt_p = math.pi / 4.0 * bore * bore
         self._a_tilt_r = math.pi / 4.0 * (bore * bore - rod * rod)
+        self._t_limit = float(p["torque_limit"])
+        self._as_zero = float(p["antistall_speed_zero"]) * math.pi / 30.0
+        self._as_full = float(p["antistall_speed_full"]) * math.pi / 30.0
+        if not self._as_full > self._as_zero:
+            raise ValueError("working hydraulics: antistall_speed_full must exceed _zero")
         self.lift_scale = lift_scale
         self.lift_flow = 0.0
         self.tilt_flow = 0.0
@@ -80,6 +97,15 @@ class WorkingHydraulics:
         self.pump_torque = 0.0
         self.lift_relief = False
         self.tilt_relief = False
+        self.torque_limited = False
+
+    def torque_limit(self, omega_e: float) -> float:
+        """Largest pump torque (N*m) the controller allows at engine speed ``omega_e``."""
+        if omega_e >= self._as_full:
+            return self._t_limit
+        if omega_e <= self._as_zero:
+            return 0.0
+        return self._t_limit * (omega_e - self._as_zero) / (self._as_full - self._as_zero)
 
     @property
     def lift_area(self) -> float:
@@ -147,9 +173,26 @@ class WorkingHydraulics:
             else:
                 q_tilt = -tilt * self._tilt_q
                 p_load = max(p_load, p_tilt_dump)
+        if active:
+            p = p_load + self._margin
+            if p > relief:
+                p = relief
+            if p < self._standby_p:
+                p = self._standby_p
+        else:
+            p = self._standby_p
+        w = omega_e if omega_e > 1.0 else 1.0
+        # torque limiter / anti-stall: the flow the pump may deliver at pressure p
+        q_torque = self.torque_limit(omega_e) * w * self._eta / p
+        q_standby = self._standby_q if self._standby_q < q_max else q_max
+        self.torque_limited = False
+        if q_torque < q_max + q_standby:
+            self.torque_limited = q_lift + q_tilt + q_standby > q_torque
+            q_standby = q_standby if q_standby < q_torque else q_torque
+            q_max = q_torque - q_standby
         demand = q_lift + q_tilt
         if demand > q_max:
-            share = q_max / demand
+            share = q_max / demand if q_max > 0.0 else 0.0
             q_lift *= share
             q_tilt *= share
             demand = q_max
@@ -159,16 +202,8 @@ class WorkingHydraulics:
             v_tilt = q_tilt / self._a_tilt_p if tilt > 0.0 else -q_tilt / self._a_tilt_r
         self.lift_flow = q_lift if q_lift > 0.0 else -v_lift * self._a_lift
         self.tilt_flow = q_tilt
-        if active:
-            p = p_load + self._margin
-            if p > relief:
-                p = relief
-            if p < self._standby_p:
-                p = self._standby_p
-        else:
-            p = self._standby_p
-        q = demand + (self._standby_q if self._standby_q < q_max else q_max)
+        q = demand + q_standby
         self.pump_pressure = p
         self.pump_flow = q
-        self.pump_torque = p * q / ((omega_e if omega_e > 1.0 else 1.0) * self._eta)
+        self.pump_torque = p * q / (w * self._eta)
         return v_lift, v_tilt

@@ -17,7 +17,13 @@ Coupling, per internal step ``dt`` (``[numerics] dt``, 1 ms by default):
 7. Implement: lift cylinder length and tilt angle, end stops, ground contact of the bucket.
 8. Pile: submerged depth of the cutting edge -> penetration force, filling; emptying by
    bucket angle into the receiver or spilled.
-9. Collisions: bucket and body points against the receiver (and the body against the
+9. Engine stall: a stalled engine (see :mod:`plant_ecu.engine`) reports
+   ``Dtc.ENGINE_STALLED`` in DM1_ENGINE; the starter cranks once the controls have been
+   in neutral with the service brake pressed, the throttle released (0) and every lever
+   centred (no hydraulic load on the starter) for
+   ``engine.restart_hold`` (the DBC has no key switch: these are the start interlock's
+   conditions, and holding them is the operator's restart action).
+10. Collisions: bucket and body points against the receiver (and the body against the
    pile) are checked after the step; a step that would enter is undone (vehicle motion,
    implement motion, or both) and the vehicle stopped: the machine is physically stopped,
    never passes through, and reports ``collision`` plus a DM1 fault.
@@ -48,6 +54,8 @@ from plant_ecu.transmission import Transmission
 #: DM1 node and DTC of each collision kind.
 COLLISION_DTC = {"RECEIVER": Dtc.RECEIVER_COLLISION, "PILE": Dtc.MACHINE_IN_PILE}
 COLLISION_NODE = "VEHICLE"
+#: DM1 node of the engine's faults (stall).
+ENGINE_NODE = "ENGINE"
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
@@ -113,6 +121,8 @@ class WheelLoader:
         self._lift_fill_gain = float(dg["lift_fill_gain"])
         self._body_pile = float(dg["body_in_pile_depth"])
         self._hold = float(m["collision"]["hold_time"])
+        self._restart_hold = float(m["engine"]["restart_hold"])
+        self._restart_timer = 0.0
         hy = self.hydraulics
         tp, tr = hy.tilt_areas
         self._tilt_lever = float(m["working_hydraulics"]["tilt_stroke"]) / (
@@ -261,6 +271,8 @@ class WheelLoader:
         if self.collision != "NONE":
             dtc = COLLISION_DTC[self.collision]
             faults[COLLISION_NODE] = [dtc.fault(self._occurrences[self.collision])]
+        if not eng.running:
+            faults[ENGINE_NODE] = [Dtc.ENGINE_STALLED.fault(max(eng.stalls, 1))]
         return MachineState(
             x_m=self.x,
             z_m=self.z,
@@ -297,6 +309,9 @@ class WheelLoader:
             "engine_torque_nm": eng.torque,
             "engine_power_kw": eng.torque * eng.omega / 1000.0,
             "engine_fuel_fraction": eng.u,
+            "engine_running": float(eng.running),
+            "engine_stalls": float(eng.stalls),
+            "pump_torque_limited": float(hy.torque_limited),
             "impeller_torque_nm": self._t_imp,
             "turbine_torque_nm": self._t_turb,
             "speed_ratio": self._sr,
@@ -486,7 +501,22 @@ class WheelLoader:
         # 4. engine
         aux = eng.aux_torque(we)
         self._aux = aux
-        eng.step(dt, throttle, t_imp + hy.pump_torque + self.steering.pump_torque + aux)
+        crank = False
+        if eng.running:
+            self._restart_timer = 0.0
+        elif (
+            direction == 0
+            and throttle == 0.0
+            and brake >= self._brake_switch
+            and lift == 0.0
+            and tilt == 0.0
+            and steer == 0.0
+        ):
+            self._restart_timer += dt
+            crank = self._restart_timer >= self._restart_hold
+        else:
+            self._restart_timer = 0.0
+        eng.step(dt, throttle, t_imp + hy.pump_torque + self.steering.pump_torque + aux, crank)
         # 5. driveline
         mass = self._mass0 + mp
         pin_d, _pin_y = lk.pin(phi)

@@ -1,0 +1,70 @@
+"""The operator lets go of a lever whose function has stopped moving.
+
+A lift or tilt lever held while the bucket no longer moves (at an end stop, or against
+the relief valve) only puts the pump at its relief pressure: real operators feel and see
+that and release the lever. :class:`LeverRelease` watches what the operator perceives of
+one function (bucket height for lift, bucket angle for tilt) while a lever is held in one
+direction: when it has moved less than ``min_motion`` within ``hold_time``, the lever is
+released, and stays released until the commanded direction changes (or the lever is
+centred, or the phase changes: :meth:`reset`). Known end positions (the spec sheet's
+maximum height, full roll back, full dump) release at once.
+
+Time is passed in; no clock, no randomness.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+class LeverRelease:
+    """One lever's end-stop release (see the module docstring)."""
+
+    __slots__ = ("_dir", "_p_ref", "_released", "_t_ref", "hold_time", "min_motion")
+
+    def __init__(self, min_motion: float, hold_time: float) -> None:
+        self.min_motion = min_motion
+        self.hold_time = hold_time
+        self._dir = 0
+        self._t_ref = 0.0
+        self._p_ref = 0.0
+        self._released = False
+
+    def reset(self) -> None:
+        self._dir = 0
+        self._released = False
+
+    @property
+    def released(self) -> bool:
+        return self._released
+
+    def apply(
+        self,
+        t_s: float,
+        command: float,
+        position: float,
+        low_end: float = -math.inf,
+        high_end: float = math.inf,
+    ) -> float:
+        """The lever to give for ``command`` when the function is at ``position``.
+
+        ``low_end``/``high_end``: end positions known to the operator; a lever pushing
+        towards an end already reached is released at once.
+        """
+        direction = (command > 0.0) - (command < 0.0)
+        if direction != self._dir:
+            self._dir = direction
+            self._released = False
+            self._t_ref, self._p_ref = t_s, position
+        if direction == 0:
+            return command
+        if (direction > 0 and position >= high_end) or (direction < 0 and position <= low_end):
+            self._released = True
+        if self._released:
+            return 0.0
+        if abs(position - self._p_ref) >= self.min_motion:
+            self._t_ref, self._p_ref = t_s, position
+        elif t_s - self._t_ref >= self.hold_time:
+            self._released = True
+            return 0.0
+        return command
