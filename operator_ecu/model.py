@@ -448,17 +448,35 @@ class OperatorModel:
         return c, (Phase.P1_BUCKET_FILLING, "start pose reached, bucket empty")
 
     def _p1(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, Event]:
-        """Bucket filling: kick-down, throttle into the pile, lift and curl."""
+        """Bucket filling (paper ref. [2]): kick-down, throttle, drive into the pile, lift
+        somewhat for front-axle load and traction, tilt progressively with the fill.
+
+        The operator judges the fill from the on-board weighing, the resistance from the
+        speed; the curl follows the fill (``curl_start`` .. rolled back at full) and the
+        bucket is curled further whenever the machine stalls in the pile (breaking out).
+        Left for tilt back when the bucket is full, when the machine is stalled in the
+        pile with the bucket curled in, or when the time is up.
+        """
         f = self.params["filling"]
         k = self.params["knowledge"]
         min_x = float(k["bucket_reach"]) - float(f["penetration"])
         advancing = s.x_m > min_x
-        throttle = float(f["throttle"])
-        lift = float(f["lift"]) if s.bucket_height_m < float(f["max_height"]) else 0.0
-        stalled = abs(s.speed_mps) < float(f["stall_speed"])
-        tilt = float(f["tilt"]) if stalled or not advancing else 0.0
+        full = float(f["full_fraction"]) * self._rated
+        fill = _clip(s.bucket_payload_kg / full, 0.0, 1.0)
+        speed = abs(s.speed_mps)
+        in_pile = s.bucket_payload_kg > float(f["in_pile_payload"])
+        stalled = in_pile and speed < float(f["stall_speed"])
+        lift = 0.0
+        slowed = in_pile and speed < float(f["lift_speed"])
+        if (slowed or not advancing) and s.bucket_height_m < float(f["max_height"]):
+            lift = float(f["lift"])
+        rollback = float(k["rollback_angle"])
+        target = rollback * fill ** float(f["curl_exponent"])
+        tilt = 0.0
+        if not advancing or (in_pile and (stalled or s.bucket_angle_deg < target)):
+            tilt = float(f["tilt"])  # at the pile limit the bucket is in the pile anyway
         c = Controls(
-            throttle=throttle,
+            throttle=float(f["throttle"]),
             brake=0.0 if advancing else 1.0,
             direction=1 if advancing else 0,
             kickdown=True,
@@ -466,11 +484,12 @@ class OperatorModel:
             lift=lift,
             tilt=tilt,
         )
-        if s.bucket_payload_kg >= float(f["full_fraction"]) * self._rated:
+        curled = s.bucket_angle_deg >= rollback - float(f["angle_tolerance"])
+        if s.bucket_payload_kg >= full:
             return c, (Phase.P1A_TILT_BACK, "bucket full")
         if t_s - self._phase_t0 >= float(f["max_time"]):
             return c, (Phase.P1A_TILT_BACK, "filling time up")
-        if s.bucket_angle_deg >= float(k["rollback_angle"]) - float(f["angle_tolerance"]):
+        if curled:
             return c, (Phase.P1A_TILT_BACK, "bucket curled in")
         return c, None
 
