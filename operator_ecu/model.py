@@ -383,24 +383,34 @@ class OperatorModel:
     def _approach_articulation(self, seen: MachineState, dt: float) -> float:
         """Leg-frame articulation (deg) on the way to the stop line (phases 5 and 9)."""
         ap = self.params["approach"]
-        x, z, th = self.leg.pose(seen)
+        x, z, th_front = self.leg.pose(seen)
         zr = z - self._stop_line(seen)
-        heading_error = math.degrees(geometry.HALF_PI - th)
+        # the whole machine's heading (front and rear frame weighted by their lengths),
+        # which articulating alone does not change: the front frame arrives
+        # perpendicular with zero articulation when this heading does
+        # (outbound leg; the return leg to the bank steers on the front frame's heading)
+        gamma_leg = math.radians(self.leg.steer_sign * seen.articulation_deg)
+        outbound = not self.leg.mirrored
+        th = th_front - self._lr / (self._lf + self._lr) * gamma_leg if outbound else th_front
+        machine_error = math.degrees(geometry.HALF_PI - th)
         k_heading = float(ap["heading_gain"])
-        if abs(heading_error) <= float(ap["final_heading_band"]):
-            return k_heading * heading_error
+        if abs(machine_error) <= float(ap["final_heading_band"]):
+            return k_heading * machine_error
         if bool(self.params["path_control"]["enabled"]) and self._plan is not None:
             ff = self._plan.feed_forward_radius(x, zr)
             gamma_ff = math.degrees(geometry.articulation_for_radius(ff, self._lf, self._lr))
             err = self._plan.cross_track_error(x, zr)
             return gamma_ff + self._pi.update(err, dt)
-        path = estimation.path_to_receiver(x, zr, th, self.leg.b)
+        # the arc ends a straight run before the stop line: room to take the articulation
+        # out before the machine stops
+        za = zr - float(ap["final_straight"]) if outbound else zr
+        path = estimation.path_to_receiver(x, za, th, self.leg.b)
         if not path.exists:
-            return _clip(k_heading * heading_error, -self._gamma_max, self._gamma_max)
+            return _clip(k_heading * machine_error, -self._gamma_max, self._gamma_max)
         if path.straight > float(ap["steer_lead"]):
             return 0.0
         r_c = (
-            path.r_c if path.straight == 0.0 else geometry.remaining_path(x, zr, th, self.leg.b)[0]
+            path.r_c if path.straight == 0.0 else geometry.remaining_path(x, za, th, self.leg.b)[0]
         )
         return math.degrees(geometry.articulation_for_radius(r_c, self._lf, self._lr))
 

@@ -26,7 +26,10 @@ plant_loader = pytest.importorskip("plant_ecu.loader")
 plant_params = pytest.importorskip("plant_ecu.params")
 
 #: Largest heading error on arrival at the receiver (deg), the stated tolerance.
-PERPENDICULAR_TOL_DEG = 6.0
+PERPENDICULAR_TOL_DEG = 3.0
+#: The same with the optional PI path controller (its plan is for the front frame's
+#: heading; the event-driven steering plans on the whole machine's heading).
+PATH_CONTROL_TOL_DEG = 6.0
 
 
 @dataclass
@@ -248,7 +251,7 @@ def test_path_controller_completes_the_cycle() -> None:
     assert r.model.finished
     _assert_safe(r)
     arrival, _ = _arrival(r)
-    assert abs(arrival.theta_deg - 90.0) <= PERPENDICULAR_TOL_DEG
+    assert abs(arrival.theta_deg - 90.0) <= PATH_CONTROL_TOL_DEG
 
 
 def test_closed_loop_is_deterministic() -> None:
@@ -268,3 +271,21 @@ def test_session_over_the_virtual_bus_completes_the_paper_cycle() -> None:
     )
     assert result.completed
     assert result.status.cycle_count == 1
+
+
+def test_later_buckets_are_filled_from_the_pile_to_a_realistic_fill_factor() -> None:
+    r = run(cycles=3, max_time=150.0)
+    machine = plant_params.load_machine()
+    heaped_kg = machine["bucket"]["heaped_capacity"] * load_workplace().pile_density
+    starts = [
+        i
+        for i in range(1, len(r.phases))
+        if r.phases[i] is Phase.P1_BUCKET_FILLING and r.phases[i - 1] is not Phase.P1_BUCKET_FILLING
+    ]
+    assert len(starts) == 2
+    for i in starts:
+        j = r.first(Phase.P2_LEAVING_BANK, i)
+        assert 0.9 * heaped_kg <= r.states[j].bucket_payload_kg <= 1.05 * heaped_kg
+        assert 2.0 < r.t[j] - r.t[i] < 9.0  # filling and tilt back, seconds
+    # the engine is never dragged near its stall speed by the hydraulics or the pile
+    assert min(s.engine_speed_rpm for s in r.states) > machine["engine"]["stall_speed"] + 200.0
