@@ -20,10 +20,12 @@ log time relative to its first frame.
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,12 +36,30 @@ import cantools
 import numpy as np
 import zstandard
 from cantools.database.can import Database
-from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Footer, Header, McapRecord, Metadata, Schema
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import (
+    EndOfFile,
+    InvalidMagic,
+    McapError,
+    RecordLengthLimitExceeded,
+    UnsupportedCompressionError,
+)
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    Channel,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    Metadata,
+    Schema,
+)
 from mcap.records import Message as McapMessage
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader
 
 from bus.contract import SIM_TICK, SIM_TICK_ACK
+from bus.mcaplog import columns
 from bus.mcaplog.schema import (
     CONFIG_ATTACHMENT,
     DBC_ATTACHMENT,
@@ -127,45 +147,234 @@ class Contents:
         return next((a for a in self.attachments if a.name == name), None)
 
 
+_MAGIC = b"\x89MCAP0\r\n"
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, content length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression len
+#: Records read with mcap's own classes (few per file); the rest but messages are skipped.
+_PARSED: dict[int, Any] = {
+    Opcode.HEADER: Header,
+    Opcode.FOOTER: Footer,
+    Opcode.SCHEMA: Schema,
+    Opcode.CHANNEL: Channel,
+    Opcode.ATTACHMENT: Attachment,
+    Opcode.METADATA: Metadata,
+    Opcode.DATA_END: DataEnd,
+}
+
+
+@dataclass
+class MessageBatch:
+    """The messages of one chunk (or one top-level message record), as columns."""
+
+    channel_id: list[int] = field(default_factory=list)
+    sequence: list[int] = field(default_factory=list)
+    log_time: list[int] = field(default_factory=list)
+    publish_time: list[int] = field(default_factory=list)
+    data: list[bytes] = field(default_factory=list)
+
+
+def scan(
+    path: str | os.PathLike[str], contents: Contents, topics: Iterable[str] | None = None
+) -> Iterator[MessageBatch]:
+    """Read ``path`` front to back like :func:`iter_records`, fast: message batches.
+
+    Fills ``contents`` (header, schemas, channels, attachments, metadata, status) as it
+    goes and yields the messages of each chunk on the channels of ``topics`` (default:
+    every channel) as a :class:`MessageBatch`, without making an object per message.
+    Same stopping rule as :func:`iter_records`: at the first unreadable record (a
+    truncated file; a chunk counts only when whole and its CRC is right), and the same
+    checks (chunk CRCs, data section CRC, record size limit, magic at both ends).
+    """
+    status = contents.status
+    wanted = None if topics is None else set(topics)
+    keep: set[int] = set()
+    with open(path, "rb") as f:
+        buf = f.read()
+    size = len(buf)
+    status.bytes_total = size
+    view = memoryview(buf)
+    pos = 0
+    try:
+        if buf[:8] != _MAGIC:
+            raise InvalidMagic(tuple(buf[:8]))
+        pos = 8
+        while True:
+            if pos + 9 > size:
+                raise EndOfFile()
+            opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+            if length > max(size, 1):
+                raise RecordLengthLimitExceeded(opcode, length, max(size, 1))
+            start, end = pos + 9, pos + 9 + length
+            if end > size:
+                raise EndOfFile()
+            if opcode == Opcode.CHUNK:
+                batch = _chunk_messages(view[start:end], contents, wanted, keep, path)
+                if batch.data:
+                    yield batch
+            elif opcode == Opcode.MESSAGE:
+                batch = MessageBatch()
+                _add_message(buf, pos, end, contents, keep, batch, path)
+                if batch.data:
+                    yield batch
+            elif opcode in _PARSED:
+                record = _PARSED[opcode].read(ReadDataStream(io.BytesIO(view[start:end])))
+                if isinstance(record, DataEnd):
+                    crc = zlib.crc32(view[:pos])
+                    if record.data_section_crc not in (0, crc):
+                        raise CRCValidationError(record.data_section_crc, crc, record)
+                _take(record, contents, wanted, keep)
+                if isinstance(record, Footer):
+                    status.complete = True
+                    if buf[end : end + 8] != _MAGIC:
+                        raise InvalidMagic(tuple(buf[end : end + 8]))
+                    return
+            pos = end
+    except READ_ERRORS as e:
+        status.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+        log.info("%s: readable part ends here (%s)", path, status.error)
+
+
+def _take(record: Any, contents: Contents, wanted: set[str] | None, keep: set[int]) -> None:
+    """Note a non-message record in ``contents`` (first schema/channel of an id wins)."""
+    if isinstance(record, Channel):
+        if record.id not in contents.channels:
+            contents.channels[record.id] = record
+            if wanted is None or record.topic in wanted:
+                keep.add(record.id)
+    elif isinstance(record, Schema):
+        contents.schemas.setdefault(record.id, record)
+    elif isinstance(record, Attachment):
+        contents.attachments.append(record)
+    elif isinstance(record, Metadata):
+        contents.metadata.append(record)
+    elif isinstance(record, Header):
+        contents.header = record
+
+
+def _chunk_messages(
+    chunk: memoryview,
+    contents: Contents,
+    wanted: set[str] | None,
+    keep: set[int],
+    path: str | os.PathLike[str],
+) -> MessageBatch:
+    """Decompress a chunk record's content, check its CRC, take its records.
+
+    The whole chunk is parsed before anything of it is taken (as mcap's breakup_chunk).
+    """
+    _start, _end, usize, ucrc, clen = _CHUNK_HEAD.unpack_from(chunk, 0)
+    compression = bytes(chunk[32 : 32 + clen]).decode("utf-8")
+    (dlen,) = struct.unpack_from("<Q", chunk, 32 + clen)
+    packed = chunk[40 + clen : 40 + clen + dlen]
+    if len(packed) != dlen:
+        raise EndOfFile()
+    if compression == "zstd":
+        data = zstandard.decompress(packed, usize)
+    elif compression == "lz4":
+        try:
+            import lz4.frame  # type: ignore[import-untyped]
+        except ImportError:
+            raise UnsupportedCompressionError("lz4") from None
+        data = lz4.frame.decompress(packed)
+    elif compression == "":
+        data = bytes(packed)
+    else:
+        raise UnsupportedCompressionError(compression)
+    if ucrc != 0:
+        crc = zlib.crc32(data)
+        if crc != ucrc:
+            raise McapError(f"crc validation failed in Chunk, expected: {ucrc}, calculated: {crc}")
+    batch = MessageBatch()
+    records: list[Any] = []  # schemas and channels of this chunk, taken at the end
+    chunk_keep = keep
+    known: set[int] = set(contents.channels)
+    pos, size = 0, len(data)
+    view = memoryview(data)
+    head, message_head = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    ids, seqs, logs, pubs, payloads = (
+        batch.channel_id,
+        batch.sequence,
+        batch.log_time,
+        batch.publish_time,
+        batch.data,
+    )
+    while pos < size:
+        opcode, length = head(data, pos)
+        end = pos + 9 + length
+        if end > size:
+            raise EndOfFile()
+        if opcode == Opcode.MESSAGE:
+            channel, sequence, log_time, publish_time = message_head(data, pos + 9)
+            if channel in chunk_keep:
+                ids.append(channel)
+                seqs.append(sequence)
+                logs.append(log_time)
+                pubs.append(publish_time)
+                payloads.append(data[pos + 31 : end])
+            elif channel not in known:
+                log.warning("%s: message on unknown channel %d", path, channel)
+        elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+            record = _PARSED[opcode].read(ReadDataStream(io.BytesIO(view[pos + 9 : end])))
+            records.append(record)
+            if isinstance(record, Channel) and record.id not in known:
+                known.add(record.id)
+                if wanted is None or record.topic in wanted:
+                    chunk_keep = chunk_keep | {record.id}
+        pos = end
+    for record in records:
+        _take(record, contents, wanted, keep)
+    return batch
+
+
+def _add_message(
+    data: bytes,
+    pos: int,
+    end: int,
+    contents: Contents,
+    keep: set[int],
+    batch: MessageBatch,
+    path: str | os.PathLike[str],
+) -> None:
+    """Add the top-level message record at ``data[pos:end]`` if its channel is wanted."""
+    channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, pos + 9)
+    if channel not in keep:
+        if channel not in contents.channels:
+            log.warning("%s: message on unknown channel %d", path, channel)
+        return
+    batch.channel_id.append(channel)
+    batch.sequence.append(sequence)
+    batch.log_time.append(log_time)
+    batch.publish_time.append(publish_time)
+    batch.data.append(data[pos + 31 : end])
+
+
 def read_contents(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> Contents:
     """All readable records of ``path``; messages only of ``topics`` when given."""
-    wanted = None if topics is None else set(topics)
     out = Contents()
-    keep: set[int] = set()
-    for rec in iter_records(path, out.status):
-        if isinstance(rec, McapMessage):
-            if wanted is None or rec.channel_id in keep:
-                if rec.channel_id in out.channels:
-                    out.messages.append(rec)
-                else:
-                    log.warning("%s: message on unknown channel %d", path, rec.channel_id)
-        elif isinstance(rec, Channel):
-            if rec.id not in out.channels:
-                out.channels[rec.id] = rec
-                if wanted is not None and rec.topic in wanted:
-                    keep.add(rec.id)
-        elif isinstance(rec, Schema):
-            out.schemas.setdefault(rec.id, rec)
-        elif isinstance(rec, Attachment):
-            out.attachments.append(rec)
-        elif isinstance(rec, Metadata):
-            out.metadata.append(rec)
-        elif isinstance(rec, Header):
-            out.header = rec
+    for batch in scan(path, out, topics):
+        out.messages.extend(
+            McapMessage(channel_id=c, sequence=s, log_time=t, publish_time=p, data=d)
+            for c, s, t, p, d in zip(
+                batch.channel_id,
+                batch.sequence,
+                batch.log_time,
+                batch.publish_time,
+                batch.data,
+                strict=True,
+            )
+        )
     return out
 
 
 def iter_frames(path: str | os.PathLike[str]) -> Iterator[can.Message]:
     """The raw frames of a loaderbus log as ``can.Message``, in file (bus) order.
 
-    Streams the file; works on truncated files (ends at the last readable chunk).
+    Chunk by chunk; works on truncated files (ends at the last readable chunk).
     """
-    raw_ids: set[int] = set()
-    for rec in iter_records(path):
-        if isinstance(rec, Channel) and rec.topic == RAW_TOPIC:
-            raw_ids.add(rec.id)
-        elif isinstance(rec, McapMessage) and rec.channel_id in raw_ids:
-            yield frame_from_json(rec.data)
+    for batch in scan(path, Contents(), [RAW_TOPIC]):
+        for data in batch.data:
+            yield frame_from_json(data)
 
 
 def stored_dbc_text(contents: Contents) -> str:
@@ -367,6 +576,66 @@ def decode_frames(
     return table, series
 
 
+def decode_columns(
+    cols: columns.RawColumns, db: Database
+) -> tuple[FrameTable, dict[str, MessageSeries]]:
+    """:func:`decode_frames`, column-wise: same frame table, same series, in bulk.
+
+    Needs :func:`bus.mcaplog.columns.supported` ``(db)``.
+    """
+    n = len(cols)
+    messages = list(db.messages)
+    index = np.full(n, -1, dtype=np.int64)  # message of each frame, -1: unknown id
+    for j, m in enumerate(messages):  # a later message of the same id wins, as in a dict
+        index[
+            (cols.arbitration_id == m.frame_id) & (cols.is_extended_id == m.is_extended_frame)
+        ] = j
+    tick_msg = _find(db, SIM_TICK)
+    tick_ns = 0 if tick_msg is None or not tick_msg.cycle_time else tick_msg.cycle_time * 10**6
+    ack_msg = _find(db, SIM_TICK_ACK)
+    follower = set(ack_msg.senders) if ack_msg is not None else set()
+    # one entry more at the end: index -1 (unknown id) is operator side and nameless
+    operator_side = np.array([bool(set(m.senders) & follower) for m in messages] + [True])[index]
+    names = [*(m.name for m in messages), ""]
+    candidate = (index >= 0) & ~cols.is_error_frame & ~cols.is_remote_frame
+    faults = columns.max_counter_faults(db)
+    accepted = np.zeros(n, dtype=bool)
+    is_tick = np.zeros(n, dtype=bool)
+    tick_time = np.zeros(n, dtype=np.int64)
+    found: dict[str, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
+    for j, m in enumerate(messages):
+        rows = np.flatnonzero(candidate & (index == j))
+        decoded = columns.decode_message(
+            db, m, cols.data[rows], cols.dlc[rows], cols.length[rows], faults
+        )
+        taken = rows[decoded.accepted]
+        accepted[taken] = True
+        found[m.name] = (taken, decoded.signals)
+        if m.name == SIM_TICK and tick_ns:
+            is_tick[taken] = True
+            tick_time[taken] = decoded.signals["TickNumber"] * tick_ns
+    t_s = _sim_times(cols.log_time_ns, tick_time, is_tick, operator_side, tick_ns)
+    table = FrameTable(
+        log_time_ns=cols.log_time_ns,
+        t_s=t_s,
+        arbitration_id=cols.arbitration_id,
+        is_extended_id=cols.is_extended_id,
+        dlc=cols.dlc,
+        data=cols.data,
+        is_rx=cols.is_rx,
+        accepted=accepted,
+        name=[names[j] for j in index.tolist()],
+        channel=cols.channel,
+    )
+    series: dict[str, MessageSeries] = {}
+    for m in messages:
+        taken, signals = found.get(m.name, (np.zeros(0, dtype=np.int64), {}))
+        series[m.name] = MessageSeries(
+            t_s=t_s[taken], log_time_ns=cols.log_time_ns[taken], signals=signals
+        )
+    return table, series
+
+
 def _find(db: Database, name: str) -> Any:
     try:
         return db.get_message_by_name(name)
@@ -375,19 +644,31 @@ def _find(db: Database, name: str) -> Any:
 
 
 def load_log(path: str | os.PathLike[str]) -> DecodedLog:
-    """Load and decode a loaderbus MCAP log with the DBC stored in it (see module doc)."""
+    """Load and decode a loaderbus MCAP log with the DBC stored in it (see module doc).
+
+    The raw channel is read into columns once and decoded in bulk
+    (:func:`decode_columns`); a DBC the bulk decoder does not cover (messages over 8
+    bytes, float or multiplexed signals) is decoded frame by frame (:func:`decode_frames`).
+    """
     path = Path(path)
-    contents = read_contents(path, topics=[RAW_TOPIC])
+    contents = Contents()
+    log_time: list[int] = []
+    raw: list[bytes] = []
+    for batch in scan(path, contents, [RAW_TOPIC]):
+        log_time.extend(batch.log_time)
+        raw.extend(batch.data)
     if contents.header is None:
         raise LogFormatError(f"{path}: not an MCAP file ({contents.status.error})")
     dbc_text = stored_dbc_text(contents)
     db = database_from_text(dbc_text)
-    frames = [frame_from_json(m.data) for m in contents.messages]
-    table, series = decode_frames(frames, db, [m.log_time for m in contents.messages])
+    times = np.array(log_time, dtype=np.int64)
+    if columns.supported(db):
+        table, series = decode_columns(columns.columns_from_json(raw, times), db)
+    else:
+        frames = [frame_from_json(d) for d in raw]
+        table, series = decode_frames(frames, db, log_time)
     if not contents.complete:
-        log.warning(
-            "%s is truncated: read %d frames up to the last complete chunk", path, len(frames)
-        )
+        log.warning("%s is truncated: read %d frames up to the last complete chunk", path, len(raw))
     return DecodedLog(
         dbc_text=dbc_text,
         config=stored_config(contents),

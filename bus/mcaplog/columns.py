@@ -1,0 +1,292 @@
+"""Column-wise (vectorised) decoding of logged frames: the bulk twin of the codec.
+
+:func:`bus.mcaplog.reader.load_log` reads the raw channel of a log into arrays once
+(:class:`RawColumns`: id, length, payload bytes, log time, ...) and decodes every DBC
+message's frames at once here: the bits of each signal are masks and shifts on the
+payload read as one 64-bit word, the E2E CRC is the codec's 256-entry table applied byte
+column by byte column, and the alive-counter check and fault hysteresis follow the codec
+(:class:`bus.codec.Parser`) exactly, so :func:`decode_message` accepts the same frames
+and yields the same values as feeding them one by one to a ``Parser`` and decoding the
+accepted ones with cantools (``tests/test_mcap_fast.py`` holds both paths side by side).
+
+Everything about a message comes from the cantools database stored in the log, through
+the codec's precomputed layouts (:class:`bus.codec.SignalCodec`): no second table.
+Messages longer than 8 bytes, IEEE float and multiplexed signals are not handled here
+(:func:`supported` says so; the reader then takes the per-frame path).
+"""
+
+from __future__ import annotations
+
+import binascii
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from operator import itemgetter
+from typing import Any
+
+import can
+import numpy as np
+from cantools.database.can import Database, Signal
+from cantools.database.can import Message as DbcMessage
+
+from bus import e2e
+from bus.codec import MessageCodec, Parser, SignalCodec, message_codecs
+from bus.mcaplog.schema import signal_is_integer
+
+#: The codec's CRC table as an array, for column-wise lookups.
+_CRC_TABLE = np.array(e2e.CRC8_TABLE, dtype=np.uint8)
+
+
+@dataclass
+class RawColumns:
+    """The raw frames of a log as columns, in file (bus) order."""
+
+    log_time_ns: np.ndarray  # int64
+    arbitration_id: np.ndarray  # uint32
+    is_extended_id: np.ndarray  # bool
+    dlc: np.ndarray  # uint8
+    data: np.ndarray  # uint8 (n, width >= 8), zero padded
+    length: np.ndarray  # int64: payload bytes actually present
+    is_rx: np.ndarray  # bool
+    is_remote_frame: np.ndarray  # bool
+    is_error_frame: np.ndarray  # bool
+    channel: list[str]  # "" when none
+
+    def __len__(self) -> int:
+        return len(self.log_time_ns)
+
+
+def _payload_matrix(payloads: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """The payloads as a zero-padded (n, max(8, longest)) uint8 matrix, and their lengths."""
+    n = len(payloads)
+    lengths = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=n)
+    width = max(8, int(lengths.max(initial=0)))
+    flat = np.frombuffer(b"".join(payloads), dtype=np.uint8)
+    if n and bool((lengths == width).all()):
+        return flat.reshape(n, width).copy(), lengths
+    data = np.zeros((n, width), dtype=np.uint8)
+    starts = np.concatenate(([0], np.cumsum(lengths)[:-1])) if n else lengths
+    for j in range(width):
+        rows = np.flatnonzero(lengths > j)
+        data[rows, j] = flat[starts[rows] + j]
+    return data, lengths
+
+
+def columns_from_frames(
+    frames: Sequence[can.Message], log_time_ns: Sequence[int] | np.ndarray | None = None
+) -> RawColumns:
+    """Columns of ``can.Message`` frames (log time: ``log_time_ns`` or the timestamps)."""
+    times = (
+        np.asarray(log_time_ns, dtype=np.int64)
+        if log_time_ns is not None
+        else np.array([round(f.timestamp * 1e9) for f in frames], dtype=np.int64)
+    )
+    data, lengths = _payload_matrix([bytes(f.data) for f in frames])
+    n = len(frames)
+    return RawColumns(
+        log_time_ns=times,
+        arbitration_id=np.fromiter((f.arbitration_id for f in frames), np.uint32, n),
+        is_extended_id=np.fromiter((f.is_extended_id for f in frames), bool, n),
+        dlc=np.fromiter((f.dlc for f in frames), np.uint8, n),
+        data=data,
+        length=lengths,
+        is_rx=np.fromiter((f.is_rx for f in frames), bool, n),
+        is_remote_frame=np.fromiter((f.is_remote_frame for f in frames), bool, n),
+        is_error_frame=np.fromiter((f.is_error_frame for f in frames), bool, n),
+        channel=["" if f.channel is None else str(f.channel) for f in frames],
+    )
+
+
+def _records(raw: Sequence[bytes]) -> list[dict[str, Any]]:
+    """The JSON objects of raw channel records, parsed by one ``json.loads``."""
+    if not raw:
+        return []
+    try:
+        parsed = json.loads(b"[" + b",".join(raw) + b"]")
+    except ValueError:
+        parsed = None
+    if not isinstance(parsed, list) or len(parsed) != len(raw):
+        # a bad record (or one that is not a single JSON value): parse one by one, so the
+        # error is that of the record, as on the per-frame path
+        parsed = [json.loads(bytes(r)) for r in raw]
+    return parsed
+
+
+def columns_from_json(raw: Sequence[bytes], log_time_ns: np.ndarray) -> RawColumns:
+    """Columns of raw channel records (see :func:`bus.mcaplog.schema.frame_to_json`).
+
+    Same field rules as :func:`bus.mcaplog.schema.frame_from_json`.
+    """
+    recs = _records(raw)
+    remote = _flags(recs, "is_remote_frame")
+    payloads = list(map(binascii.a2b_base64, _column(recs, "data")))
+    for i in np.flatnonzero(remote).tolist():
+        payloads[i] = b""  # as can.Message: a remote frame carries no data
+    data, lengths = _payload_matrix(payloads)
+    return RawColumns(
+        log_time_ns=np.asarray(log_time_ns, dtype=np.int64),
+        arbitration_id=np.array(_column(recs, "arbitration_id"), dtype=np.uint32),
+        is_extended_id=_flags(recs, "is_extended_id", required=True),
+        dlc=np.array(_column(recs, "dlc"), dtype=np.uint8),
+        data=data,
+        length=lengths,
+        is_rx=np.array([d == "rx" for d in _column(recs, "direction", "rx")], dtype=bool),
+        is_remote_frame=remote,
+        is_error_frame=_flags(recs, "is_error_frame"),
+        channel=[str(c) if c else "" for c in _column(recs, "channel", None)],
+    )
+
+
+_MISSING = object()
+
+
+def _column(recs: list[dict[str, Any]], key: str, default: Any = _MISSING) -> list[Any]:
+    """``rec[key]`` of every record (``default`` where missing, KeyError without one)."""
+    try:
+        return list(map(itemgetter(key), recs))
+    except KeyError:
+        if default is _MISSING:
+            raise
+        return [r.get(key, default) for r in recs]
+
+
+def _flags(recs: list[dict[str, Any]], key: str, *, required: bool = False) -> np.ndarray:
+    """``bool(rec[key])`` of every record (False where missing unless ``required``)."""
+    values = _column(recs, key) if required else _column(recs, key, False)
+    if all(v is True or v is False for v in values):
+        return np.array(values, dtype=bool)
+    return np.array([bool(v) for v in values], dtype=bool)
+
+
+def supported(db: Database) -> bool:
+    """Whether every message of ``db`` can be decoded column-wise (else: per frame)."""
+    try:
+        for m in db.messages:
+            if m.length > 8:
+                return False
+            for sig in m.signals:
+                SignalCodec.from_signal(sig, m.length)
+    except ValueError:
+        return False
+    return True
+
+
+def crc8_columns(data_id: int, data: np.ndarray) -> np.ndarray:
+    """The E2E Profile 1 CRC of every row of ``data`` (n, frame length), as uint8."""
+    table = _CRC_TABLE
+    crc = np.full(len(data), table[data_id & 0xFF], dtype=np.uint8)
+    crc = table[crc ^ np.uint8((data_id >> 8) & 0xFF)]
+    for j in range(1, data.shape[1]):
+        crc = table[crc ^ data[:, j]]
+    return crc
+
+
+def fault_levels(steps: np.ndarray, maximum: int) -> np.ndarray:
+    """The codec's CRC/counter fault level after each frame: +1/-1 steps held in [0, max].
+
+    Vectorised while no fault occurred (the level stays 0); from the first fault on a
+    plain walk (faults are rare, so the walk is short in practice).
+    """
+    levels = np.zeros(len(steps), dtype=np.int64)
+    bad = np.flatnonzero(steps > 0)
+    if len(bad) == 0:
+        return levels
+    level = 0
+    first = int(bad[0])
+    out = levels[first:]
+    for i, step in enumerate(steps[first:].tolist()):
+        level = min(max(level + step, 0), maximum)
+        out[i] = level
+    return levels
+
+
+def _words(rows: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's first ``length`` bytes as one little- and one big-endian uint64."""
+    block = np.ascontiguousarray(rows[:, :8])
+    le = block.view("<u8")[:, 0].astype(np.uint64)
+    be = block.view(">u8")[:, 0].astype(np.uint64) >> np.uint64(8 * (8 - length))
+    return le, be
+
+
+def raw_values(sc: SignalCodec, le: np.ndarray, be: np.ndarray) -> np.ndarray:
+    """The raw (integer) values of signal ``sc`` in frames read as ``le``/``be`` words."""
+    word = be if sc.big_endian else le
+    raw = ((word >> np.uint64(sc.shift)) & np.uint64(sc.mask)).astype(np.int64)
+    if sc.signed:
+        raw = np.where(raw >= (1 << (sc.length - 1)), raw - (1 << sc.length), raw)
+    return raw
+
+
+def physical_values(sig: Signal, sc: SignalCodec, raw: np.ndarray) -> np.ndarray:
+    """cantools' ``raw * scale + offset`` (no value table names) as the log's dtype.
+
+    Integer signals (:func:`bus.mcaplog.schema.signal_is_integer`) are int64, the others
+    float64, computed with the same IEEE operations as cantools does per value.
+    """
+    if signal_is_integer(sig):
+        if sc.integer:
+            return raw * int(sc.scale) + int(sc.offset)
+        return (raw.astype(np.float64) * sc.scale + sc.offset).astype(np.int64)
+    return raw.astype(np.float64) * sc.scale + sc.offset
+
+
+@dataclass
+class MessageFrames:
+    """The decoding of one message's frames: which were accepted, and their values."""
+
+    accepted: np.ndarray  # bool, one per frame given
+    signals: dict[str, np.ndarray]  # one entry per accepted frame, every signal of the DBC
+
+
+def decode_message(
+    db: Database,
+    msg: DbcMessage,
+    data: np.ndarray,
+    dlc: np.ndarray,
+    length: np.ndarray,
+    max_counter_faults: int,
+) -> MessageFrames:
+    """Decide and decode every frame of ``msg`` of ``db`` (in bus order), as the codec would.
+
+    ``data`` (n, >= 8) are the payloads, ``dlc`` and ``length`` the frames' DLC and byte
+    count. A frame is accepted when DLC and byte count are the message's length, for a
+    protected message its CRC and counter are good (with the codec's fault hysteresis:
+    at ``max_counter_faults`` outstanding faults nothing is taken), and every data
+    signal's raw value is within its DBC [min, max].
+    """
+    codec: MessageCodec = message_codecs(db)[msg.name]
+    n = len(data)
+    size = codec.length
+    ok = (dlc.astype(np.int64) == size) & (length == size)
+    rows = np.flatnonzero(ok)
+    payload = data[rows, :size]
+    le, be = _words(data[rows], size)
+    take = np.ones(len(rows), dtype=bool)
+    if codec.data_id is not None:
+        crc_ok = payload[:, 0] == crc8_columns(codec.data_id, payload)
+        counter = (payload[:, 1] & 0x0F).astype(np.int64)
+        counted = crc_ok & (counter != e2e.COUNTER_INVALID)
+        steps = np.ones(len(rows), dtype=np.int64)  # bad CRC or counter 15: one fault more
+        seen = np.flatnonzero(counted)
+        expected = (counter[seen[:-1]] + 1) % e2e.COUNTER_MODULO
+        jumped = np.zeros(len(seen), dtype=bool)
+        jumped[1:] = counter[seen[1:]] != expected
+        steps[seen] = np.where(jumped, 1, -1)
+        take = counted & (fault_levels(steps, max_counter_faults) < max_counter_faults)
+    for sc in codec.signals:
+        raw = raw_values(sc, le, be)
+        take &= (raw >= sc.raw_lo) & (raw <= sc.raw_hi)
+    accepted = np.zeros(n, dtype=bool)
+    accepted[rows[take]] = True
+    le, be = le[take], be[take]
+    signals = {
+        sig.name: physical_values(sig, sc, raw_values(sc, le, be))
+        for sig in msg.signals
+        for sc in (SignalCodec.from_signal(sig, size),)
+    }
+    return MessageFrames(accepted=accepted, signals=signals)
+
+
+def max_counter_faults(db: Database) -> int:
+    """The fault level at which the codec's ``Parser`` (with its defaults) stops taking."""
+    return Parser(db).max_counter_faults
