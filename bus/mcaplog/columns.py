@@ -153,7 +153,7 @@ def _column(recs: list[dict[str, Any]], key: str, default: Any = _MISSING) -> li
 def _flags(recs: list[dict[str, Any]], key: str, *, required: bool = False) -> np.ndarray:
     """``bool(rec[key])`` of every record (False where missing unless ``required``)."""
     values = _column(recs, key) if required else _column(recs, key, False)
-    if all(v is True or v is False for v in values):
+    if set(map(type, values)) <= {bool}:
         return np.array(values, dtype=bool)
     return np.array([bool(v) for v in values], dtype=bool)
 

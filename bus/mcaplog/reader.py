@@ -174,17 +174,33 @@ class MessageBatch:
     data: list[bytes] = field(default_factory=list)
 
 
+#: A chunk's decompressed records and where its message index pairs are in the file.
+_Indexed = tuple[bytes, list[tuple[int, int]]]
+#: Decompressed chunk bytes gathered before their messages are cut out in one go.
+_BULK_BYTES = 8 << 20
+#: Byte positions of a message record's head (opcode .. publish time) from its start.
+_HEAD_COLUMNS = np.arange(31)
+_U64_COLUMNS = np.arange(8)
+#: Message index record head: opcode, length, channel id, byte length of its pairs.
+_INDEX_HEAD = struct.Struct("<BQHI")
+
+
 def scan(
     path: str | os.PathLike[str], contents: Contents, topics: Iterable[str] | None = None
 ) -> Iterator[MessageBatch]:
     """Read ``path`` front to back like :func:`iter_records`, fast: message batches.
 
     Fills ``contents`` (header, schemas, channels, attachments, metadata, status) as it
-    goes and yields the messages of each chunk on the channels of ``topics`` (default:
-    every channel) as a :class:`MessageBatch`, without making an object per message.
+    goes and yields the messages on the channels of ``topics`` (default: every channel),
+    in file order, as :class:`MessageBatch` es, without making an object per message.
     Same stopping rule as :func:`iter_records`: at the first unreadable record (a
     truncated file; a chunk counts only when whole and its CRC is right), and the same
     checks (chunk CRCs, data section CRC, record size limit, magic at both ends).
+
+    Chunks followed by their message index records (as the mcap writer leaves them) are
+    cut into messages with numpy, several megabytes at a time, after checking that the
+    indexed message records tile the chunk exactly; any other chunk is walked record by
+    record.
     """
     status = contents.status
     wanted = None if topics is None else set(topics)
@@ -194,6 +210,8 @@ def scan(
     size = len(buf)
     status.bytes_total = size
     view = memoryview(buf)
+    pending: list[_Indexed] = []  # indexed chunks not cut up yet
+    pending_bytes = 0
     pos = 0
     try:
         if buf[:8] != _MAGIC:
@@ -209,30 +227,48 @@ def scan(
             if end > size:
                 raise EndOfFile()
             if opcode == Opcode.CHUNK:
-                batch = _chunk_messages(view[start:end], contents, wanted, keep, path)
-                if batch.data:
-                    yield batch
-            elif opcode == Opcode.MESSAGE:
-                batch = MessageBatch()
-                _add_message(buf, pos, end, contents, keep, batch, path)
-                if batch.data:
-                    yield batch
-            elif opcode in _PARSED:
-                record = _PARSED[opcode].read(ReadDataStream(io.BytesIO(view[start:end])))
-                if isinstance(record, DataEnd):
-                    crc = zlib.crc32(view[:pos])
-                    if record.data_section_crc not in (0, crc):
-                        raise CRCValidationError(record.data_section_crc, crc, record)
-                _take(record, contents, wanted, keep)
-                if isinstance(record, Footer):
-                    status.complete = True
-                    if buf[end : end + 8] != _MAGIC:
-                        raise InvalidMagic(tuple(buf[end : end + 8]))
-                    return
+                data = _chunk_data(view[start:end])
+                ranges = _message_index_ranges(buf, end)
+                if ranges is not None and data[:1] == b"\x05":
+                    pending.append((data, ranges))
+                    pending_bytes += len(data)
+                    if pending_bytes >= _BULK_BYTES:
+                        group, pending, pending_bytes = pending, [], 0
+                        yield from _cut(group, buf, contents, wanted, keep, path)
+                else:
+                    group, pending, pending_bytes = pending, [], 0
+                    yield from _cut(group, buf, contents, wanted, keep, path)
+                    batch = _walk_chunk(data, contents, wanted, keep, path)
+                    if batch.data:
+                        yield batch
+            elif opcode == Opcode.MESSAGE or opcode in _PARSED:
+                group, pending, pending_bytes = pending, [], 0
+                yield from _cut(group, buf, contents, wanted, keep, path)
+                if opcode == Opcode.MESSAGE:
+                    batch = MessageBatch()
+                    _add_message(buf, pos, end, contents, keep, batch, path)
+                    if batch.data:
+                        yield batch
+                else:
+                    record = _PARSED[opcode].read(ReadDataStream(io.BytesIO(view[start:end])))
+                    if isinstance(record, DataEnd):
+                        crc = zlib.crc32(view[:pos])
+                        if record.data_section_crc not in (0, crc):
+                            raise CRCValidationError(record.data_section_crc, crc, record)
+                    _take(record, contents, wanted, keep)
+                    if isinstance(record, Footer):
+                        status.complete = True
+                        if buf[end : end + 8] != _MAGIC:
+                            raise InvalidMagic(tuple(buf[end : end + 8]))
+                        return
             pos = end
     except READ_ERRORS as e:
         status.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
         log.info("%s: readable part ends here (%s)", path, status.error)
+        try:
+            yield from _cut(pending, buf, contents, wanted, keep, path)  # whole chunks before
+        except READ_ERRORS as late:
+            log.info("%s: a chunk before that is not readable either (%s)", path, late)
 
 
 def _take(record: Any, contents: Contents, wanted: set[str] | None, keep: set[int]) -> None:
@@ -252,17 +288,8 @@ def _take(record: Any, contents: Contents, wanted: set[str] | None, keep: set[in
         contents.header = record
 
 
-def _chunk_messages(
-    chunk: memoryview,
-    contents: Contents,
-    wanted: set[str] | None,
-    keep: set[int],
-    path: str | os.PathLike[str],
-) -> MessageBatch:
-    """Decompress a chunk record's content, check its CRC, take its records.
-
-    The whole chunk is parsed before anything of it is taken (as mcap's breakup_chunk).
-    """
+def _chunk_data(chunk: memoryview) -> bytes:
+    """The decompressed records of a chunk record's content, CRC checked."""
     _start, _end, usize, ucrc, clen = _CHUNK_HEAD.unpack_from(chunk, 0)
     compression = bytes(chunk[32 : 32 + clen]).decode("utf-8")
     (dlen,) = struct.unpack_from("<Q", chunk, 32 + clen)
@@ -285,6 +312,125 @@ def _chunk_messages(
         crc = zlib.crc32(data)
         if crc != ucrc:
             raise McapError(f"crc validation failed in Chunk, expected: {ucrc}, calculated: {crc}")
+    return bytes(data)
+
+
+def _message_index_ranges(buf: bytes, pos: int) -> list[tuple[int, int]] | None:
+    """Where the (log time, offset) pairs of the message index records at ``buf[pos:]``
+    are: (byte position, number of pairs) per record.
+
+    None when no complete message index record follows (then the chunk is walked).
+    """
+    found: list[tuple[int, int]] = []
+    size = len(buf)
+    unpack = _INDEX_HEAD.unpack_from
+    while pos + 15 <= size and buf[pos] == Opcode.MESSAGE_INDEX:
+        _opcode, length, _channel, entries = unpack(buf, pos)
+        end = pos + 9 + length
+        if end > size or entries % 16 or 6 + entries > length:
+            break
+        found.append((pos + 15, entries // 16))
+        pos = end
+    return found or None
+
+
+def _index_offsets(buf: bytes, ranges: list[tuple[int, int]]) -> np.ndarray:
+    """The message offsets (int64) of message index pairs at ``ranges`` of ``buf``."""
+    where = np.array(ranges, dtype=np.int64).reshape(-1, 2)
+    counts = where[:, 1]
+    total = int(counts.sum())
+    first = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    # byte position of the offset (second u64) of pair k of range r: pos_r + 16 k + 8
+    k = np.arange(total) - np.repeat(first, counts)
+    at = np.repeat(where[:, 0], counts) + 16 * k + 8
+    raw = np.frombuffer(buf, dtype=np.uint8)[at[:, None] + _U64_COLUMNS]
+    return raw.view("<u8")[:, 0].astype(np.int64)
+
+
+def _cut(
+    pending: list[_Indexed],
+    buf: bytes,
+    contents: Contents,
+    wanted: set[str] | None,
+    keep: set[int],
+    path: str | os.PathLike[str],
+) -> Iterator[MessageBatch]:
+    """The messages of indexed chunks, cut out together (chunk by chunk if that fails)."""
+    if not pending:
+        return
+    batch = _cut_indexed(pending, buf, contents, keep, path)
+    if batch is not None:
+        if batch.data:
+            yield batch
+        return
+    for one in pending:
+        batch = _cut_indexed([one], buf, contents, keep, path)
+        if batch is None:
+            batch = _walk_chunk(one[0], contents, wanted, keep, path)
+        if batch.data:
+            yield batch
+
+
+def _u(head: np.ndarray, lo: int, hi: int, dtype: str) -> np.ndarray:
+    """A little-endian integer field of every row of a message head matrix."""
+    return np.ascontiguousarray(head[:, lo:hi]).view(dtype)[:, 0]
+
+
+def _cut_indexed(
+    chunks: list[_Indexed],
+    buf: bytes,
+    contents: Contents,
+    keep: set[int],
+    path: str | os.PathLike[str],
+) -> MessageBatch | None:
+    """Messages of chunks made of message records only, their offsets from the index.
+
+    None unless the indexed records (opcode, length) tile the chunks' bytes exactly, so
+    that the result is what walking them would give.
+    """
+    data = chunks[0][0] if len(chunks) == 1 else b"".join(c[0] for c in chunks)
+    ranges = [r for _, rs in chunks for r in rs]
+    per_chunk = [sum(n for _, n in rs) for _, rs in chunks]
+    bases = np.cumsum([0] + [len(c) for c, _ in chunks[:-1]])
+    # offsets of every chunk moved by the chunk's place in `data`; chunks do not overlap,
+    # so one sort gives file order (a wrong offset fails the tiling check below)
+    starts = np.sort(_index_offsets(buf, ranges) + np.repeat(bases, per_chunk))
+    size = len(data)
+    if len(starts) == 0 or starts[0] != 0 or int(starts[-1]) + 31 > size:
+        return None
+    head = np.frombuffer(data, dtype=np.uint8)[starts[:, None] + _HEAD_COLUMNS]
+    ends = starts + 9 + _u(head, 1, 9, "<u8").astype(np.int64)
+    if (head[:, 0] != Opcode.MESSAGE).any() or ends[-1] != size:
+        return None
+    if (starts[1:] != ends[:-1]).any():
+        return None
+    channel = _u(head, 9, 11, "<u2")
+    take = np.isin(channel, np.fromiter(keep, dtype=np.int64, count=len(keep)))
+    if not take.all():
+        for c in channel[~take].tolist():
+            if c not in contents.channels:
+                log.warning("%s: message on unknown channel %d", path, c)
+    rows = np.flatnonzero(take)
+    head = head[rows]
+    begin, stop = (starts[rows] + 31).tolist(), ends[rows].tolist()
+    return MessageBatch(
+        channel_id=channel[rows].tolist(),
+        sequence=_u(head, 11, 15, "<u4").tolist(),
+        log_time=_u(head, 15, 23, "<u8").tolist(),
+        publish_time=_u(head, 23, 31, "<u8").tolist(),
+        data=[data[a:b] for a, b in zip(begin, stop, strict=True)],
+    )
+
+
+def _walk_chunk(
+    data: bytes,
+    contents: Contents,
+    wanted: set[str] | None,
+    keep: set[int],
+    path: str | os.PathLike[str],
+) -> MessageBatch:
+    """Take a chunk's records one by one (its schemas and channels at the end, once the
+    whole chunk parsed, as mcap's breakup_chunk)."""
     batch = MessageBatch()
     records: list[Any] = []  # schemas and channels of this chunk, taken at the end
     chunk_keep = keep
