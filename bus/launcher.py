@@ -19,6 +19,7 @@ given with ``--ready-file`` once its bus is open.
 from __future__ import annotations
 
 import datetime as _dt
+import importlib.metadata
 import json
 import logging
 import signal
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import can
+import numpy as np
 
 from bus import contract, scenario, transport
 from bus.codec import Parser
@@ -43,6 +45,16 @@ log = logging.getLogger(__name__)
 READY_TIMEOUT_S = 60.0
 #: Wall-clock seconds a child may take to stop after SIGTERM before it is killed.
 STOP_TIMEOUT_S = 10.0
+#: Lock-step plant: wall-clock seconds to wait for an ACK before ticking without the
+#: operator. The launcher watches the operator process itself, so waiting long is safe,
+#: and a busy machine must never turn a lock-step run into a free-running one.
+LOCKSTEP_TIMEOUT_S = 600.0
+#: Interfaces that connect only buses inside one process.
+IN_PROCESS_INTERFACES = ("virtual",)
+
+
+class LaunchError(ValueError):
+    """The session cannot be started as asked (e.g. an in-process-only interface)."""
 
 
 @dataclass
@@ -191,14 +203,30 @@ class _Monitor(can.Listener):
 
 def run(options: RunOptions) -> RunResult:
     """Run one loading session as separate processes and summarise its log."""
+    if options.bus is not None and options.bus.interface in IN_PROCESS_INTERFACES:
+        raise LaunchError(
+            f"interface {options.bus.interface!r} connects buses inside one process only; "
+            "separate processes need 'remote' (the default hub) or a real bus such as "
+            "socketcan; for one process use bus.session.run_session"
+        )
+    if options.cycles is not None and options.cycles < 1:
+        raise LaunchError(f"--cycles must be at least 1, got {options.cycles}")
+    if options.max_sim_time_s <= 0:
+        raise LaunchError(f"--max-time must be positive, got {options.max_sim_time_s}")
     cfg = scenario.build(options.scenario_file, options.sets)
     cycles = (
         options.cycles if options.cycles is not None else int(cfg.workplace["receiver"]["passes"])
     )
     out_dir = options.out_dir or default_out_dir()
-    paths = scenario.write(cfg, out_dir)
+    run_info = {
+        "schedule": "realtime" if options.realtime else "lockstep",
+        "cycles": cycles,
+        "max_sim_time_s": options.max_sim_time_s,
+        "loaderbus_version": _version(),
+    }
+    paths = scenario.write(cfg, out_dir, run=run_info)
     config_json = out_dir / ".config.json"
-    config_json.write_text(json.dumps(cfg.to_dict()), encoding="utf-8")
+    config_json.write_text(json.dumps({**cfg.to_dict(), "run": run_info}), encoding="utf-8")
 
     from bus.hub import Hub
 
@@ -287,6 +315,8 @@ def run(options: RunOptions) -> RunResult:
                 str(paths["workplace"]),
                 "--duration",
                 str(options.max_sim_time_s),
+                "--lockstep-timeout",
+                str(LOCKSTEP_TIMEOUT_S),
             ],
             out_dir,
         )
@@ -329,6 +359,12 @@ def run(options: RunOptions) -> RunResult:
             )
             if options.report:
                 _write_report(decoded, out_dir, errors)
+            gaps = 0 if options.realtime else _lockstep_gaps(decoded)
+            if gaps:
+                errors.append(
+                    f"lock-step degraded: the plant advanced {gaps} ticks without the "
+                    "operator's SIM_TICK_ACK (see plant-ecu.log); the run is not deterministic"
+                )
         except Exception as e:  # a broken log must not hide the children's results
             errors.append(f"summarising {mcap_path}: {e}")
     else:
@@ -340,6 +376,29 @@ def run(options: RunOptions) -> RunResult:
     ):
         errors.append(f"only {summary.totals.cycles_completed} of {cycles} cycles completed")
     return RunResult(out_dir, [c.result() for c in children], summary, interrupted.is_set(), errors)
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("loaderbus")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _lockstep_gaps(decoded: Any) -> int:
+    """Ticks the plant advanced without the operator's ACK (0 in a healthy lock-step run).
+
+    The last tick may lack its ACK when the operator stops after its final cycle.
+    """
+    ticks = decoded.messages.get(contract.SIM_TICK)
+    acks = decoded.messages.get(contract.SIM_TICK_ACK)
+    if ticks is None or acks is None or len(ticks.t_s) == 0:
+        return 0
+    sent = set(np.unique(ticks.signals["TickNumber"]).tolist())
+    acked = set(np.unique(acks.signals["TickNumber"]).tolist())
+    missing = sent - acked
+    missing.discard(max(sent))
+    return len(missing)
 
 
 def _report(

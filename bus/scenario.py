@@ -99,11 +99,15 @@ def build(scenario: str | Path | None = None, sets: Sequence[str] = ()) -> Effec
     return apply_sets(cfg, sets)
 
 
-def write(cfg: EffectiveConfig, out_dir: Path) -> dict[str, Path]:
-    """Write ``config.toml`` (all three sides) and one plain-value file per side."""
+def write(
+    cfg: EffectiveConfig, out_dir: Path, run: Mapping[str, Any] | None = None
+) -> dict[str, Path]:
+    """Write ``config.toml`` (all three sides, and ``[run]`` options if given) and one
+    plain-value file per side."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"config": out_dir / "config.toml"}
-    paths["config"].write_text(tomli_w.dumps(cfg.to_dict()), encoding="utf-8")
+    whole = cfg.to_dict() if run is None else {**cfg.to_dict(), "run": dict(run)}
+    paths["config"].write_text(tomli_w.dumps(whole), encoding="utf-8")
     for side in SIDES:
         paths[side] = out_dir / f"{side}.toml"
         paths[side].write_text(tomli_w.dumps(cfg.side(side)), encoding="utf-8")

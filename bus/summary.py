@@ -320,6 +320,6 @@ def format_summary(summary: SessionSummary) -> str:
     lines.append(
         f"total: {t.tonnes:.2f} t in {t.duration_s:.1f} s with {t.fuel_l:.2f} L: "
         f"{t.tonnes_per_hour:.1f} t/h, {t.tonnes_per_litre:.2f} t/L "
-        f"({t.cycles_completed} cycles completed)"
+        f"({t.cycles_completed} {'cycle' if t.cycles_completed == 1 else 'cycles'} completed)"
     )
     return "\n".join(lines)

@@ -74,7 +74,10 @@ def test_scenario_and_set_reach_the_effective_configuration(session: tuple[Path,
     plant = tomllib.loads((out / "plant.toml").read_text())
     assert plant["lift_control"]["scale"] == 0.9
     # the log is self-describing: the same configuration is stored in it
-    assert load_log(out / "bus.mcap").config["workplace"]["layout"]["b"] == 11.0
+    stored = load_log(out / "bus.mcap").config
+    assert stored["workplace"]["layout"]["b"] == 11.0
+    assert stored["run"]["schedule"] == "lockstep" and stored["run"]["cycles"] == 2
+    assert cfg["run"]["schedule"] == "lockstep"
 
 
 def test_summary_json_has_the_documented_keys_and_sensible_values(
@@ -83,7 +86,12 @@ def test_summary_json_has_the_documented_keys_and_sensible_values(
     out, _ = session
     s = json.loads((out / "summary.json").read_text())
     assert [c["completed"] for c in s["cycles"]] == [True, True]
-    bucket_max_t = 12.0  # far above a 5-6 m^3 bucket of gravel: a sanity bound
+    operator = tomllib.loads((out / "operator.toml").read_text())
+    rated_t = operator["knowledge"]["rated_payload"] / 1000.0
+    # every bucket as full as the operator means to fill it (less a 0.5 t margin), and no
+    # more than a heaped bucket can physically hold
+    bucket_min_t = operator["filling"]["full_fraction"] * rated_t - 0.5
+    bucket_max_t = 1.1 * rated_t
     for c in s["cycles"]:
         assert 5.0 < c["duration_s"] < 200.0
         assert 5.0 < c["distance_m"] < 150.0
@@ -96,7 +104,7 @@ def test_summary_json_has_the_documented_keys_and_sensible_values(
         assert ar["bucket_height_m"] > 2.5
         assert c["wait_at_receiver_s"] >= 0.0
         assert 0.0 < c["fuel_l"] < 2.0
-        assert 1.0 < c["payload_t"] < bucket_max_t
+        assert bucket_min_t < c["payload_t"] < bucket_max_t
         starts = [p["start_s"] for p in c["phases"]]
         assert starts == sorted(starts)
         assert all(p["end_s"] >= p["start_s"] for p in c["phases"])
@@ -174,6 +182,23 @@ def test_bad_parameters_are_one_clear_error(tmp_path: Path) -> None:
     done = run([*RUN, "--set", "nosuch.key=1", "--out", str(tmp_path / "x")], timeout=60)
     assert done.returncode == 2
     assert "no section 'nosuch'" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["-i", "virtual"], "inside one process only"),
+        (["--cycles", "0"], "--cycles must be at least 1"),
+        (["--max-time", "-1"], "--max-time must be positive"),
+    ],
+)
+def test_impossible_sessions_are_refused_with_one_line(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
+    done = run([*RUN, *args, "--out", str(tmp_path / "x")], timeout=60)
+    assert done.returncode == 2
+    assert message in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
 
 

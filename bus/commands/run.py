@@ -109,7 +109,7 @@ def main(args: argparse.Namespace) -> int:
     )
     try:
         result = launcher.run(options)
-    except config.ConfigError as e:
+    except (config.ConfigError, launcher.LaunchError) as e:
         print(f"loaderbus run: {e}", file=sys.stderr)
         return 2
     if progress is not None and progress.tty:
