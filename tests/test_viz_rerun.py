@@ -4,11 +4,8 @@ view of the default blueprint. Also the live listener, fed the same frames."""
 
 from __future__ import annotations
 
-import os
 import re
-import socket
 import subprocess
-import time
 from collections import defaultdict
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,13 +16,11 @@ from test_viz_derive import write_synthetic_mcap
 
 from bus import cli
 from bus.mcaplog.reader import load_log
-from bus.viz import blueprint, derive, rerun_log
+from bus.viz import blueprint, derive, layout, rerun_log, screenshot
 
 
 def _env(tmp: Path) -> dict[str, str]:
-    home = tmp / "home"
-    home.mkdir(exist_ok=True)
-    return dict(os.environ, HOME=str(home), XDG_RUNTIME_DIR=str(home), RUST_LOG="error")
+    return screenshot.viewer_env(tmp / "home")
 
 
 def _rerun(args: list[str], tmp: Path, timeout: float = 60) -> subprocess.CompletedProcess[str]:
@@ -106,95 +101,104 @@ def test_rrd_holds_the_documented_paths_with_every_sample(
     assert entries("/log/dm1/DM1_ENGINE") == 2
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+#: Windows of the screenshot tests: the README's, and a narrow, tall one (the diagram
+#: views then are taller than their bounds: fitted by width) and a wide, low one (fitted
+#: by height, centred).
+WINDOWS = [(1400, 900), (1000, 1100), (1800, 800)]
 
 
-@pytest.fixture()
-def viewer(tmp_path: Path) -> Iterator[object]:
-    """The real viewer binary, headless, on a free loopback port; always stopped."""
-    from rerun.experimental import ViewerClient
-
-    port = _free_port()
-    proc = subprocess.Popen(
-        [
-            str(rerun_log.viewer_binary()),
-            "--headless",
-            "--hide-welcome-screen",
-            "--bind",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--window-size",
-            "1400x900",
-        ],
-        env=_env(tmp_path),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        start_new_session=True,
-    )
+@pytest.fixture(scope="module", params=WINDOWS, ids=lambda w: f"{w[0]}x{w[1]}")
+def shots(
+    request: pytest.FixtureRequest,
+    converted: tuple[Path, Path, Path],
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Iterator[screenshot.Shots]:
+    """Screenshots of the real viewer (headless, on a free loopback port, always stopped)
+    at 17 s, the moment after the reversing point the README's picture shows."""
+    _, rrd, _ = converted
+    window: tuple[int, int] = request.param
+    out = tmp_path_factory.mktemp(f"shots{window[0]}x{window[1]}")
     try:
-        client = None
-        for _ in range(100):
-            if proc.poll() is not None:
-                err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
-                if proc.returncode == 102 or "render context" in err:
-                    pytest.skip(f"no Vulkan driver (install mesa-vulkan-drivers): {err[-300:]}")
-                pytest.fail(f"viewer exited with {proc.returncode}: {err[-500:]}")
-            try:
-                client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
-                break
-            except Exception:
-                time.sleep(0.1)
-        assert client is not None, "viewer did not answer"
-        yield client
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        with screenshot.headless_viewer(out / "home", window=window) as client:
+            yield screenshot.capture(client, rrd, out, 17.0)
+    except screenshot.ViewerUnavailable as e:
+        pytest.skip(f"{e} (install mesa-vulkan-drivers)")
+
+
+def _pixels(png: Path) -> np.ndarray:
+    import matplotlib.image as mpimg
+
+    return (np.asarray(mpimg.imread(png))[..., :3] * 255).astype(np.int32)
 
 
 def _drawn_fraction(png: Path) -> float:
     """Fraction of pixels that differ clearly from the view's most common (background) colour."""
-    import matplotlib.image as mpimg
-
-    img = np.asarray(mpimg.imread(png))[..., :3]
-    flat = (img.reshape(-1, 3) * 255).astype(np.int32)
+    flat = _pixels(png).reshape(-1, 3)
     values, counts = np.unique(flat, axis=0, return_counts=True)
     background = values[np.argmax(counts)]
     return float(np.mean(np.abs(flat - background).sum(axis=1) > 60))
 
 
-def test_viewer_draws_every_view_of_the_default_blueprint(
-    converted: tuple[Path, Path, Path], viewer: object, tmp_path: Path
+def _coloured(png: Path) -> np.ndarray:
+    """Mask of the clearly coloured pixels: the phase-coloured lines and labels (the
+    background, axes, tick labels and the 'now' marker are grey or white)."""
+    img = _pixels(png)
+    return (img.max(axis=2) - img.min(axis=2)) > 45
+
+
+def test_viewer_draws_every_view_of_the_default_blueprint(shots: screenshot.Shots) -> None:
+    assert set(shots.views) == set(blueprint.VIEW_NAMES)
+    assert _drawn_fraction(shots.window) > 0.05
+    for name, png in shots.views.items():
+        assert not shots.reports[name], f"{name}: {shots.reports[name]}"
+        assert _drawn_fraction(png) > 0.01, f"{name} looks blank"
+
+
+@pytest.mark.parametrize("view", [blueprint.HARMONY, blueprint.FIG5])
+def test_diagram_fits_its_view(
+    shots: screenshot.Shots, converted: tuple[Path, Path, Path], view: str
 ) -> None:
-    _, rrd, _ = converted
-    client = viewer
-    client.open(str(rrd))  # type: ignore[attr-defined]
-    state = None
-    for _ in range(100):
-        state = client.get_state()  # type: ignore[attr-defined]
-        if not state.loading and state.recordings and len(state.views) == len(blueprint.VIEW_NAMES):
-            break
-        time.sleep(0.1)
-    assert state is not None
-    views = {v.name: v for v in state.views}
-    assert set(views) == set(blueprint.VIEW_NAMES)
-    # the moment after the reversing point, as the README's picture shows it
-    client.set_time(blueprint.TIMELINE, duration=17.0, play_state="paused")  # type: ignore[attr-defined]
-    time.sleep(0.5)
-    client.save_screenshot(str(tmp_path / "all.png"))  # type: ignore[attr-defined]
-    assert _drawn_fraction(tmp_path / "all.png") > 0.05
-    for name, view in views.items():
-        assert not view.reports, f"{name}: {view.reports}"
-        shot = tmp_path / f"{view.view_id}.png"
-        client.save_screenshot(str(shot), view_id=view.view_id)  # type: ignore[attr-defined]
-        assert _drawn_fraction(shot) > 0.01, f"{name} looks blank"
+    """The plotted curve lies where the layout puts it and nothing is cut at the edges.
+
+    Expected columns: the visual bounds (plotted area + margins, view units) fitted into
+    the view keeping the aspect ratio and centred, as Rerun draws them; the curve's
+    leftmost and rightmost coloured columns must be there (within the line and label
+    width), inside the view, and no coloured pixel may touch the view's edges.
+    """
+    cs = derive.cycle_series(load_log(converted[0]))
+    xs = cs.distance if view == blueprint.HARMONY else cs.bucket_angle
+    d = layout.Diagram.of(xs, cs.bucket_height)
+    u = d.to_view(xs, cs.bucket_height)[:, 0]
+    mask = _coloured(shots.views[view])
+    h, w = mask.shape
+    (bx0, bx1), (by0, by1) = layout.view_bounds()
+    scale = min(w / (bx1 - bx0), h / (by1 - by0))  # px per view unit
+    offset = (w - scale * (bx1 - bx0)) / 2
+    expect_left = offset + scale * (np.nanmin(u) - bx0)
+    expect_right = offset + scale * (np.nanmax(u) - bx0)
+    cols = np.flatnonzero(mask.any(axis=0))
+    rows = np.flatnonzero(mask.any(axis=1))
+    assert cols.size and rows.size, f"{view}: no curve drawn"
+    tolerance = 0.04 * w + 4  # line width and the phase label drawn on the curve's end
+    assert abs(cols[-1] - expect_right) <= tolerance, (cols[-1], expect_right, w)
+    assert abs(cols[0] - expect_left) <= tolerance, (cols[0], expect_left, w)
+    fitted = scale * (bx1 - bx0)  # the view's width, or less when the view is wider
+    assert cols[-1] - cols[0] >= 0.5 * fitted  # spans most of it
+    edge = max(2, int(0.01 * w))
+    assert cols[0] >= edge and cols[-1] < w - edge, f"{view}: curve cut at a side"
+    assert rows[0] >= edge and rows[-1] < h - edge, f"{view}: curve cut at the top/bottom"
+
+
+def test_location_plot_shows_the_machine_at_its_pose(
+    shots: screenshot.Shots, converted: tuple[Path, Path, Path]
+) -> None:
+    """The machine's frames (yellow) are drawn, and nowhere near the view's edges."""
+    img = _pixels(shots.views[blueprint.LOCATION])
+    yellow = np.abs(img - np.array([250, 200, 40])).sum(axis=2) < 60
+    assert yellow.sum() > 100
+    rows, cols = np.flatnonzero(yellow.any(axis=1)), np.flatnonzero(yellow.any(axis=0))
+    h, w = yellow.shape
+    assert rows[0] > 0 and rows[-1] < h - 1 and cols[0] > 0 and cols[-1] < w - 1
 
 
 def test_live_listener_logs_the_same_samples(

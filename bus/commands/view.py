@@ -33,6 +33,27 @@ def build_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--serve", action="store_true", help="serve it to the web viewer (until Ctrl-C)"
     )
+    parser.add_argument(
+        "--screenshot",
+        type=Path,
+        default=None,
+        metavar="PNG",
+        help="also save a picture of the default layout from the real viewer, headless "
+        "(needs a Vulkan driver; Mesa's software one will do)",
+    )
+    parser.add_argument(
+        "--at",
+        type=float,
+        default=None,
+        metavar="S",
+        help="simulated time of the screenshot, s (default: the middle of the log)",
+    )
+    parser.add_argument(
+        "--window-size",
+        default="1400x900",
+        metavar="WxH",
+        help="viewer window for the screenshot (default: 1400x900)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,6 +74,13 @@ def run(args: argparse.Namespace) -> int:
         f"{rrd}: {len(counts)} entities, {sum(counts.values())} samples "
         f"({time.perf_counter() - t0:.2f} s)"
     )
+    if args.screenshot is not None:
+        from bus.viz import screenshot
+
+        w, _, h = str(args.window_size).partition("x")
+        at = args.at if args.at is not None else _middle_s(decoded)
+        png = screenshot.screenshot(rrd, args.screenshot, at, window=(int(w), int(h)))
+        print(f"{png}: the default layout at {at:.2f} s")
     if args.spawn:
         import subprocess
 
@@ -60,10 +88,11 @@ def run(args: argparse.Namespace) -> int:
     if args.serve:
         import rerun as rr
 
-        from bus.viz import blueprint
+        from bus.viz import blueprint, derive
 
         rec = rr.RecordingStream("loaderbus")
-        url = rec.serve_grpc(default_blueprint=blueprint.default_blueprint())
+        bounds = rerun_log.location_bounds(decoded, derive.cycle_series(decoded))
+        url = rec.serve_grpc(default_blueprint=blueprint.default_blueprint(location_bounds=bounds))
         rerun_log.log_recording(decoded, rec)
         rr.serve_web_viewer(connect_to=url, open_browser=False)
         print(f"serving {url}; web viewer on http://127.0.0.1:9090 (Ctrl-C to stop)")
@@ -75,6 +104,11 @@ def run(args: argparse.Namespace) -> int:
         finally:
             rec.disconnect()
     return 0
+
+
+def _middle_s(decoded: Any) -> float:
+    ends = [float(s.t_s[-1]) for s in decoded.messages.values() if len(s.t_s)]
+    return max(ends, default=0.0) / 2.0
 
 
 def main(argv: list[str] | None = None) -> int:

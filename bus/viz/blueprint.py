@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
+from bus.viz import layout
+
 #: The timeline every view runs on: simulated time, s.
 TIMELINE = "sim_time"
 
@@ -25,21 +27,33 @@ SPEED = "Speed (VEHICLE_MOTION)"
 FUEL_RATE = "Fuel rate (LFE1)"
 TEXT_LOG = "Phase changes and DM1 diagnostics"
 
-#: Height of a diagram relative to its width (harmony and Fig. 5): the logged diagram spans
-#: x in [0, 1] and y in [-DIAGRAM_ASPECT, 0] of its view.
-DIAGRAM_ASPECT = 0.62
-
 VIEW_NAMES = (LOCATION, HARMONY, FIG5, CONTROLS, PHASE, ENGINE_SPEED, SPEED, FUEL_RATE, TEXT_LOG)
 
 
 def _diagram_bounds() -> rrb.VisualBounds2D:
-    return rrb.VisualBounds2D(x_range=[-0.14, 1.04], y_range=[-DIAGRAM_ASPECT - 0.1, 0.16])
+    """The diagram's plotted area and its label margins (view units of bus.viz.layout):
+    the whole diagram, and nothing else, is in view whatever the view's size."""
+    x_range, y_range = layout.view_bounds()
+    return rrb.VisualBounds2D(x_range=x_range, y_range=y_range)
 
 
-def default_blueprint() -> rrb.Blueprint:
-    """The layout a recording opens on (``rr.save(..., default_blueprint=...)``)."""
+def default_blueprint(
+    location_bounds: tuple[list[float], list[float]] | None = None,
+) -> rrb.Blueprint:
+    """The layout a recording opens on (``rr.save(..., default_blueprint=...)``).
+
+    ``location_bounds``: (x_range, y_range) of the location view in its space (y = -z;
+    ``bus.viz.rerun_log.location_bounds``); None: Rerun fits it to the static contents.
+    """
+    location = (
+        None
+        if location_bounds is None
+        else rrb.VisualBounds2D(x_range=location_bounds[0], y_range=location_bounds[1])
+    )
     left = rrb.Vertical(
-        rrb.Spatial2DView(name=LOCATION, origin="/paper", contents="/paper/location/**"),
+        rrb.Spatial2DView(
+            name=LOCATION, origin="/paper", contents="/paper/location/**", visual_bounds=location
+        ),
         rrb.Horizontal(
             rrb.Spatial2DView(
                 name=HARMONY,

@@ -73,7 +73,8 @@ class RerunLiveListener(can.Listener):
         self.flush_every_s = float(flush_every_s)
         if recording is None:
             recording = rr.RecordingStream("loaderbus")
-            recording.spawn(default_blueprint=blueprint.default_blueprint())
+            site = rerun_log.location_bounds(_Snapshot(dbc_text, self.config, {}))
+            recording.spawn(default_blueprint=blueprint.default_blueprint(location_bounds=site))
         self.rec = recording
         self._decoders = {(m.frame_id, m.is_extended_frame): m for m in self.db.messages}
         self._operator_ids = {m.frame_id for m in contract.messages_sent_by("OPERATOR", db=self.db)}

@@ -14,8 +14,13 @@ Derived views, named after the paper
                                           at x = -height / tan(repose angle) (static)
     ``/paper/location/receiver``          the load receiver's outline (static)
     ``/paper/location/theoretical_path``  Eq. 5-7 path for this layout (static; only when
-                                          ``operator_ecu.geometry.theoretical_path`` exists)
-    ``/paper/location/path``              the driven path, one strip per phase (static)
+                                          ``operator_ecu.geometry.theoretical_path`` exists),
+                                          labelled at its far end
+                                          (``/paper/location/theoretical_path/label``)
+    ``/paper/location/path``              the driven path, one strip per phase, coloured by
+                                          phase (static; phase on hover)
+    ``/paper/location/phase_labels``      sparse phase numbers halfway along their pieces of
+                                          path, longest first, 3 m apart (static)
     ``/paper/location/reversing_points``  the direction changes, labelled (static)
     ``/paper/location/machine/front``     front frame outline with bucket (static shape,
                                           temporal transform: one per pose sample)
@@ -24,23 +29,35 @@ Derived views, named after the paper
     ``/paper/harmony``                    static transform scaling the diagram to the view
     ``/paper/harmony/bucket_height``      bucket height over travelled distance, one strip
                                           per phase (static; Fig. 4/14)
+    ``/paper/harmony/phase_labels``       sparse phase numbers (as in the location plot)
+    ``/paper/harmony/reversing_points``   the direction changes (static)
     ``/paper/harmony/now``                the current point (temporal, one per sample)
-    ``/paper/harmony/axes``               frame and labelled ticks (m over m)
-    ``/paper/fig5``, ``/paper/fig5/bucket_height``, ``/paper/fig5/now``,
-    ``/paper/fig5/axes``                  bucket height over bucket angle (Fig. 5), same
+    ``/paper/harmony/axes``               frame and ticks; ``/paper/harmony/axes/labels``:
+                                          tick values and axis titles (m over m)
+    ``/paper/fig5``, ``/paper/fig5/bucket_height``, ``/paper/fig5/phase_labels``,
+    ``/paper/fig5/now``, ``/paper/fig5/axes``, ``/paper/fig5/axes/labels``
+                                          bucket height over bucket angle (Fig. 5), same
                                           structure as the harmony diagram
+
     ``/paper/fig13/<control>``            Scalars, Fig. 13's control inputs on the common
                                           time base: throttle, brake, steering, lift, tilt
                                           (signed %, + raise / + roll back), direction
     ``/paper/phase``                      Scalars, the phase as a number (raw / 10: 5a = 5.1)
     ``/paper/travelled_distance``         Scalars, ∫|speed| dt, m
-    ``/log/phase``                        TextLog, one entry per phase change
+    ``/log/phase``                        TextLog, one entry per phase change, in the
+                                          phase's colour (the colour legend of the views)
+    ``/log/reversing``                    TextLog, one entry per reversing point
     ``/log/dm1/<MESSAGE>``                TextLog, one entry per change of a DM1 message's
                                           first DTC or lamps
 
 "Samples" on the common time base (``/paper/fig13/*``, ``/paper/phase``,
 ``/paper/travelled_distance``, ``/paper/*/now``, the machine transforms) are the union of
 the sample times of the messages the figures use (:func:`bus.viz.derive.time_base`).
+
+The diagrams are logged in data units; the static transform at their root maps the outer
+ticks onto the view units of :mod:`bus.viz.layout`, whose margins the blueprint's visual
+bounds include, so a diagram always fits its view. Phase names are not drawn along the
+lines (the text log, in the phases' colours, is the legend).
 """
 
 from __future__ import annotations
@@ -48,20 +65,21 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 from cantools.database.can import Database
 
-from bus.viz import blueprint, derive
+from bus.viz import blueprint, derive, layout
 from bus.viz.derive import CycleSeries, LogLike
 
 log = logging.getLogger(__name__)
 
 TIMELINE = blueprint.TIMELINE
-_ASPECT = blueprint.DIAGRAM_ASPECT
 _GREY = (150, 150, 150)
+_RED = (255, 80, 80)
 _TEXT = (220, 220, 220)
 
 
@@ -83,7 +101,8 @@ def write_rrd(
     Returns the number of samples logged per entity path (static data counts 1).
     """
     rec = rr.RecordingStream(application_id, recording_id=f"{application_id}-{Path(path).stem}")
-    rec.save(str(path), default_blueprint=blueprint.default_blueprint())
+    bounds = location_bounds(decoded, derive.cycle_series(decoded))
+    rec.save(str(path), default_blueprint=blueprint.default_blueprint(location_bounds=bounds))
     try:
         return log_recording(decoded, rec)
     finally:
@@ -149,52 +168,142 @@ def _strip_list(pieces: Iterable[np.ndarray]) -> list[np.ndarray]:
     return [p for p in pieces if p.shape[0] >= 2]
 
 
-def _log_site(decoded: LogLike, rec: rr.RecordingStream) -> dict[str, int]:
+@dataclass(frozen=True)
+class Site:
+    """The workplace as the location plot draws it, paper frame (x, z), m."""
+
+    bank: np.ndarray  # (2, 2) the bank face line x = 0
+    pile: np.ndarray  # the pile's footprint outline
+    receiver: np.ndarray  # the load receiver's outline (closed)
+    theoretical_path: np.ndarray | None  # Eq. 5-7, (n, 2)
+
+    def outlines(self) -> list[np.ndarray]:
+        parts = [self.bank, self.pile, self.receiver]
+        return parts if self.theoretical_path is None else [*parts, self.theoretical_path]
+
+
+def site_of(decoded: LogLike) -> Site:
+    """The drawn site of a run: bank and pile a little beyond where the cycle goes (from
+    the receiver's far side to above the start z = a and the theoretical path)."""
     wp = derive.workplace_of(decoded)
-    counts: dict[str, int] = {}
-    rec.log("/paper/location", rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0])), static=True)
-    z_top = max(wp.a + 8.0, 20.0)
-    z_low = -wp.receiver_width - 3.0
-    rec.log(
-        "/paper/location/bank",
-        rr.LineStrips2D([[[0.0, z_low], [0.0, z_top]]], colors=[(200, 170, 90)], labels=["bank"]),
-        static=True,
-    )
-    crest = -wp.pile_height / max(math.tan(math.radians(wp.pile_repose_angle)), 1e-6)
-    rec.log(
-        "/paper/location/pile",
-        rr.LineStrips2D(
-            [[[0.0, z_low], [crest, z_low], [crest, z_top], [0.0, z_top]]],
-            colors=[(160, 130, 70)],
-            labels=["pile"],
-        ),
-        static=True,
-    )
-    x0, x1, w = wp.receiver_x_min, wp.receiver_x_max, wp.receiver_width
-    rec.log(
-        "/paper/location/receiver",
-        rr.LineStrips2D(
-            [[[x0, 0.0], [x1, 0.0], [x1, -w], [x0, -w], [x0, 0.0]]],
-            colors=[(90, 160, 230)],
-            labels=["receiver"],
-        ),
-        static=True,
-    )
-    counts |= {"/paper/location/bank": 1, "/paper/location/pile": 1, "/paper/location/receiver": 1}
     path = derive.theoretical_path(wp.a, wp.b)
-    if path is not None:
+    z_top = max(wp.a, float(np.nanmax(path[:, 1])) if path is not None else wp.a) + 3.0
+    z_low = -wp.receiver_width - 2.0
+    crest = -wp.pile_height / max(math.tan(math.radians(wp.pile_repose_angle)), 1e-6)
+    x0, x1, w = wp.receiver_x_min, wp.receiver_x_max, wp.receiver_width
+    return Site(
+        bank=np.array([[0.0, z_low], [0.0, z_top]]),
+        pile=np.array([[0.0, z_low], [crest, z_low], [crest, z_top], [0.0, z_top]]),
+        receiver=np.array([[x0, 0.0], [x1, 0.0], [x1, -w], [x0, -w], [x0, 0.0]]),
+        theoretical_path=path,
+    )
+
+
+#: Margin around the location plot's contents, as a fraction of their larger extent.
+LOCATION_MARGIN = 0.05
+
+
+def location_bounds(
+    decoded: LogLike, cs: CycleSeries | None = None
+) -> tuple[list[float], list[float]]:
+    """Visual bounds of the location view ((x_range, y_range) in its view space, y = -z):
+    the site, the driven path and the machine's frames at every pose, plus a margin.
+
+    Rerun's automatic fit leaves out what a temporal transform moves (the machine), which
+    then stuck out of the view; without ``cs`` (live, before the run): the site, widened
+    by the machine's length on every side.
+    """
+    parts = site_of(decoded).outlines()
+    geo = derive.frame_geometry(decoded.config.get("plant"))
+    reach = 0.0
+    if cs is not None and len(cs):
+        ok = np.flatnonzero(np.isfinite(cs.x) & np.isfinite(cs.z) & np.isfinite(cs.theta))
+        parts.append(np.column_stack([cs.x[ok], cs.z[ok]]))
+        for i in ok[:: max(1, ok.size // 400)].tolist() + ok[-1:].tolist():
+            art = float(np.nan_to_num(cs.articulation[i]))
+            outlines = derive.frame_outlines(cs.x[i], cs.z[i], cs.theta[i], art, geo)
+            parts.extend(outlines.values())
+    else:
+        reach = (
+            geo.front_overhang
+            + geo.hinge_to_front_axle
+            + geo.hinge_to_rear_axle
+            + geo.rear_overhang
+        )
+    pts = np.vstack(parts)
+    lo, hi = pts.min(axis=0) - reach, pts.max(axis=0) + reach
+    margin = LOCATION_MARGIN * float(np.max(hi - lo))
+    return (
+        [float(lo[0] - margin), float(hi[0] + margin)],
+        [float(-hi[1] - margin), float(-lo[1] + margin)],
+    )
+
+
+THEORETICAL_PATH_LABEL = "theoretical path (Eq. 5-7)"
+
+
+def _log_site(decoded: LogLike, rec: rr.RecordingStream) -> dict[str, int]:
+    site = site_of(decoded)
+    rec.log("/paper/location", rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0])), static=True)
+    for name, outline, colour in (
+        ("bank", site.bank, (200, 170, 90)),
+        ("pile", site.pile, (160, 130, 70)),
+        ("receiver", site.receiver, (90, 160, 230)),
+    ):
+        rec.log(
+            f"/paper/location/{name}",
+            rr.LineStrips2D([outline], colors=[colour], labels=[name]),
+            static=True,
+        )
+    counts = {"/paper/location/bank": 1, "/paper/location/pile": 1, "/paper/location/receiver": 1}
+    if site.theoretical_path is not None:
         rec.log(
             "/paper/location/theoretical_path",
             rr.LineStrips2D(
-                [path],
-                colors=[(230, 230, 230)],
-                radii=rr.Radius.ui_points(1.0),
-                labels=["theoretical path (Eq. 5-7)"],
+                [site.theoretical_path],
+                colors=[(185, 185, 185)],
+                radii=rr.Radius.ui_points(0.8),
+                labels=[THEORETICAL_PATH_LABEL],
+                show_labels=False,  # labelled where it is clear of the driven path
             ),
             static=True,
         )
         counts["/paper/location/theoretical_path"] = 1
     return counts
+
+
+def _log_theoretical_label(
+    decoded: LogLike, cs: CycleSeries, rec: rr.RecordingStream, avoid: Sequence[np.ndarray]
+) -> int:
+    """The theoretical path's label at its point farthest from the driven path and from
+    ``avoid`` (other labels), so that it covers neither."""
+    path = site_of(decoded).theoretical_path
+    if path is None:
+        return 0
+    ok = np.isfinite(cs.x) & np.isfinite(cs.z)
+    driven = np.column_stack([cs.x[ok], cs.z[ok]])[:: max(1, int(ok.sum()) // 500)]
+    others = (
+        np.vstack([driven, *[np.reshape(a, (-1, 2)) for a in avoid]])
+        if (driven.size or avoid)
+        else np.zeros((0, 2))
+    )
+    if others.shape[0]:
+        gaps = np.min(np.hypot(*(path[:, None, :] - others[None, :, :]).transpose(2, 0, 1)), axis=1)
+        spot = path[int(np.argmax(gaps))]
+    else:
+        spot = path[path.shape[0] // 2]
+    rec.log(
+        "/paper/location/theoretical_path/label",
+        rr.Points2D(
+            [spot],
+            labels=[THEORETICAL_PATH_LABEL],
+            colors=[(185, 185, 185)],
+            radii=rr.Radius.ui_points(0.1),
+            show_labels=True,
+        ),
+        static=True,
+    )
+    return 1
 
 
 def _phase_strips(
@@ -211,14 +320,42 @@ def _phase_strips(
     return strips, colours, labels
 
 
-def nice_ticks(lo: float, hi: float, n: int = 5) -> np.ndarray:
-    """Round tick values covering [lo, hi], about ``n`` of them."""
-    if not math.isfinite(lo) or not math.isfinite(hi) or hi <= lo:
-        hi = lo + 1.0
-    raw = (hi - lo) / max(n, 1)
-    mag = 10 ** math.floor(math.log10(raw))
-    step = min((m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw), default=10 * mag)
-    return np.arange(math.floor(lo / step) * step, hi + step * 0.5, step)
+def _phase_labels(
+    rec: rr.RecordingStream,
+    path: str,
+    xy: np.ndarray,
+    spacing_xy: np.ndarray,
+    phase_raw: np.ndarray,
+    min_spacing: float,
+    db: Database,
+    taken: Sequence[np.ndarray] = (),
+) -> int:
+    """Label the phases of a drawn line, sparsely: the paper's phase number in the phase's
+    colour halfway along its piece of line; the phases drawn longest first, each only
+    where it is ``min_spacing`` (in ``spacing_xy``'s units) from every label taken before
+    it and from ``taken`` (e.g. the reversing point's). The phase names go with the
+    colours in the text log."""
+    idx, raws = layout.phase_labels(spacing_xy, phase_raw, min_spacing, taken)
+    if not idx:
+        return 0
+    rec.log(
+        path,
+        rr.Points2D(
+            xy[idx],
+            labels=[derive.phase_label(r) for r in raws],
+            colors=[derive.phase_colour(r, db) for r in raws],
+            radii=rr.Radius.ui_points(0.1),
+            show_labels=True,
+        ),
+        static=True,
+    )
+    return len(idx)
+
+
+#: Least distance between two phase labels in the location plot, m.
+LOCATION_LABEL_SPACING_M = 3.0
+#: Least distance between two phase labels in a diagram, view units.
+DIAGRAM_LABEL_SPACING = 0.09
 
 
 def _log_diagram(
@@ -226,47 +363,36 @@ def _log_diagram(
     root: str,
     xs: np.ndarray,
     ys: np.ndarray,
-    t: np.ndarray,
     cs: CycleSeries,
     db: Database,
-    x_label: str,
-    y_label: str,
+    x_title: str,
+    y_title: str,
     since_s: float | None,
+    *,
+    reversing: bool = False,
 ) -> dict[str, int]:
-    """A y-over-x diagram in a 2D view: scaled to the view's aspect, y up, labelled axes."""
-    ok = ~(np.isnan(xs) | np.isnan(ys))
-    if not np.any(ok):
+    """A y-over-x diagram in a 2D view, in data units under a transform that maps it into
+    the view units of :mod:`bus.viz.layout` (the blueprint's bounds are those units)."""
+    try:
+        diagram = layout.Diagram.of(xs, ys)
+    except ValueError:
         return {}
-    xt = nice_ticks(float(np.min(xs[ok])), float(np.max(xs[ok])))
-    yt = nice_ticks(float(np.min(ys[ok])), float(np.max(ys[ok])), 4)
-    sx = 1.0 / float(xt[-1] - xt[0])
-    sy = _ASPECT / float(yt[-1] - yt[0])
-    # normalised: the diagram spans x in [0, 1] and y in [-_ASPECT, 0] of its view (y up)
-    rec.log(
-        root,
-        rr.Transform3D(
-            translation=[-sx * float(xt[0]), sy * float(yt[0]), 0.0],
-            mat3x3=np.diag([sx, -sy, 1.0]),
-        ),
-        static=True,
-    )
+    translation, matrix = diagram.transform()
+    rec.log(root, rr.Transform3D(translation=translation, mat3x3=matrix), static=True)
     strips, colours, labels = _phase_strips(xs, ys, cs.phase_raw, db)
     rec.log(
         f"{root}/bucket_height",
-        rr.LineStrips2D(strips, colors=colours, labels=labels, radii=rr.Radius.ui_points(1.5)),
+        rr.LineStrips2D(
+            strips,
+            colors=colours,
+            labels=labels,
+            show_labels=False,  # phase names on hover; sparse labels: _phase_labels
+            radii=rr.Radius.ui_points(1.5),
+        ),
         static=True,
     )
-    x0, x1, y0, y1 = float(xt[0]), float(xt[-1]), float(yt[0]), float(yt[-1])
-    frame = np.array([[x0, y1], [x0, y0], [x1, y0]])
-    tick_len_x, tick_len_y = 0.015 / sx, 0.015 / sy
-    ticks = [np.array([[x, y0], [x, y0 - tick_len_y]]) for x in xt]
-    ticks += [np.array([[x0, y], [x0 - tick_len_x, y]]) for y in yt]
-    rec.log(f"{root}/axes", rr.LineStrips2D([frame, *ticks], colors=[_GREY]), static=True)
-    fmt = "{:g}"
-    points = [[x, y0 - 4 * tick_len_y] for x in xt] + [[x0 - 5 * tick_len_x, y] for y in yt]
-    texts = [fmt.format(round(x, 6)) for x in xt] + [fmt.format(round(y, 6)) for y in yt]
-    points += [[(x0 + x1) / 2, y0 - 9 * tick_len_y], [x0, y1 + 4 * tick_len_y]]
-    texts += [x_label, y_label]
+    rec.log(f"{root}/axes", rr.LineStrips2D(diagram.axes(), colors=[_GREY]), static=True)
+    points, texts = diagram.texts(x_title, y_title)
     rec.log(
         f"{root}/axes/labels",
         rr.Points2D(
@@ -274,20 +400,44 @@ def _log_diagram(
         ),
         static=True,
     )
-    keep = ok if since_s is None else ok & (t > since_s)
+    xy = np.column_stack([xs, ys])
+    counts = {f"{root}/bucket_height": 1}
+    counts[f"{root}/phase_labels"] = _phase_labels(
+        rec,
+        f"{root}/phase_labels",
+        xy,
+        diagram.to_view(xs, ys),
+        cs.phase_raw,
+        DIAGRAM_LABEL_SPACING,
+        db,
+    )
+    if reversing:
+        rps = [p for p in cs.reversing() if np.all(np.isfinite(xy[p.index]))]
+        if rps:
+            rec.log(
+                f"{root}/reversing_points",
+                rr.Points2D(
+                    [xy[p.index] for p in rps], colors=[_RED], radii=rr.Radius.ui_points(4.0)
+                ),
+                static=True,
+            )
+        counts[f"{root}/reversing_points"] = len(rps)
+    ok = np.isfinite(xs) & np.isfinite(ys)
+    keep = ok if since_s is None else ok & (cs.t > since_s)
     n = int(np.count_nonzero(keep))
     if n:
         rec.send_columns(
             f"{root}/now",
-            indexes=_time(t[keep]),
-            columns=rr.Points2D.columns(positions=np.column_stack([xs[keep], ys[keep]])),
+            indexes=_time(cs.t[keep]),
+            columns=rr.Points2D.columns(positions=xy[keep]),
         )
         rec.log(
             f"{root}/now",
             rr.Points2D.from_fields(radii=rr.Radius.ui_points(5.0), colors=[(255, 255, 255)]),
             static=True,
         )
-    return {f"{root}/bucket_height": 1, f"{root}/now": n}
+    counts[f"{root}/now"] = n
+    return counts
 
 
 def _quaternions_z(angle_rad: np.ndarray) -> np.ndarray:
@@ -394,16 +544,19 @@ def _log_text(
     path: str,
     rec: rr.RecordingStream,
     since_s: float | None,
+    colours: Sequence[tuple[int, int, int]] | None = None,
 ) -> int:
+    """Text entries (``colours``: one per entry, e.g. the phase's, so the log is the legend)."""
     keep = np.ones(times.shape, dtype=bool) if since_s is None else times > since_s
     if not np.any(keep):
         return 0
     idx = np.flatnonzero(keep)
+    extra = {} if colours is None else {"color": [colours[int(i)] for i in idx]}
     rec.send_columns(
         path,
         indexes=_time(times[idx]),
         columns=rr.TextLog.columns(
-            text=[texts[int(i)] for i in idx], level=[levels[int(i)] for i in idx]
+            text=[texts[int(i)] for i in idx], level=[levels[int(i)] for i in idx], **extra
         ),
     )
     return int(idx.size)
@@ -443,45 +596,65 @@ def _log_derived(
     if strips:
         rec.log(
             "/paper/location/path",
-            rr.LineStrips2D(strips, colors=colours, labels=labels, radii=rr.Radius.ui_points(1.5)),
+            rr.LineStrips2D(
+                strips,
+                colors=colours,
+                labels=labels,
+                show_labels=False,  # phase numbers on hover; sparse labels: _phase_labels
+                radii=rr.Radius.ui_points(1.5),
+            ),
             static=True,
         )
         counts["/paper/location/path"] = 1
-    rps = cs.reversing()
+    xz = np.column_stack([cs.x, cs.z])
+    rps = [p for p in cs.reversing() if np.all(np.isfinite(xz[p.index]))]
+    counts["/paper/location/phase_labels"] = _phase_labels(
+        rec,
+        "/paper/location/phase_labels",
+        xz,
+        xz,
+        cs.phase_raw,
+        LOCATION_LABEL_SPACING_M,
+        db,
+        taken=[xz[p.index] for p in rps],
+    )
     if rps:
         rec.log(
             "/paper/location/reversing_points",
             rr.Points2D(
-                [[cs.x[p.index], cs.z[p.index]] for p in rps],
-                labels=[f"reversing point {p.t_s:.1f} s" for p in rps],
-                colors=[(255, 80, 80)],
-                radii=rr.Radius.ui_points(6.0),
+                [xz[p.index] for p in rps],
+                labels=["reversing point"] * len(rps),
+                colors=[_RED],
+                radii=rr.Radius.ui_points(5.0),
+                show_labels=True,
             ),
             static=True,
         )
-        counts["/paper/location/reversing_points"] = len(rps)
+    counts["/paper/location/reversing_points"] = len(rps)
+    counts["/paper/location/theoretical_path/label"] = _log_theoretical_label(
+        decoded, cs, rec, [xz[p.index] for p in rps]
+    )
     counts |= _log_machine(decoded, cs, rec, since_s)
     counts |= _log_diagram(
         rec,
         "/paper/harmony",
         cs.distance,
         cs.bucket_height,
-        cs.t,
         cs,
         db,
         "travelled distance [m]",
         "bucket height [m]",
         since_s,
+        reversing=True,
     )
     counts |= _log_diagram(
         rec,
         "/paper/fig5",
         cs.bucket_angle,
         cs.bucket_height,
-        cs.t,
         cs,
         db,
-        "bucket angle [deg]",
+        "bucket angle [deg] (+ tilted back)",
         "bucket height [m]",
         since_s,
     )
@@ -495,6 +668,20 @@ def _log_derived(
         "/log/phase",
         rec,
         since_s,
+        colours=[derive.phase_colour(s.raw, db) for s in spans],
+    )
+    counts["/log/reversing"] = _log_text(
+        np.asarray([p.t_s for p in rps]),
+        [
+            f"reversing point at x = {cs.x[p.index]:.1f} m, z = {cs.z[p.index]:.1f} m "
+            f"({'reverse to forward' if p.to_forward else 'forward to reverse'})"
+            for p in rps
+        ],
+        ["INFO"] * len(rps),
+        "/log/reversing",
+        rec,
+        since_s,
+        colours=[_RED] * len(rps),
     )
     for name, series in decoded.messages.items():
         if name.startswith("DM1_"):
