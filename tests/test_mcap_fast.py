@@ -341,3 +341,76 @@ def test_frames_of_the_wrong_length_are_refused_before_decoding() -> None:
     got = columns.decode_message(db, msg, data, dlc, length, 5)
     assert got.accepted.tolist() == [True, False, False, False]
     assert got.signals["Wide"].tolist() == [-95]
+
+
+def test_the_lean_writer_writes_the_same_file_as_the_reference_path(
+    tmp_path: Path, session: list[can.Message], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Lean add_message, formatted raw JSON, codec-layout decoding: same bytes as mcap's
+    Writer.add_message, json.dumps and cantools' decode."""
+    from mcap.writer import Writer
+
+    from bus.mcaplog import schema, writer
+
+    frames = corrupt(session[:4000], seed=5)  # bad frames too: rejected, unknown, remote
+
+    def write(path: Path) -> bytes:
+        write_log(path, frames, chunk_size=8 * 1024, background_flush=False, clock=lambda: 0.0)
+        return path.read_bytes()
+
+    fast = write(tmp_path / "fast.mcap")
+    monkeypatch.setattr(writer._Writer, "add_message", Writer.add_message)
+    monkeypatch.setattr(writer, "frame_to_json", schema.frame_to_json_reference)
+    monkeypatch.setattr(schema.DecodedJson, "__call__", schema.DecodedJson.reference)
+    slow = write(tmp_path / "slow.mcap")
+    assert len(fast) > 100_000
+    assert fast == slow
+
+
+def _odd_frames() -> list[can.Message]:
+    rng = np.random.default_rng(3)
+    out = []
+    stamps: list[Any] = [0.0, 1e-7, 1_800_000_000.123456, 12, float("nan"), float("inf"), -0.5]
+    channels: list[Any] = [None, "", "vcan0", 'we"ird\\name', "ümlaut", 3]
+    for i in range(60):
+        data = bytes(rng.integers(0, 256, size=int(rng.integers(0, 9)), dtype=np.uint8))
+        out.append(
+            can.Message(
+                timestamp=stamps[i % len(stamps)],
+                arbitration_id=int(rng.integers(0, 0x1FFFFFFF)),
+                is_extended_id=bool(i % 2),
+                data=data,
+                dlc=len(data),
+                is_rx=bool(i % 3),
+                channel=channels[i % len(channels)],
+                is_remote_frame=i % 7 == 0,
+                is_error_frame=i % 11 == 0,
+                is_fd=i % 13 == 0,
+                check=False,
+            )
+        )
+    return out
+
+
+def test_raw_records_are_what_json_dumps_writes() -> None:
+    from bus.mcaplog.schema import frame_to_json, frame_to_json_reference
+
+    for f in _odd_frames():
+        assert frame_to_json(f) == frame_to_json_reference(f), f
+
+
+@pytest.mark.parametrize("dbc_text", ["project", LAYOUT_DBC])
+def test_decoded_records_are_what_cantools_and_json_dumps_write(dbc_text: str) -> None:
+    from bus.mcaplog.schema import DecodedJson
+
+    db = (
+        contract.load_database()
+        if dbc_text == "project"
+        else cantools.database.load_string(dbc_text, database_format="dbc")
+    )
+    rng = np.random.default_rng(5)
+    for msg in db.messages:
+        encode = DecodedJson(msg)
+        for _ in range(200):
+            data = bytes(rng.integers(0, 256, size=msg.length, dtype=np.uint8))
+            assert encode(data) == encode.reference(data), (msg.name, data.hex())

@@ -17,13 +17,17 @@ nothing here is a second table of ids or scalings.
 from __future__ import annotations
 
 import base64
+import binascii
 import hashlib
 import json
+import math
 from typing import Any
 
 import can
 from cantools.database.can import Message as DbcMessage
 from cantools.database.can import Signal
+
+from bus.codec import SignalCodec  # the codec holds the bit layout, in one place
 
 #: Topic of the raw frame channel.
 RAW_TOPIC = "/can/raw"
@@ -160,8 +164,9 @@ def schema_bytes(schema: dict[str, Any]) -> bytes:
     return json.dumps(schema, sort_keys=True, separators=(",", ":")).encode("utf-8")
 
 
-def frame_to_json(msg: can.Message) -> bytes:
-    """The raw channel record of one frame."""
+def frame_to_json_reference(msg: can.Message) -> bytes:
+    """The raw channel record of one frame, by ``json.dumps`` (what :func:`frame_to_json`
+    writes faster)."""
     return json.dumps(
         {
             "timestamp": msg.timestamp,
@@ -177,6 +182,106 @@ def frame_to_json(msg: can.Message) -> bytes:
         },
         separators=(",", ":"),
     ).encode("utf-8")
+
+
+_JSON_BOOL = {True: "true", False: "false"}
+_FRAME_JSON = (
+    '{"timestamp":%s,"arbitration_id":%d,"is_extended_id":%s,"dlc":%d,"data":"%s",'
+    '"direction":"%s","channel":%s,"is_remote_frame":%s,"is_error_frame":%s,"is_fd":%s}'
+)
+_channel_json: dict[Any, str] = {}
+
+
+def frame_to_json(msg: can.Message) -> bytes:
+    """The raw channel record of one frame: the bytes of :func:`frame_to_json_reference`.
+
+    Formatted directly (``float.__repr__`` is what ``json`` writes for a finite float);
+    anything unusual (a non-finite or non-float timestamp, non-bool flags, a non-int id)
+    goes through ``json.dumps``.
+    """
+    ts = msg.timestamp
+    flags = (msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.is_fd)
+    if (
+        type(ts) is not float
+        or not math.isfinite(ts)
+        or type(msg.arbitration_id) is not int
+        or type(msg.dlc) is not int
+        or any(type(f) is not bool for f in flags)
+    ):
+        return frame_to_json_reference(msg)
+    channel = _channel_json.get(msg.channel)
+    if channel is None:
+        channel = json.dumps("" if msg.channel is None else str(msg.channel))
+        if len(_channel_json) < 64 and isinstance(msg.channel, (str, int, type(None))):
+            _channel_json[msg.channel] = channel
+    return (
+        _FRAME_JSON
+        % (
+            float.__repr__(ts),
+            msg.arbitration_id,
+            _JSON_BOOL[flags[0]],
+            msg.dlc,
+            binascii.b2a_base64(msg.data, newline=False).decode("ascii"),
+            "rx" if msg.is_rx else "tx",
+            channel,
+            _JSON_BOOL[flags[1]],
+            _JSON_BOOL[flags[2]],
+            _JSON_BOOL[flags[3]],
+        )
+    ).encode("utf-8")
+
+
+class DecodedJson:
+    """The decoded channel record of a frame of ``msg``: what ``json.dumps`` (compact) of
+    ``msg.decode(data, decode_choices=False)`` gives, without cantools per frame.
+
+    The raw bits come from the codec's layout (:class:`bus.codec.SignalCodec`), the
+    physical value is cantools' own ``raw * scale + offset`` with its scale and offset
+    objects (so ints stay ints). Messages the codec layout does not cover (float or
+    multiplexed signals) and non-finite values go through cantools and ``json.dumps``.
+    """
+
+    def __init__(self, msg: DbcMessage) -> None:
+        self.msg = msg
+        self._layout: list[tuple[SignalCodec, Any, Any]] | None
+        try:
+            self._layout = [
+                (
+                    SignalCodec.from_signal(sig, msg.length),
+                    sig.conversion.scale,
+                    sig.conversion.offset,
+                )
+                for sig in msg.signals
+            ]
+        except (ValueError, AttributeError):
+            self._layout = None
+        self._big = any(sc.big_endian for sc, _, _ in self._layout or ())
+        self._template = "{" + ",".join(f"{json.dumps(s.name)}:%r" for s in msg.signals) + "}"
+
+    def reference(self, data: bytes | bytearray) -> bytes:
+        """``json.dumps`` of cantools' decoding (the definition of the record)."""
+        values = self.msg.decode(bytes(data), decode_choices=False)
+        return json.dumps(values, separators=(",", ":")).encode("utf-8")
+
+    def __call__(self, data: bytes | bytearray) -> bytes:
+        layout = self._layout
+        if layout is None or len(data) != self.msg.length:
+            return self.reference(data)
+        le = int.from_bytes(data, "little")
+        be = int.from_bytes(data, "big") if self._big else 0
+        values = []
+        for sc, scale, offset in layout:
+            raw = ((be if sc.big_endian else le) >> sc.shift) & sc.mask
+            if sc.signed and raw >> (sc.length - 1):
+                raw -= 1 << sc.length
+            values.append(raw * scale + offset)
+        try:
+            finite = math.isfinite(sum(values))
+        except OverflowError:
+            finite = False
+        if not finite:
+            return self.reference(data)
+        return (self._template % tuple(values)).encode("utf-8")
 
 
 def frame_from_json(data: bytes | memoryview) -> can.Message:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import struct
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -25,7 +26,9 @@ from pathlib import Path
 from typing import IO, Any
 
 import can
+from mcap.opcode import Opcode
 from mcap.records import Message as McapMessage
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 import dbc
@@ -41,6 +44,7 @@ from bus.mcaplog.schema import (
     PROFILE,
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
+    DecodedJson,
     dbc_digest,
     frame_to_json,
     message_schema,
@@ -122,7 +126,7 @@ class McapLogWriter(can.Listener):
 
         previous = self._take_previous() if append else None
         self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in stop()
-        self._writer = Writer(
+        self._writer = _Writer(
             self._file,
             chunk_size=int(chunk_size),
             compression=_compression(compression),
@@ -130,7 +134,7 @@ class McapLogWriter(can.Listener):
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._raw_channel, self._channels = self._register()
         self._decoders = {
-            (m.frame_id, m.is_extended_frame): (m.name, m.decode) for m in self.db.messages
+            (m.frame_id, m.is_extended_frame): (m.name, DecodedJson(m)) for m in self.db.messages
         }
         if previous is not None:
             self._copy_previous(*previous)
@@ -268,8 +272,7 @@ class McapLogWriter(can.Listener):
                 if name is None:
                     self.stats.rejected += 1
                 else:
-                    values = decoder[1](bytes(msg.data), decode_choices=False)
-                    data = json.dumps(values, separators=(",", ":")).encode("utf-8")
+                    data = decoder[1](msg.data)
                     self._writer.add_message(self._channels[name], t_ns, data, t_ns, seq)
                     self.stats.decoded += 1
                     self.stats.per_message[name] = self.stats.per_message.get(name, 0) + 1
@@ -323,6 +326,69 @@ class McapLogWriter(can.Listener):
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, times
+
+
+class _Writer(Writer):
+    """mcap's ``Writer`` with a lean :meth:`add_message` for the chunked case.
+
+    It does what ``Writer.add_message`` and ``ChunkBuilder.add_message`` do (statistics,
+    chunk times, message index, the record bytes, closing a full chunk) without the
+    per-message record object and the field-by-field record builder: the same file, byte
+    for byte (``tests/test_mcap_fast.py`` compares both), at a fraction of the cost. It
+    uses mcap's private state, so it checks for it and falls back to the plain method
+    when a different mcap version lays it out differently.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        builder = getattr(self, "_Writer__chunk_builder", None)
+        self._lean = (
+            builder is not None
+            and hasattr(self, "_Writer__statistics")
+            and hasattr(self, "_Writer__maybe_finalize_chunk")
+            and hasattr(builder, "message_indices")
+            and hasattr(getattr(builder, "record_writer", None), "_buffer")
+        )
+
+    def add_message(
+        self,
+        channel_id: int,
+        log_time: int,
+        data: bytes,
+        publish_time: int,
+        sequence: int = 0,
+    ) -> None:
+        if not self._lean:
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        stats = self._Writer__statistics  # type: ignore[attr-defined]
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        chunk = self._Writer__chunk_builder  # type: ignore[attr-defined]
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        index = chunk.message_indices.get(channel_id)
+        if not index:
+            index = chunk.message_indices[channel_id] = MessageIndex(channel_id, [])
+        out = chunk.record_writer._buffer
+        index.records.append((log_time, out.tell()))
+        chunk.num_messages += 1
+        out.write(
+            _MESSAGE_RECORD.pack(
+                Opcode.MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time
+            )
+        )
+        out.write(data)
+        self._Writer__maybe_finalize_chunk()  # type: ignore[attr-defined]
 
 
 def _compression(name: str) -> CompressionType:
