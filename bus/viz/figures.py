@@ -80,8 +80,9 @@ def _location(ax: Axes, decoded: LogLike, cs: CycleSeries, *, site: bool = True)
     if site:
         _site(ax, decoded)
     seen = _phase_lines(ax, cs.x, cs.z, cs)
-    for rp in cs.reversing():
-        ax.plot(cs.x[rp.index], cs.z[rp.index], "rv", ms=8)
+    for k, rp in enumerate(cs.reversing()):
+        label = "reversing point" if k == 0 else None
+        ax.plot(cs.x[rp.index], cs.z[rp.index], "rv", ms=8, label=label)
     ok = ~np.isnan(cs.x)
     if np.any(ok):
         geo = derive.frame_geometry(decoded.config.get("plant"))
@@ -89,8 +90,17 @@ def _location(ax: Axes, decoded: LogLike, cs: CycleSeries, *, site: bool = True)
         frames = derive.frame_outlines(
             cs.x[i], cs.z[i], cs.theta[i], float(np.nan_to_num(cs.articulation[i])), geo
         )
-        for outline in frames.values():
-            ax.add_patch(Polygon(outline, closed=True, fill=False, ec="0.3", lw=0.8))
+        for k, outline in enumerate(frames.values()):
+            ax.add_patch(
+                Polygon(
+                    outline,
+                    closed=True,
+                    fc=(0.98, 0.78, 0.16, 0.3),
+                    ec="0.25",
+                    lw=0.9,
+                    label=f"machine at {cs.t[i]:.1f} s" if k == 0 else None,
+                )
+            )
     ax.set_xlabel("x [m] (bank face at x = 0)")
     ax.set_ylabel("z [m] (receiver side at z = 0)")
     ax.set_aspect("equal", adjustable="datalim")

@@ -62,6 +62,7 @@ lines (the text log, in the phases' colours, is the legend).
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from collections.abc import Iterable, Sequence
@@ -272,30 +273,39 @@ def _log_site(decoded: LogLike, rec: rr.RecordingStream) -> dict[str, int]:
     return counts
 
 
+def _dense(outline: np.ndarray, step: float = 0.5) -> np.ndarray:
+    """Points every ``step`` m along a polyline (for distance checks)."""
+    pieces = [outline[:1]]
+    for p, q in itertools.pairwise(outline):
+        n = max(1, int(np.ceil(np.hypot(*(q - p)) / step)))
+        pieces.append(p + (q - p) * (np.arange(1, n + 1)[:, None] / n))
+    return np.vstack(pieces)
+
+
 def _log_theoretical_label(
     decoded: LogLike, cs: CycleSeries, rec: rr.RecordingStream, avoid: Sequence[np.ndarray]
 ) -> int:
-    """The theoretical path's label at its point farthest from the driven path and from
-    ``avoid`` (other labels), so that it covers neither."""
-    path = site_of(decoded).theoretical_path
+    """The theoretical path's label where the path is farthest from everything else drawn
+    (the driven path, the bank, the pile, the receiver, ``avoid``: other labels), so
+    that it covers none of them."""
+    site = site_of(decoded)
+    path = site.theoretical_path
     if path is None:
         return 0
     ok = np.isfinite(cs.x) & np.isfinite(cs.z)
     driven = np.column_stack([cs.x[ok], cs.z[ok]])[:: max(1, int(ok.sum()) // 500)]
-    others = (
-        np.vstack([driven, *[np.reshape(a, (-1, 2)) for a in avoid]])
-        if (driven.size or avoid)
-        else np.zeros((0, 2))
+    others = np.vstack(
+        [
+            driven,
+            *(_dense(o) for o in (site.bank, site.pile, site.receiver)),
+            *(np.reshape(a, (-1, 2)) for a in avoid),
+        ]
     )
-    if others.shape[0]:
-        gaps = np.min(np.hypot(*(path[:, None, :] - others[None, :, :]).transpose(2, 0, 1)), axis=1)
-        spot = path[int(np.argmax(gaps))]
-    else:
-        spot = path[path.shape[0] // 2]
+    gaps = np.min(np.hypot(*(path[:, None, :] - others[None, :, :]).transpose(2, 0, 1)), axis=1)
     rec.log(
         "/paper/location/theoretical_path/label",
         rr.Points2D(
-            [spot],
+            [path[int(np.argmax(gaps))]],
             labels=[THEORETICAL_PATH_LABEL],
             colors=[(185, 185, 185)],
             radii=rr.Radius.ui_points(0.1),
@@ -329,15 +339,15 @@ def _phase_labels(
     min_spacing: float,
     db: Database,
     taken: Sequence[np.ndarray] = (),
-) -> int:
+) -> list[int]:
     """Label the phases of a drawn line, sparsely: the paper's phase number in the phase's
     colour halfway along its piece of line; the phases drawn longest first, each only
     where it is ``min_spacing`` (in ``spacing_xy``'s units) from every label taken before
     it and from ``taken`` (e.g. the reversing point's). The phase names go with the
-    colours in the text log."""
+    colours in the text log. Returns the labelled sample indices."""
     idx, raws = layout.phase_labels(spacing_xy, phase_raw, min_spacing, taken)
     if not idx:
-        return 0
+        return idx
     rec.log(
         path,
         rr.Points2D(
@@ -349,7 +359,7 @@ def _phase_labels(
         ),
         static=True,
     )
-    return len(idx)
+    return idx
 
 
 #: Least distance between two phase labels in the location plot, m.
@@ -402,14 +412,16 @@ def _log_diagram(
     )
     xy = np.column_stack([xs, ys])
     counts = {f"{root}/bucket_height": 1}
-    counts[f"{root}/phase_labels"] = _phase_labels(
-        rec,
-        f"{root}/phase_labels",
-        xy,
-        diagram.to_view(xs, ys),
-        cs.phase_raw,
-        DIAGRAM_LABEL_SPACING,
-        db,
+    counts[f"{root}/phase_labels"] = len(
+        _phase_labels(
+            rec,
+            f"{root}/phase_labels",
+            xy,
+            diagram.to_view(xs, ys),
+            cs.phase_raw,
+            DIAGRAM_LABEL_SPACING,
+            db,
+        )
     )
     if reversing:
         rps = [p for p in cs.reversing() if np.all(np.isfinite(xy[p.index]))]
@@ -608,7 +620,7 @@ def _log_derived(
         counts["/paper/location/path"] = 1
     xz = np.column_stack([cs.x, cs.z])
     rps = [p for p in cs.reversing() if np.all(np.isfinite(xz[p.index]))]
-    counts["/paper/location/phase_labels"] = _phase_labels(
+    label_spots = _phase_labels(
         rec,
         "/paper/location/phase_labels",
         xz,
@@ -618,6 +630,7 @@ def _log_derived(
         db,
         taken=[xz[p.index] for p in rps],
     )
+    counts["/paper/location/phase_labels"] = len(label_spots)
     if rps:
         rec.log(
             "/paper/location/reversing_points",
@@ -632,7 +645,7 @@ def _log_derived(
         )
     counts["/paper/location/reversing_points"] = len(rps)
     counts["/paper/location/theoretical_path/label"] = _log_theoretical_label(
-        decoded, cs, rec, [xz[p.index] for p in rps]
+        decoded, cs, rec, [xz[p.index] for p in rps] + [xz[i] for i in label_spots]
     )
     counts |= _log_machine(decoded, cs, rec, since_s)
     counts |= _log_diagram(
