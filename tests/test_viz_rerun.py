@@ -230,3 +230,37 @@ def test_live_listener_logs_the_same_samples(
         assert rows[(f"/can/{name}/{signal}", "Scalars:scalars")] == decoded.messages[name].t_s.size
     cs = derive.cycle_series(decoded)
     assert rows[("/paper/location/machine/front", "Transform3D:translation")] == len(cs)
+
+
+def test_location_bounds_hold_the_site_and_the_machine_at_every_pose(
+    converted: tuple[Path, Path, Path],
+) -> None:
+    decoded = load_log(converted[0])
+    cs = derive.cycle_series(decoded)
+    (x0, x1), (y0, y1) = rerun_log.location_bounds(decoded, cs)
+    geo = derive.frame_geometry(decoded.config.get("plant"))
+    site = rerun_log.site_of(decoded)
+    for i in range(0, len(cs), 25):
+        outlines = derive.frame_outlines(cs.x[i], cs.z[i], cs.theta[i], cs.articulation[i], geo)
+        for pts in [*outlines.values(), *site.outlines()]:
+            # view space: x as is, y = -z
+            assert np.all((x0 < pts[:, 0]) & (pts[:, 0] < x1))
+            assert np.all((y0 < -pts[:, 1]) & (-pts[:, 1] < y1))
+    # before a run (live): the site widened by the machine's length
+    (lx0, lx1), (ly0, ly1) = rerun_log.location_bounds(decoded)
+    site_pts = np.vstack(site.outlines())
+    reach = geo.front_overhang + geo.hinge_to_front_axle + geo.hinge_to_rear_axle
+    assert lx0 <= site_pts[:, 0].min() - reach and lx1 >= site_pts[:, 0].max() + reach
+    assert ly0 <= -site_pts[:, 1].max() - reach and ly1 >= -site_pts[:, 1].min() + reach
+
+
+def test_screenshot_of_a_recording(converted: tuple[Path, Path, Path], tmp_path: Path) -> None:
+    """`loaderbus view --screenshot`'s library call: one PNG of the window size asked for."""
+    _, rrd, _ = converted
+    png = tmp_path / "shot.png"
+    try:
+        screenshot.screenshot(rrd, png, 17.0, window=(1000, 700), settle_s=0.3)
+    except screenshot.ViewerUnavailable as e:
+        pytest.skip(str(e))
+    assert _pixels(png).shape[:2] in ((700, 1000), (1400, 2000))  # 1x or HiDPI 2x
+    assert _drawn_fraction(png) > 0.05
