@@ -39,6 +39,7 @@ and an operator runner alternately over an in-process ``virtual`` bus);
 from __future__ import annotations
 
 import argparse
+import contextlib
 import enum
 import logging
 import signal
@@ -46,7 +47,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -56,9 +57,17 @@ from cantools.database.can import Database
 
 from bus import contract
 from bus.codec import MessageCodec, Packer, Parser
-from bus.hub import ensure_hub
+from bus.hub import HubError, ensure_hub
 from bus.schedule import Schedule
-from bus.transport import BusSpec, close_bus, open_bus
+from bus.transport import (
+    LINK_ERRORS,
+    BusError,
+    BusLost,
+    BusSpec,
+    close_bus,
+    link_lost_message,
+    open_bus,
+)
 
 log = logging.getLogger(__name__)
 
@@ -518,15 +527,28 @@ def configure_logging(args: argparse.Namespace) -> None:
     )
 
 
-def install_stop_handlers(stop: threading.Event) -> None:
-    """SIGTERM and SIGINT set ``stop`` (the runner then stops after its current step)."""
+@contextlib.contextmanager
+def stop_on_signals(
+    stop: threading.Event | None = None,
+    signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT),
+) -> Iterator[threading.Event]:
+    """``with stop_on_signals() as stop:`` SIGTERM and SIGINT set ``stop`` inside the block.
 
-    def _handler(signum: int, frame: object) -> None:
+    The handlers that were installed before are restored on leaving it (also on an
+    error), so a library caller (a test, ``loaderbus run``) keeps its own.
+    """
+    event = stop if stop is not None else threading.Event()
+
+    def _handler(signum: int, _frame: object) -> None:
         log.info("signal %d: stopping", signum)
-        stop.set()
+        event.set()
 
-    signal.signal(signal.SIGTERM, _handler)
-    signal.signal(signal.SIGINT, _handler)
+    previous = {s: signal.signal(s, _handler) for s in signals}
+    try:
+        yield event
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def max_ticks_for(duration_s: float, db: Database | None = None) -> int | None:
@@ -547,7 +569,12 @@ def serve(
     start_hub: bool = False,
     ready_file: str | Path | None = None,
 ) -> EcuRunner:
-    """Open the bus (starting a hub first if asked), run until stopped, close everything."""
+    """Open the bus (starting a hub first if asked), run until stopped, close everything.
+
+    Raises :class:`~bus.transport.BusLost` (one line: ``bus lost: hub at ws://...
+    closed the connection``) when the link breaks while running, after closing the bus
+    and stopping a hub it started.
+    """
     hub = ensure_hub(spec) if start_hub else None
     try:
         bus = open_bus(spec)
@@ -556,19 +583,61 @@ def serve(
             log.info("%s %s on %s", runner.role.value, runner.mode.value, spec.describe())
             if ready_file is not None:
                 Path(ready_file).touch()
-            runner.run(stop, max_ticks=max_ticks)
-            s = runner.stats
-            log.info(
-                "stopped after %d ticks: %d frames sent, %d received, %d ACK timeouts, %d overruns",
-                s.ticks,
-                s.frames_sent,
-                s.frames_received,
-                s.ack_timeouts,
-                s.overruns,
-            )
+            try:
+                runner.run(stop, max_ticks=max_ticks)
+            except LINK_ERRORS as exc:
+                _log_stats(runner)
+                raise BusLost(link_lost_message(spec, exc)) from exc
+            _log_stats(runner)
             return runner
         finally:
             close_bus(bus)
     finally:
         if hub is not None:
             hub.stop()
+
+
+def _log_stats(runner: EcuRunner) -> None:
+    s = runner.stats
+    log.info(
+        "stopped after %d ticks: %d frames sent, %d received, %d ACK timeouts, %d overruns",
+        s.ticks,
+        s.frames_sent,
+        s.frames_received,
+        s.ack_timeouts,
+        s.overruns,
+    )
+
+
+def run_daemon(
+    prog: str,
+    args: argparse.Namespace,
+    spec: BusSpec,
+    make_runner: Callable[[can.BusABC], EcuRunner],
+    *,
+    max_ticks: int | None = None,
+) -> int:
+    """The ECU command lines' serve-and-report part: :func:`serve` until a signal.
+
+    ``args`` carries :func:`add_runtime_arguments` (``--start-hub``, ``--ready-file``).
+    Returns the exit code: 0 when stopped (signal, ``max_ticks``, application done),
+    1 when the bus could not be opened or was lost, with one line on stderr
+    (``PROG: bus lost: hub at ws://... closed the connection``), never a traceback.
+    """
+    with stop_on_signals() as stop:
+        try:
+            serve(
+                spec,
+                make_runner,
+                stop,
+                max_ticks=max_ticks,
+                start_hub=args.start_hub,
+                ready_file=args.ready_file,
+            )
+        except BusLost as e:
+            print(f"{prog}: {e}", file=sys.stderr)
+            return 1
+        except (BusError, HubError, OSError) as e:
+            print(f"{prog}: error: {e}", file=sys.stderr)
+            return 1
+    return 0

@@ -45,7 +45,18 @@ class HubError(RuntimeError):
 
 
 def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port on ``host`` that nobody listens on right now (the kernel's choice)."""
+    """A TCP port on ``host`` that nobody listens on right now (the kernel's choice).
+
+    Never the default hub port :data:`~bus.transport.DEFAULT_PORT` (54701): a test or a
+    private hub on it would collide with the user's default hub.
+    """
+    while True:
+        port = _kernel_port(host)
+        if port != DEFAULT_PORT:
+            return port
+
+
+def _kernel_port(host: str) -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])

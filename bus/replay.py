@@ -31,6 +31,7 @@ from bus import contract
 from bus.codec import CHECKSUM, COUNTER
 from bus.ecu import Application, EcuRunner, Mode, Role
 from bus.mcaplog.reader import (
+    LogFormatError,
     database_from_text,
     read_contents,
     stored_config,
@@ -64,6 +65,8 @@ class LoggedFrames:
 def load_frames(path: str | Path) -> LoggedFrames:
     """Read a loaderbus log's raw frames (works on truncated files too)."""
     contents = read_contents(path, topics=[RAW_TOPIC])
+    if contents.header is None:
+        raise LogFormatError(f"{path}: not an MCAP file ({contents.status.error})")
     dbc_text = stored_dbc_text(contents)
     return LoggedFrames(
         frames=[frame_from_json(m.data) for m in contents.messages],

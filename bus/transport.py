@@ -82,6 +82,24 @@ class BusError(can.CanInitializationError):
     """A bus could not be opened; the message names interface, channel and a remedy."""
 
 
+class BusLost(can.CanOperationError):
+    """The link to a bus in use broke (the hub died); the message is one line for users."""
+
+
+def link_lost_message(spec: BusSpec, exc: BaseException) -> str:
+    """One line saying which bus was lost and how: ``bus lost: hub at ws://... closed ...``.
+
+    ``exc`` is what ``recv``/``send`` raised (one of :data:`LINK_ERRORS`).
+    """
+    if spec.is_remote:
+        gone = isinstance(exc, ConnectionError | EOFError) or type(exc).__name__ == (
+            "WebsocketClosed"
+        )
+        how = "closed the connection" if gone else f"failed: {exc}"
+        return f"bus lost: hub at {spec.channel} {how}"
+    return f"bus lost: {spec.describe()}: {exc}"
+
+
 @dataclass(frozen=True)
 class BusSpec:
     """Everything needed to open one bus: interface, channel, bitrate and extra kwargs."""

@@ -6,6 +6,7 @@ Values and their units and sources are in ``workplace.toml``.
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -42,8 +43,10 @@ class Workplace:
 
     @classmethod
     def from_values(cls, v: Mapping[str, Any]) -> Workplace:
+        """The workplace from plain values; :class:`~bus.config.ConfigError` (one line
+        naming the parameter) when one is missing or out of its range."""
         try:
-            return cls(
+            wp = cls(
                 a=float(v["layout"]["a"]),
                 b=float(v["layout"]["b"]),
                 receiver_length=float(v["receiver"]["length"]),
@@ -60,6 +63,35 @@ class Workplace:
             )
         except KeyError as e:
             raise config.ConfigError(f"workplace: missing parameter {e}") from e
+        except (TypeError, ValueError) as e:
+            raise config.ConfigError(f"workplace: not a number: {e}") from e
+        wp.validate()
+        return wp
+
+    def validate(self) -> None:
+        """Raise :class:`~bus.config.ConfigError` for a value out of its physical range."""
+        for name, value in (
+            ("layout.a", self.a),
+            ("layout.b", self.b),
+            ("receiver.length", self.receiver_length),
+            ("receiver.width", self.receiver_width),
+            ("receiver.height", self.receiver_height),
+            ("receiver.capacity", self.receiver_capacity),
+            ("pile.height", self.pile_height),
+            ("pile.density", self.pile_density),
+        ):
+            if not (math.isfinite(value) and value > 0):
+                raise config.ConfigError(f"workplace: {name} = {value:g}: must be > 0")
+        if self.passes < 1:
+            raise config.ConfigError(f"workplace: receiver.passes = {self.passes}: must be >= 1")
+        if not 0 < self.pile_repose_angle < 90:
+            raise config.ConfigError(
+                f"workplace: pile.repose_angle = {self.pile_repose_angle:g}: "
+                "must be between 0 and 90 deg (exclusive)"
+            )
+        for name, value in (("start.x", self.start_x), ("start.theta", self.start_theta)):
+            if not math.isfinite(value):
+                raise config.ConfigError(f"workplace: {name} = {value}: must be finite")
 
 
 def default_document() -> dict[str, Any]:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -20,7 +19,6 @@ import can
 
 from bus import ecu, transport
 from bus.config import ConfigError
-from bus.hub import HubError
 from bus.workplace import Workplace, load_values
 
 log = logging.getLogger("operator_ecu")
@@ -78,8 +76,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from operator_ecu.ecu import OperatorApplication
 
-    stop = threading.Event()
-    ecu.install_stop_handlers(stop)
     mode = ecu.Mode(args.schedule)
     apps: list[OperatorApplication] = []
 
@@ -88,22 +84,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         apps.append(app)
         return ecu.EcuRunner(bus, app, role=ecu.Role.FOLLOWER, mode=mode)
 
-    try:
-        ecu.serve(
-            spec,
-            make_runner,
-            stop,
-            max_ticks=max_ticks,
-            start_hub=args.start_hub,
-            ready_file=args.ready_file,
-        )
-    except (transport.BusError, HubError, OSError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 1
+    code = ecu.run_daemon(PROG, args, spec, make_runner, max_ticks=max_ticks)
     if apps:
         st = apps[0].status
         log.info("operator status at exit: %s, %d cycles", st.phase, st.cycle_count)
-    return 0
+    return code
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ import argparse
 import json
 import logging
 import sys
-import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -25,7 +24,6 @@ import can
 
 from bus import contract, ecu, transport
 from bus.config import ConfigError
-from bus.hub import HubError
 from bus.workplace import Workplace, load_values
 
 log = logging.getLogger("plant_ecu")
@@ -57,7 +55,27 @@ def build_parser() -> argparse.ArgumentParser:
         "machine file's spec values. No bus.",
     )
     bench.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    # the configuration options also after the sub-command (plant-ecu bench --set ...)
+    bench.add_argument(
+        "--set",
+        dest="bench_sets",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a parameter (repeatable), as before the sub-command",
+    )
+    bench.add_argument("--machine", default=argparse.SUPPRESS, metavar="FILE", help="machine file")
+    bench.add_argument(
+        "--workplace", default=argparse.SUPPRESS, metavar="FILE", help="workplace file"
+    )
     return parser
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parse the command line; ``--set`` items before and after ``bench`` are merged."""
+    args = build_parser().parse_args(argv)
+    args.sets = [*args.sets, *getattr(args, "bench_sets", [])]
+    return args
 
 
 def load_config(args: argparse.Namespace) -> tuple[dict[str, Any], Workplace]:
@@ -74,15 +92,18 @@ def run_bench(machine: dict[str, Any], workplace: Workplace, as_json: bool) -> i
     from plant_ecu import bench
 
     results = bench.run_bench(machine, workplace)
-    if as_json:
-        print(json.dumps(bench.results_to_json(results), indent=2))
-    else:
-        print(bench.format_table(results))
+    text = json.dumps(bench.results_to_json(results), indent=2) if as_json else None
+    try:
+        print(text if text is not None else bench.format_table(results), flush=True)
+    except BrokenPipeError:  # plant-ecu bench --json | head -1
+        from bus.cli import quiet_broken_pipe
+
+        return quiet_broken_pipe()
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     ecu.configure_logging(args)
     try:
         machine, workplace = load_config(args)
@@ -96,8 +117,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from plant_ecu.ecu import PlantApplication
 
-    stop = threading.Event()
-    ecu.install_stop_handlers(stop)
     mode = ecu.Mode(args.schedule)
 
     def make_runner(bus: can.BusABC) -> ecu.EcuRunner:
@@ -111,19 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             startup_timeout_s=args.peer_timeout,
         )
 
-    try:
-        ecu.serve(
-            spec,
-            make_runner,
-            stop,
-            max_ticks=max_ticks,
-            start_hub=args.start_hub,
-            ready_file=args.ready_file,
-        )
-    except (transport.BusError, HubError, OSError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 1
-    return 0
+    return ecu.run_daemon(PROG, args, spec, make_runner, max_ticks=max_ticks)
 
 
 if __name__ == "__main__":

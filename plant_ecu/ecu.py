@@ -28,7 +28,14 @@ from typing import TYPE_CHECKING, Any
 
 from bus.diagnostics import Dtc
 from bus.ecu import FrameValues, TickInput
-from bus.signals import Controls, Fault, MachineState, controls_from_values, state_to_messages
+from bus.signals import (
+    CONTROL_MESSAGES,
+    Controls,
+    Fault,
+    MachineState,
+    controls_from_values,
+    state_to_messages,
+)
 from bus.workplace import Workplace
 
 if TYPE_CHECKING:
@@ -38,8 +45,6 @@ log = logging.getLogger(__name__)
 
 #: The DBC nodes the plant ECU transmits as (SIMULATOR's SIM_TICK is the runner's).
 PLANT_NODES = ("ENGINE", "TRANSMISSION", "IMPLEMENT", "VEHICLE")
-#: The controls the plant acts on.
-CONTROL_MESSAGES = ("MACHINE_CONTROLS", "BJM1")
 #: The node whose DM1 carries the watchdog's fault.
 WATCHDOG_NODE = "VEHICLE"
 

@@ -1,8 +1,9 @@
-"""``loaderbus log``: record every frame on a bus into a self-describing MCAP file.
+"""loaderbus log: record every frame on a bus into a self-describing MCAP file.
 
-Runs until SIGTERM or SIGINT (or ``--duration``), then finalises the file and logs the
-frame counts. A logger killed harder (SIGKILL, power loss) leaves a file that
-``loaderbus recover`` finalises, losing at most about the last second.
+Runs until SIGTERM or SIGINT (or --duration), then finalises the file and logs the
+frame counts. When the bus is lost (the hub died) it finalises the file too and exits 1.
+A logger killed harder (SIGKILL, power loss) leaves a file that `loaderbus recover`
+finalises, losing at most about the last second.
 """
 
 from __future__ import annotations
@@ -10,17 +11,26 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
+import threading
 import time
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import can
 
+from bus.ecu import stop_on_signals
+from bus.hub import Hub, HubError, ensure_hub
 from bus.mcaplog.writer import DEFAULT_FLUSH_INTERVAL_S, McapLogWriter
-from bus.transport import BusError, add_bus_arguments, close_bus, open_bus, spec_from_args
+from bus.transport import (
+    LINK_ERRORS,
+    BusError,
+    add_bus_arguments,
+    close_bus,
+    link_lost_message,
+    open_bus,
+    spec_from_args,
+)
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +72,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         help="create this file once the bus is open and the log started",
     )
+    parser.add_argument(
+        "--start-hub",
+        action="store_true",
+        help="start a python-can-remote hub on the loopback channel if none listens "
+        "(stopped at exit)",
+    )
     add_bus_arguments(parser)
 
 
@@ -78,15 +94,25 @@ def _read_config(path: Path | None) -> dict[str, Any] | None:
     return value if isinstance(value, dict) else {"value": value}
 
 
+def _check_output(path: Path) -> str | None:
+    """Why ``path`` cannot be written (before the bus is opened), or None."""
+    parent = path.parent
+    if not parent.is_dir():
+        return f"no such directory {parent} for the output {path}"
+    if path.is_dir():
+        return f"the output is a directory: {path}"
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
-    """Record until a signal; exit code 0 when the file was finalised."""
-    stop: list[int] = []
+    """Record until a signal; exit code 0 when the file was finalised, 1 on a lost bus."""
+    with stop_on_signals() as stop:
+        return _record(args, stop)
 
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.append(signum)
 
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+def _record(args: argparse.Namespace, stop: threading.Event) -> int:
     spec = spec_from_args(args)
+    hub: Hub | None = None
     bus = None
     writer: McapLogWriter | None = None
     listeners: list[can.Listener] = []
@@ -97,18 +123,27 @@ def run(args: argparse.Namespace) -> int:
         except (OSError, ValueError) as exc:
             print(f"loaderbus log: {exc}", file=sys.stderr)
             return 2
+        problem = _check_output(args.output)
+        if problem is not None:
+            print(f"loaderbus log: {problem}", file=sys.stderr)
+            return 2
         try:
+            hub = ensure_hub(spec) if args.start_hub else None
             bus = open_bus(spec)
-        except BusError as exc:
+        except (BusError, HubError) as exc:
             print(f"loaderbus log: {exc}", file=sys.stderr)
             return 1
-        writer = McapLogWriter(
-            args.output,
-            db_text,
-            config,
-            append=args.append,
-            flush_interval_s=args.flush_interval,
-        )
+        try:
+            writer = McapLogWriter(
+                args.output,
+                db_text,
+                config,
+                append=args.append,
+                flush_interval_s=args.flush_interval,
+            )
+        except OSError as exc:
+            print(f"loaderbus log: cannot write {args.output}: {exc.strerror}", file=sys.stderr)
+            return 2
         listeners.append(writer)
         if args.rerun:
             from bus.viz.live import RerunLiveListener
@@ -121,16 +156,20 @@ def run(args: argparse.Namespace) -> int:
         if args.ready_file is not None:
             args.ready_file.touch()
         deadline = None if args.duration is None else time.monotonic() + args.duration
-        while not stop and (deadline is None or time.monotonic() < deadline):
-            msg = bus.recv(timeout=0.1)
-            if msg is not None:
+        try:
+            while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+                msg = bus.recv(timeout=0.1)
+                if msg is not None:
+                    for listener in listeners:
+                        listener.on_message_received(msg)
+            # frames already delivered to our side of the bus still belong to the log
+            drain_until = time.monotonic() + DRAIN_S
+            while time.monotonic() < drain_until and (msg := bus.recv(timeout=0.0)) is not None:
                 for listener in listeners:
                     listener.on_message_received(msg)
-        # frames already delivered to our side of the bus still belong to the log
-        drain_until = time.monotonic() + DRAIN_S
-        while time.monotonic() < drain_until and (msg := bus.recv(timeout=0.0)) is not None:
-            for listener in listeners:
-                listener.on_message_received(msg)
+        except LINK_ERRORS as exc:
+            print(f"loaderbus log: {link_lost_message(spec, exc)}", file=sys.stderr)
+            return 1
         return 0
     finally:
         for listener in listeners[1:]:
@@ -145,10 +184,12 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
         close_bus(bus)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        if hub is not None:
+            hub.stop()
 
 
 def main(argv: list[str] | None = None) -> int:
+    from bus.cli import run_command
+
     logging.basicConfig(level=logging.INFO, stream=sys.stderr)
-    return run(build_parser().parse_args(argv))
+    return run_command("log", run, build_parser().parse_args(argv))

@@ -1,4 +1,4 @@
-"""``loaderbus recover``: finalise a truncated MCAP log (a logger killed before it closed).
+"""loaderbus recover: finalise a truncated MCAP log (a logger killed before it closed).
 
 Rewrites every readable schema, channel, message, attachment and metadata record into a
 new file with summary and footer, and reports how many messages it kept.
@@ -38,11 +38,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Exit code 0 when the output was written; 2 for an input that is no MCAP file.
+
+    A missing or unreadable file raises OSError: ``loaderbus`` reports it in one line.
+    """
     try:
         report = recover(args.input, args.output)
-    except (OSError, ValueError) as exc:
+    except ValueError as exc:
         print(f"loaderbus recover: {exc}", file=sys.stderr)
-        return 1
+        return 2
     state = "was already complete" if report.complete else f"ended early ({report.error})"
     span = ""
     if report.first_log_time_ns is not None and report.last_log_time_ns is not None:
@@ -56,5 +60,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from bus.cli import run_command
+
     logging.basicConfig(level=logging.INFO, stream=sys.stderr)
-    return run(build_parser().parse_args(argv))
+    return run_command("recover", run, build_parser().parse_args(argv))

@@ -1,28 +1,40 @@
-"""``loaderbus replay``: send a logged session onto a bus, or verify it open-loop.
+"""loaderbus replay: send a logged session onto a bus, or verify it open-loop.
 
-Without ``--verify`` the logged frames (all, or those of ``--node`` / ``--message``)
-go onto the bus with their original spacing (``--speed`` scales it, ``--no-timing``
-sends back to back): e.g. ``--node OPERATOR`` drives a plant ECU or a real machine
-controller with the recorded operator.
+Without --verify the logged frames (all, or those of --node / --message) go onto the
+bus with their original spacing (--speed scales it, --no-timing sends back to back):
+e.g. --node OPERATOR drives a plant ECU or a real machine controller with the recorded
+operator.
 
-``--verify`` needs no bus: it replays the logged operator frames into a fresh plant ECU
-in lock-step (configured from the log) and compares every machine-state frame with the
-logged one; exit code 0 when all are bit-identical, 1 with the first divergence.
+--verify needs no bus: it replays the logged operator frames into a fresh plant ECU in
+lock-step (configured from the log; parameters the log predates take today's defaults)
+and compares every machine-state frame with the logged one; exit code 0 when all are
+bit-identical, 1 with the first divergence or for a log that is not lock-step.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import signal
+import math
 import sys
 import threading
 from pathlib import Path
-from types import FrameType
 
+import can
+
+from bus.ecu import stop_on_signals
+from bus.hub import Hub, HubError, ensure_hub
 from bus.mcaplog.reader import LogFormatError
 from bus.replay import load_frames, replay, select_frames, verify
-from bus.transport import BusError, add_bus_arguments, close_bus, open_bus, spec_from_args
+from bus.transport import (
+    LINK_ERRORS,
+    BusError,
+    add_bus_arguments,
+    close_bus,
+    link_lost_message,
+    open_bus,
+    spec_from_args,
+)
 
 log = logging.getLogger(__name__)
 
@@ -63,10 +75,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="only frames of this DBC message (repeatable), e.g. MACHINE_CONTROLS",
     )
     parser.add_argument(
-        "--speed", type=float, default=1.0, help="time scale: 2 = twice as fast (default 1)"
+        "--speed",
+        type=positive_float,
+        default=1.0,
+        help="time scale, > 0: 2 = twice as fast (default 1)",
     )
     parser.add_argument("--no-timing", action="store_true", help="send the frames back to back")
+    parser.add_argument(
+        "--start-hub",
+        action="store_true",
+        help="start a python-can-remote hub on the loopback channel if none listens "
+        "(stopped at exit)",
+    )
     add_bus_arguments(parser)
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -96,29 +128,41 @@ def _verify(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Exit code: 0 replayed (or identical), 1 diverged / not replayable / bus trouble.
+
+    A missing or non-MCAP input raises (OSError, :class:`LogFormatError`): ``loaderbus``
+    reports those in one line with exit code 2.
+    """
     try:
         if args.verify:
             return _verify(args)
         logged = load_frames(args.input)
         frames = select_frames(logged, args.node, args.message)
-    except (OSError, ValueError, LogFormatError, RuntimeError) as exc:
+    except LogFormatError:
+        raise
+    except (ValueError, RuntimeError) as exc:
         print(f"loaderbus replay: {exc}", file=sys.stderr)
         return 1
-    stop = threading.Event()
+    with stop_on_signals() as stop:
+        return _send(args, frames, stop)
 
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.set()
 
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+def _send(args: argparse.Namespace, frames: list[can.Message], stop: threading.Event) -> int:
+    spec = spec_from_args(args)
+    hub: Hub | None = None
     bus = None
     try:
-        spec = spec_from_args(args)
         try:
+            hub = ensure_hub(spec) if args.start_hub else None
             bus = open_bus(spec)
-        except BusError as exc:
+        except (BusError, HubError) as exc:
             print(f"loaderbus replay: {exc}", file=sys.stderr)
             return 1
-        stats = replay(bus, frames, speed=args.speed, timing=not args.no_timing, stop=stop)
+        try:
+            stats = replay(bus, frames, speed=args.speed, timing=not args.no_timing, stop=stop)
+        except LINK_ERRORS as exc:
+            print(f"loaderbus replay: {link_lost_message(spec, exc)}", file=sys.stderr)
+            return 1
         print(
             f"replayed {stats.frames} of {len(frames)} frames onto {spec.describe()} "
             f"in {stats.duration_s:.3f} s",
@@ -127,10 +171,12 @@ def run(args: argparse.Namespace) -> int:
         return 0 if stats.frames == len(frames) else 130
     finally:
         close_bus(bus)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        if hub is not None:
+            hub.stop()
 
 
 def main(argv: list[str] | None = None) -> int:
+    from bus.cli import run_command
+
     logging.basicConfig(level=logging.INFO, stream=sys.stderr)
-    return run(build_parser().parse_args(argv))
+    return run_command("replay", run, build_parser().parse_args(argv))
