@@ -115,7 +115,8 @@ def _records(raw: Sequence[bytes]) -> list[dict[str, Any]]:
 def columns_from_json(raw: Sequence[bytes], log_time_ns: np.ndarray) -> RawColumns:
     """Columns of raw channel records (see :func:`bus.mcaplog.schema.frame_to_json`).
 
-    Same field rules as :func:`bus.mcaplog.schema.frame_from_json`.
+    Same field rules as :func:`bus.mcaplog.schema.frame_from_json`; one ``json.loads``
+    over all records.
     """
     recs = _records(raw)
     remote = _flags(recs, "is_remote_frame")

@@ -212,6 +212,7 @@ def scan(
     view = memoryview(buf)
     pending: list[_Indexed] = []  # indexed chunks not cut up yet
     pending_bytes = 0
+    zstd = zstandard.ZstdDecompressor()
     pos = 0
     try:
         if buf[:8] != _MAGIC:
@@ -227,7 +228,7 @@ def scan(
             if end > size:
                 raise EndOfFile()
             if opcode == Opcode.CHUNK:
-                data = _chunk_data(view[start:end])
+                data = _chunk_data(view[start:end], zstd)
                 ranges = _message_index_ranges(buf, end)
                 if ranges is not None and data[:1] == b"\x05":
                     pending.append((data, ranges))
@@ -288,8 +289,12 @@ def _take(record: Any, contents: Contents, wanted: set[str] | None, keep: set[in
         contents.header = record
 
 
-def _chunk_data(chunk: memoryview) -> bytes:
-    """The decompressed records of a chunk record's content, CRC checked."""
+def _chunk_data(chunk: memoryview, zstd: zstandard.ZstdDecompressor) -> bytes:
+    """The decompressed records of a chunk record's content, CRC checked.
+
+    ``zstd`` is reused for every chunk of a file (making one per chunk costs as much as
+    decompressing it).
+    """
     _start, _end, usize, ucrc, clen = _CHUNK_HEAD.unpack_from(chunk, 0)
     compression = bytes(chunk[32 : 32 + clen]).decode("utf-8")
     (dlen,) = struct.unpack_from("<Q", chunk, 32 + clen)
@@ -297,7 +302,7 @@ def _chunk_data(chunk: memoryview) -> bytes:
     if len(packed) != dlen:
         raise EndOfFile()
     if compression == "zstd":
-        data = zstandard.decompress(packed, usize)
+        data = zstd.decompress(packed, max_output_size=usize)
     elif compression == "lz4":
         try:
             import lz4.frame  # type: ignore[import-untyped]
