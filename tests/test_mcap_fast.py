@@ -269,7 +269,8 @@ def test_a_damaged_chunk_ends_the_readable_part_as_in_mcaps_reader(
     full = tmp_path / "full.mcap"
     write_log(full, session[:2000], chunk_size=4 * 1024, compression="none")
     data = bytearray(full.read_bytes())
-    data[len(data) // 2] ^= 0x01  # a payload byte inside some chunk: its CRC fails
+    inside = data.index(b'"arbitration_id"', len(data) // 2)  # uncompressed: chunk text
+    data[inside + 3] ^= 0x01  # a payload byte inside some chunk: its CRC fails
     part = tmp_path / "damaged.mcap"
     part.write_bytes(bytes(data))
     status = ReadStatus()
