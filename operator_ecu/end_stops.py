@@ -6,8 +6,11 @@ that and release the lever. :class:`LeverRelease` watches what the operator perc
 one function (bucket height for lift, bucket angle for tilt) while a lever is held in one
 direction: when it has moved less than ``min_motion`` within ``hold_time``, the lever is
 released, and stays released until the commanded direction changes (or the lever is
-centred, or the phase changes: :meth:`reset`). Known end positions (the spec sheet's
-maximum height, full roll back, full dump) release at once.
+centred, or the phase changes: :meth:`reset`), or, where the caller asks for it
+(``retry_after``: bucket filling, where the stall is the pile, not an end stop), until it
+has been released that long: then the operator tries again ("pumping" the lever). Known
+end positions (the spec sheet's maximum height, full roll back, full dump) release at once
+and are not retried.
 
 Time is passed in; no clock, no randomness.
 """
@@ -45,11 +48,13 @@ class LeverRelease:
         position: float,
         low_end: float = -math.inf,
         high_end: float = math.inf,
+        retry_after: float = math.inf,
     ) -> float:
         """The lever to give for ``command`` when the function is at ``position``.
 
         ``low_end``/``high_end``: end positions known to the operator; a lever pushing
-        towards an end already reached is released at once.
+        towards an end already reached is released at once. ``retry_after``: a lever
+        released because its function stalled is held again after that long.
         """
         direction = (command > 0.0) - (command < 0.0)
         if direction != self._dir:
@@ -58,13 +63,19 @@ class LeverRelease:
             self._t_ref, self._p_ref = t_s, position
         if direction == 0:
             return command
-        if (direction > 0 and position >= high_end) or (direction < 0 and position <= low_end):
+        at_end = (direction > 0 and position >= high_end) or (direction < 0 and position <= low_end)
+        if at_end:
             self._released = True
         if self._released:
-            return 0.0
+            if at_end or t_s - self._t_ref < retry_after:
+                return 0.0
+            self._released = False  # try again
+            self._t_ref, self._p_ref = t_s, position
+            return command
         if abs(position - self._p_ref) >= self.min_motion:
             self._t_ref, self._p_ref = t_s, position
         elif t_s - self._t_ref >= self.hold_time:
             self._released = True
+            self._t_ref = t_s  # released since
             return 0.0
         return command

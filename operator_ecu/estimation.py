@@ -91,14 +91,18 @@ def estimate(
     height: float,
     dump_height: float,
     margin: float,
+    straight_after: float = 0.0,
 ) -> LiftEstimate:
     """Evaluate the routine at one pose.
 
     ``r_min`` is the smallest radius the operator believes achievable; ``z`` is measured
     to the line where the loader is to stop. ``ready`` needs an achievable path and a
-    remaining path of at least ``margin * lift_distance``.
+    remaining path of at least ``margin * lift_distance``; ``straight_after`` is driven
+    straight after the path (it counts in the path's length, not for the turn).
     """
     path = path_to_receiver(x, z, theta, b)
+    if straight_after:
+        path = PathToReceiver(path.r_c, path.straight, path.length + straight_after, path.exists)
     achievable = path.exists and path.r_c >= r_min
     remaining = dump_height - height
     if remaining <= 0.0:

@@ -49,6 +49,7 @@ from bus.signals import Controls, MachineState, OperatorStatus
 from bus.workplace import Workplace
 from operator_ecu import estimation, geometry
 from operator_ecu.end_stops import LeverRelease
+from operator_ecu.levers import Hand
 from operator_ecu.path_control import PIController, PlannedPath
 from operator_ecu.phases import Phase
 
@@ -56,6 +57,8 @@ log = logging.getLogger(__name__)
 
 #: Most phase changes handled within one step when the reaction time is zero.
 MAX_CHAIN = 4
+#: The levers and pedals the operator moves by hand (:class:`operator_ecu.levers.Hand`).
+HANDS = ("throttle", "brake", "steering", "lift", "tilt")
 
 Event = tuple[Phase, str] | None
 
@@ -146,6 +149,12 @@ class OperatorModel:
         self._lift_release = LeverRelease(float(es["lift_motion"]), float(es["hold_time"]))
         self._tilt_release = LeverRelease(float(es["tilt_motion"]), float(es["hold_time"]))
         self._engine_stopped = float(p["perception"]["engine_stopped_speed"])
+        st = p["style"]
+        rough = self._style == "rough"
+        dwell = float(st["lever_dwell"]) if rough else 0.0
+        rate = None if rough else float(st["lever_rate"])
+        self._release_ratio = float(st["release_ratio"])
+        self._hands = {name: Hand(dwell, self._reaction, rate) for name in HANDS}
         self.b_k = self.dump_position(0)
         self.leg = self._outbound_leg()
         self.last_estimate: estimation.LiftEstimate | None = None
@@ -191,13 +200,13 @@ class OperatorModel:
         dt = 0.0 if self._t_last is None else max(0.0, t_s - self._t_last)
         self._t_last = t_s
         if self.phase is Phase.FINISHED:
-            return self._hold()
+            return self._force(t_s, self._hold())
         if seen is None:
             if self.phase is not Phase.WAITING_FOR_MACHINE:
                 self._resume = self.phase
                 self._pending = None
                 self._set_phase(t_s, Phase.WAITING_FOR_MACHINE, "machine state missing")
-            return self._hold()
+            return self._force(t_s, self._hold())
         if self.phase is Phase.WAITING_FOR_MACHINE:
             self._ratio.clear()
             self._enter(t_s, self._resume, seen, "machine state returned")
@@ -207,8 +216,30 @@ class OperatorModel:
         if seen.engine_speed_rpm < self._engine_stopped:
             self._lift_release.reset()
             self._tilt_release.reset()
-            return self._hold()  # the restart action; the phase carries on afterwards
-        return self._release_at_end_stops(t_s, seen, self._decide(t_s, seen, dt))
+            # the restart action; the phase carries on afterwards
+            return self._force(t_s, self._hold())
+        controls = self._release_at_end_stops(t_s, seen, self._decide(t_s, seen, dt))
+        return self._move(t_s, controls)
+
+    def _move(self, t_s: float, c: Controls) -> Controls:
+        """The controls as the operator's hands and feet give them (dwell, reversal, rate)."""
+        h = self._hands
+        return Controls(
+            throttle=h["throttle"].apply(t_s, c.throttle),
+            brake=h["brake"].apply(t_s, c.brake),
+            steering=h["steering"].apply(t_s, c.steering),
+            direction=c.direction,
+            gear_request=c.gear_request,
+            kickdown=c.kickdown,
+            lift=h["lift"].apply(t_s, c.lift),
+            tilt=h["tilt"].apply(t_s, c.tilt),
+        )
+
+    def _force(self, t_s: float, c: Controls) -> Controls:
+        """Put every lever and pedal where ``c`` says at once (the operator's hold)."""
+        for name in HANDS:
+            self._hands[name].force(t_s, float(getattr(c, name)))
+        return c
 
     def _decide(self, t_s: float, seen: MachineState, dt: float) -> Controls:
         """The current phase's controls (with its transitions)."""
@@ -231,8 +262,18 @@ class OperatorModel:
 
     def _release_at_end_stops(self, t_s: float, s: MachineState, c: Controls) -> Controls:
         k = self.params["knowledge"]
+        # in the pile a stalled function is the pile, not an end stop: pump the lever
+        retry = (
+            float(self.params["filling"]["retry_time"])
+            if self.phase is Phase.P1_BUCKET_FILLING
+            else math.inf
+        )
         lift = self._lift_release.apply(
-            t_s, c.lift, s.bucket_height_m, high_end=float(k["max_bucket_height"])
+            t_s,
+            c.lift,
+            s.bucket_height_m,
+            high_end=float(k["max_bucket_height"]),
+            retry_after=retry,
         )
         tilt = self._tilt_release.apply(
             t_s,
@@ -240,6 +281,7 @@ class OperatorModel:
             s.bucket_angle_deg,
             low_end=float(k["dump_angle"]),
             high_end=float(k["rollback_angle"]),
+            retry_after=retry,
         )
         if lift == c.lift and tilt == c.tilt:
             return c
@@ -289,8 +331,12 @@ class OperatorModel:
             self._pi.reset()
             if target is Phase.P9_TOWARDS_BANK:
                 self.leg = self._return_leg()
-            x, z, th = self.leg.pose(seen)
-            self._plan = PlannedPath.plan(x, z - self._stop_line(seen), th, self.leg.b)
+            if self.leg.mirrored:
+                x, z, th = self.leg.pose(seen)
+                zr = z - self._stop_line(seen)
+            else:  # outbound: the hinge on the whole machine's heading, as steered
+                x, zr, th = self._machine_pose(seen)
+            self._plan = PlannedPath.plan(x, zr, th, self.leg.b)
         elif target is Phase.FINISHED:
             self._pending = None
 
@@ -310,16 +356,28 @@ class OperatorModel:
         """Neutral, brakes on, no throttle, levers centred."""
         return Controls(throttle=0.0, brake=1.0, direction=0)
 
-    def _servo(self, error: float, deadband: float, gain: float) -> float:
-        """A lever from an error: on/off outside a dead band (rough) or proportional."""
+    def _servo(self, hand: str, error: float, deadband: float, gain: float) -> float:
+        """A lever from an error, with hysteresis.
+
+        Rough: on/off; pushed when the error leaves the dead band, held until the error is
+        down to ``release_ratio`` of the dead band (or has changed sign). Smooth:
+        proportional to the error, centred within that release band.
+        """
+        release = self._release_ratio * deadband
         if self._style == "rough":
+            held = self._hands[hand].direction
+            if held != 0 and _sign(error) == held and abs(error) > release:
+                return float(held)
             return 0.0 if abs(error) <= deadband else _sign(error)
+        if abs(error) <= release:
+            return 0.0
         return _clip(gain * error, -1.0, 1.0)
 
     def _steer(self, seen: MachineState, gamma_target_deg: float) -> float:
         st = self.params["style"]
         target = _clip(gamma_target_deg, -self._gamma_max, self._gamma_max)
         return self._servo(
+            "steering",
             target - seen.articulation_deg,
             float(st["steering_deadband"]),
             float(st["steering_gain"]),
@@ -328,13 +386,19 @@ class OperatorModel:
     def _lift_to(self, seen: MachineState, height: float) -> float:
         st = self.params["style"]
         return self._servo(
-            height - seen.bucket_height_m, float(st["lift_deadband"]), float(st["lift_gain"])
+            "lift",
+            height - seen.bucket_height_m,
+            float(st["lift_deadband"]),
+            float(st["lift_gain"]),
         )
 
     def _tilt_to(self, seen: MachineState, angle: float) -> float:
         st = self.params["style"]
         return self._servo(
-            angle - seen.bucket_angle_deg, float(st["tilt_deadband"]), float(st["tilt_gain"])
+            "tilt",
+            angle - seen.bucket_angle_deg,
+            float(st["tilt_deadband"]),
+            float(st["tilt_gain"]),
         )
 
     def _drive(self, speed: float, target: float) -> tuple[float, float]:
@@ -381,17 +445,100 @@ class OperatorModel:
         return float(ap["safe_distance"])
 
     def _approach_articulation(self, seen: MachineState, dt: float) -> float:
-        """Leg-frame articulation (deg) on the way to the stop line (phases 5 and 9)."""
+        """Leg-frame articulation (deg) on the way to the stop line (phases 5 and 9).
+
+        Outbound, the operator plans on the whole machine's heading (front and rear frame
+        weighted by their lengths, which articulating alone does not change): the Eq. 8
+        arc (or the PI path controller's plan) to where the machine is to be square,
+        ``final_straight`` before the stop line, while the heading error is large; within
+        ``approach.terminal_band`` the terminal rule (:meth:`_square_up`), which takes the
+        articulation out just as the machine comes square: it arrives with zero
+        articulation, perpendicular. The return leg to the bank steers on the front
+        frame's heading.
+        """
         ap = self.params["approach"]
+        if self.leg.mirrored:
+            x, z, th_front = self.leg.pose(seen)
+            return self._return_articulation(x, z - self._stop_line(seen), th_front, dt)
+        x, s_left, th = self._machine_pose(seen)
+        psi = geometry.HALF_PI - th
+        machine_error = math.degrees(psi)
+        square = self._square_up(seen, psi)
+        if abs(machine_error) <= float(ap["terminal_band"]):
+            return square
+        return self._cap(self._arc_articulation(x, s_left, th, dt), square)
+
+    @staticmethod
+    def _cap(gamma: float, square: float) -> float:
+        """``gamma``, but never more towards the receiver than the terminal rule allows."""
+        if square >= 0.0:
+            return min(gamma, square)
+        return max(gamma, square)
+
+    def _arc_articulation(self, x: float, s_left: float, th: float, dt: float) -> float:
+        """Outbound Eq. 8 arc (or the PI plan) from the hinge pose to the square point."""
+        ap = self.params["approach"]
+        k_heading = float(ap["heading_gain"])
+        machine_error = math.degrees(geometry.HALF_PI - th)
+        if bool(self.params["path_control"]["enabled"]) and self._plan is not None:
+            ff = self._plan.feed_forward_radius(x, s_left)
+            gamma_ff = math.degrees(geometry.articulation_for_radius(ff, self._lf, self._lr))
+            err = self._plan.cross_track_error(x, s_left)
+            return gamma_ff + self._pi.update(err, dt)
+        # the arc ends a straight run before the stop line: room to take the articulation
+        # out before the machine stops
+        path = estimation.path_to_receiver(x, s_left, th, self.leg.b)
+        if not path.exists:
+            return _clip(k_heading * machine_error, -self._gamma_max, self._gamma_max)
+        if path.straight > float(ap["steer_lead"]):
+            return 0.0
+        r_c = (
+            path.r_c
+            if path.straight == 0.0
+            else geometry.remaining_path(x, s_left, th, self.leg.b)[0]
+        )
+        return math.degrees(geometry.articulation_for_radius(r_c, self._lf, self._lr))
+
+    def _square_up(self, seen: MachineState, psi: float) -> float:
+        """The terminal rule: the articulation (deg) from which straightening out at the
+        steering's speed turns the whole machine just the remaining ``psi`` (rad).
+
+        Straightening out from ``g`` at the articulation rate ``w`` still turns the machine
+        by about ``v g^2 / (2 w L)`` (``L`` the wheelbase): the operator holds
+        ``g = sqrt(2 w L |psi| / v)`` towards the receiver, which comes down to zero
+        articulation just as the machine is square (within ``approach.square_tolerance``,
+        taken off ``|psi|``).
+        """
+        k = self.params["knowledge"]
+        ap = self.params["approach"]
+        w = math.radians(float(k["articulation_rate"]))
+        v = max(abs(seen.speed_mps), float(ap["creep_speed"]))
+        left = max(0.0, abs(psi) - math.radians(float(ap["square_tolerance"])))
+        g = math.sqrt(2.0 * w * (self._lf + self._lr) * left / v)
+        return math.copysign(min(math.degrees(g), self._gamma_max), psi)
+
+    def _machine_pose(
+        self, seen: MachineState, stop: float | None = None
+    ) -> tuple[float, float, float]:
+        """Outbound: the hinge's ``x``, its distance to where it is to be straight and
+        square (``final_straight`` before the stop line; ``stop``: that line's z instead
+        of the present one) and the whole machine's heading.
+
+        The hinge moves along the whole machine's heading (exactly so for a hinge
+        centred between the axles), which articulating alone does not change; when the
+        machine is straight and square, the hinge is on the front axle's line x = b.
+        """
         x, z, th_front = self.leg.pose(seen)
-        zr = z - self._stop_line(seen)
-        # the whole machine's heading (front and rear frame weighted by their lengths),
-        # which articulating alone does not change: the front frame arrives
-        # perpendicular with zero articulation when this heading does
-        # (outbound leg; the return leg to the bank steers on the front frame's heading)
-        gamma_leg = math.radians(self.leg.steer_sign * seen.articulation_deg)
-        outbound = not self.leg.mirrored
-        th = th_front - self._lr / (self._lf + self._lr) * gamma_leg if outbound else th_front
+        th = th_front - self._lr / (self._lf + self._lr) * math.radians(seen.articulation_deg)
+        xh = x + self._lf * math.cos(th_front)
+        zh = z + self._lf * math.sin(th_front)
+        stop_z = self._stop_line(seen) if stop is None else stop
+        line = stop_z + self._lf + float(self.params["approach"]["final_straight"])
+        return xh, zh - line, th
+
+    def _return_articulation(self, x: float, zr: float, th: float, dt: float) -> float:
+        """Leg-frame articulation (deg) towards the bank (phase 9), front frame heading."""
+        ap = self.params["approach"]
         machine_error = math.degrees(geometry.HALF_PI - th)
         k_heading = float(ap["heading_gain"])
         if abs(machine_error) <= float(ap["final_heading_band"]):
@@ -401,16 +548,13 @@ class OperatorModel:
             gamma_ff = math.degrees(geometry.articulation_for_radius(ff, self._lf, self._lr))
             err = self._plan.cross_track_error(x, zr)
             return gamma_ff + self._pi.update(err, dt)
-        # the arc ends a straight run before the stop line: room to take the articulation
-        # out before the machine stops
-        za = zr - float(ap["final_straight"]) if outbound else zr
-        path = estimation.path_to_receiver(x, za, th, self.leg.b)
+        path = estimation.path_to_receiver(x, zr, th, self.leg.b)
         if not path.exists:
             return _clip(k_heading * machine_error, -self._gamma_max, self._gamma_max)
         if path.straight > float(ap["steer_lead"]):
             return 0.0
         r_c = (
-            path.r_c if path.straight == 0.0 else geometry.remaining_path(x, za, th, self.leg.b)[0]
+            path.r_c if path.straight == 0.0 else geometry.remaining_path(x, zr, th, self.leg.b)[0]
         )
         return math.degrees(geometry.articulation_for_radius(r_c, self._lf, self._lr))
 
@@ -540,13 +684,16 @@ class OperatorModel:
         return c, None
 
     def _estimate(self, s: MachineState) -> estimation.LiftEstimate:
-        x, z, th = self.leg.pose(s)
+        """The estimation routine on the path the approach will steer: the hinge on the
+        whole machine's heading to where it is square, then the final straight."""
         ap = self.params["approach"]
+        x, z, th = self._machine_pose(s, float(ap["stop_distance"]))
         est = estimation.estimate(
             x,
-            z - float(ap["stop_distance"]),
+            z,
             th,
             self.leg.b,
+            straight_after=float(ap["final_straight"]),
             r_min=self.r_min,
             ratio=self._ratio.ratio()
             if abs(s.speed_mps) >= float(self.params["estimation"]["min_speed"])
@@ -646,9 +793,11 @@ class OperatorModel:
         else:
             throttle, brake, direction = self._engine_throttle(), 1.0, 0
         lift = float(e["lift"]) if s.bucket_height_m < float(k["max_bucket_height"]) else 0.0
-        # tilt forward while the bucket's cutting edge stays above the side board
+        # tilt forward while the bucket's cutting edge stays above the side board, also
+        # for the stroke the hand needs to let go of the lever (the dump rate is known)
         edge_floor = self.workplace.receiver_height + float(e["edge_clearance"])
-        tilt = -float(e["tilt"]) if self.edge_height(s) > edge_floor else 0.0
+        ahead = self._stroke_time() * float(k["dump_rate"])
+        tilt = -float(e["tilt"]) if self.edge_height(s, -ahead) > edge_floor else 0.0
         if not self._engine_ready(s):  # rev up first, then lift and dump
             lift, tilt = 0.0, 0.0
         c = Controls(
@@ -668,10 +817,19 @@ class OperatorModel:
         """The operator hears whether the engine has revved up enough for the hydraulics."""
         return s.engine_speed_rpm >= float(self.params["perception"]["hydraulics_engine_speed"])
 
-    def edge_height(self, s: MachineState) -> float:
-        """Height of the bucket's cutting edge as the operator judges it from the bucket."""
+    def _stroke_time(self) -> float:
+        """How long a lever the operator lets go of still acts: the dwell of a rough
+        stroke, or the time a smooth hand takes to centre a fully pushed lever."""
+        st = self.params["style"]
+        if self._style == "rough":
+            return float(st["lever_dwell"])
+        return 1.0 / float(st["lever_rate"])
+
+    def edge_height(self, s: MachineState, tilt_deg: float = 0.0) -> float:
+        """Height of the bucket's cutting edge as the operator judges it from the bucket
+        (with the bucket tilted by another ``tilt_deg``)."""
         k = self.params["knowledge"]
-        beta = math.radians(s.bucket_angle_deg)
+        beta = math.radians(s.bucket_angle_deg + tilt_deg)
         fwd, below = float(k["edge_forward_of_pin"]), float(k["edge_below_pin"])
         return s.bucket_height_m + fwd * math.sin(beta) - below * math.cos(beta)
 

@@ -28,7 +28,10 @@ class Script:
     """A scripted machine: a mutable MachineState and a clock."""
 
     def __init__(self, sets: Sequence[str] = (), wp_sets: Sequence[str] = ()) -> None:
-        self.params = load_operator(sets=["style.reaction_time=0.0", *sets])
+        # the decisions themselves: no reaction time, no dwell of the hands (tested apart)
+        self.params = load_operator(
+            sets=["style.reaction_time=0.0", "style.lever_dwell=0.0", *sets]
+        )
         self.wp = load_workplace(sets=wp_sets)
         self.model = OperatorModel(self.params, self.wp)
         self.t = 0.0
@@ -302,11 +305,23 @@ def test_retardation_then_reversing_then_forward() -> None:
     assert sc.phase is Phase.P5_TOWARDS_RECEIVER
 
 
+def _square_point_pose(
+    sc: Script, x: float, z: float, theta_deg: float, stop: float
+) -> tuple[float, float, float]:
+    """The pose the outbound approach plans from: the hinge's x, its z to where it is to be
+    square (``final_straight`` before the stop line), the whole machine's heading (rad;
+    articulation zero here)."""
+    lf = sc.params["knowledge"]["hinge_to_front_axle"]
+    th = math.radians(theta_deg)
+    line = stop + lf + sc.params["approach"]["final_straight"]
+    return x + lf * math.cos(th), z + lf * math.sin(th) - line, th
+
+
 def test_towards_receiver_lifts_once_speed_builds_and_steers_by_eq8() -> None:
     sc = Script()
     sc.to_towards_receiver()
     b = sc.model.leg.b
-    sc.set(bucket_height_m=2.0, x_m=b + 3.0, z_m=14.0, theta_deg=50.0, speed_mps=0.5)
+    sc.set(bucket_height_m=2.0, x_m=b + 1.0, z_m=14.0, theta_deg=50.0, speed_mps=0.5)
     c = sc.step()
     assert c.lift == 0.0 and c.direction == 1  # lifting stopped until speed builds
     sc.set(speed_mps=1.5)
@@ -316,14 +331,15 @@ def test_towards_receiver_lifts_once_speed_builds_and_steers_by_eq8() -> None:
     assert sc.step().lift == 1.0  # once resumed, lifting stays on
     # L_d > 0 here: steer positive to the Eq. 8 radius
     stop = sc.params["approach"]["safe_distance"]
-    _, _, L_d, _ = geometry.remaining_path(b + 3.0, 14.0 - stop, math.radians(50.0), b)
+    _, _, L_d, _ = geometry.remaining_path(*_square_point_pose(sc, b + 1.0, 14.0, 50.0, stop), b)
     assert L_d > 0
     assert sc.step().steering == 1.0
     # L_d < 0 (well before the steer lead): straight on
     sc.set(x_m=b + 8.0, z_m=11.5, theta_deg=30.0, articulation_deg=0.0)
-    _, _, L_d, _ = geometry.remaining_path(b + 8.0, 11.5 - stop, math.radians(30.0), b)
+    pose = _square_point_pose(sc, b + 8.0, 11.5, 30.0, stop)
+    _, _, L_d, _ = geometry.remaining_path(*pose, b)
     assert L_d < -1.0
-    assert geometry.straight_first_path(b + 8.0, 11.5 - stop, math.radians(30.0), b)
+    assert geometry.straight_first_path(*pose, b)
     assert sc.step().steering == 0.0
     assert sc.phase is Phase.P5_TOWARDS_RECEIVER
 
@@ -501,7 +517,8 @@ def test_styles_rough_on_off_smooth_proportional() -> None:
     smooth = Script(sets=["style.mode=smooth"])
     for sc in (rough, smooth):
         sc.set(bucket_height_m=0.7, bucket_angle_deg=15.0)
-    r, s = rough.step(), smooth.step()
+    # the smooth hand moves the lever at a limited rate: a few steps to get there
+    r, s = rough.step(10), smooth.step(10)
     assert r.lift == 1.0 and r.tilt == 1.0
     gain = smooth.params["style"]
     assert s.lift == pytest.approx(gain["lift_gain"] * 0.1)
