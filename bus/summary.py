@@ -1,7 +1,10 @@
 """What a loading session achieved, computed from its decoded bus log.
 
 Everything here is derived from frames on the bus (a :class:`~bus.mcaplog.reader.DecodedLog`),
-never from model internals, so a log of real ECUs is summarised the same way.
+never from model internals, so a log of real ECUs is summarised the same way. The
+analysis itself (sampled signals, phase spans, reversing points, cycle boundaries) is
+:mod:`bus.analysis`, the same one every view draws; this module only puts it into the
+per-cycle figures of ``summary.json``.
 
 Cycle boundaries: the first cycle starts with the log; a new cycle starts at the first
 entry into bucket filling, tilt back or leaving the bank (phases 1, 1a, 2) after a bucket
@@ -12,7 +15,8 @@ Per cycle (all SI, from the signals named in brackets):
 
 - ``duration_s``; ``distance_m`` = integral of |speed| (VEHICLE_MOTION.Speed);
 - ``reversing_point``: where the speed changes sign from reverse to forward, first time
-  after leaving the bank (VEHICLE_POSE at that instant);
+  after leaving the bank (VEHICLE_POSE at that instant; motions not faster than
+  :data:`bus.analysis.REVERSING_SPEED_MPS` count as standing);
 - ``reverse_distance_m``: distance driven in reverse from leaving the bank to that point;
 - ``arrival``: the pose and bucket height when phase 5 ends (entry into 5a or 6);
 - ``wait_at_receiver_s``: time spent in phase 5a;
@@ -25,37 +29,16 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
-import cantools
 import numpy as np
-from cantools.database.can import Database
 
-LOADING_STARTS = ("P1_BUCKET_FILLING", "P1A_TILT_BACK", "P2_LEAVING_BANK")
-EMPTYING = "P6_BUCKET_EMPTYING"
-LIFT_AT_RECEIVER = "P5A_LIFT_AT_RECEIVER"
-LEAVING_BANK = "P2_LEAVING_BANK"
-#: A reverse motion counts when it was faster than this (m/s), to ignore creeping noise.
-REVERSE_SPEED_MIN = 0.1
+from bus import analysis
+from bus.analysis import DecodedLogLike, PhaseSpan
 
-
-class _Series(Protocol):
-    t_s: np.ndarray
-    signals: dict[str, np.ndarray]
-
-
-class _Log(Protocol):
-    dbc_text: str
-    messages: Any  # Mapping[str, _Series]
-
-
-@dataclass
-class PhaseSpan:
-    phase: str
-    start_s: float
-    end_s: float
+#: A reverse motion counts when it was faster than this, m/s (the analysis' one threshold).
+REVERSE_SPEED_MIN = analysis.REVERSING_SPEED_MPS
 
 
 @dataclass
@@ -87,6 +70,17 @@ class CycleSummary:
     payload_t: float
     phases: list[PhaseSpan] = field(default_factory=list)
 
+    def to_dict(self) -> dict[str, Any]:
+        """The cycle as ``summary.json`` documents it (phases as name, start, end)."""
+        out = {f: getattr(self, f) for f in self.__dataclass_fields__ if f != "phases"}
+        for key in ("reversing_point", "arrival"):
+            if out[key] is not None:
+                out[key] = asdict(out[key])
+        out["phases"] = [
+            {"phase": p.name, "start_s": p.start_s, "end_s": p.end_s} for p in self.phases
+        ]
+        return out
+
 
 @dataclass
 class Totals:
@@ -104,149 +98,45 @@ class SessionSummary:
     totals: Totals
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """``summary.json``: ``cycles`` (see :meth:`CycleSummary.to_dict`) and ``totals``."""
+        return {"cycles": [c.to_dict() for c in self.cycles], "totals": asdict(self.totals)}
 
 
-class _Signal:
-    """A sampled signal with its running integral, for windowed integrals in O(log n)."""
-
-    def __init__(self, t: np.ndarray, v: np.ndarray) -> None:
-        self.t = np.asarray(t, dtype=float)
-        self.v = np.asarray(v, dtype=float)
-        if len(self.t) > 1:
-            steps = np.diff(self.t) * (self.v[1:] + self.v[:-1]) / 2.0
-            self.cum = np.concatenate(([0.0], np.cumsum(steps)))
-        else:
-            self.cum = np.zeros(len(self.t))
-
-    def at(self, t: float) -> float:
-        return float(np.interp(t, self.t, self.v)) if len(self.t) else math.nan
-
-    def integral(self, t0: float, t1: float) -> float:
-        if len(self.t) < 2:
-            return 0.0
-        return float(np.interp(t1, self.t, self.cum) - np.interp(t0, self.t, self.cum))
-
-
-def _signal(log: _Log, message: str, signal: str) -> _Signal:
-    series = log.messages.get(message)
-    if series is None or signal not in series.signals:
-        return _Signal(np.zeros(0), np.zeros(0))
-    return _Signal(series.t_s, series.signals[signal])
-
-
-def phase_names(db: Database) -> dict[int, str]:
-    phase = db.get_message_by_name("OPERATOR_STATUS").get_signal_by_name("Phase")
-    return {int(k): str(v) for k, v in (phase.choices or {}).items()}
-
-
-def phase_spans(
-    t: np.ndarray, raw: np.ndarray, names: dict[int, str], end_s: float
-) -> list[PhaseSpan]:
-    """Runs of equal phase values as spans; the last one ends at ``end_s``."""
-    spans: list[PhaseSpan] = []
-    if len(t) == 0:
-        return spans
-    change = np.flatnonzero(np.diff(raw.astype(np.int64))) + 1
-    starts = np.concatenate(([0], change))
-    for i, s in enumerate(starts):
-        e_time = float(t[starts[i + 1]]) if i + 1 < len(starts) else end_s
-        code = int(raw[s])
-        spans.append(PhaseSpan(names.get(code, str(code)), float(t[s]), e_time))
-    return spans
-
-
-def _cycle_bounds(spans: Sequence[PhaseSpan], t_start: float, t_end: float) -> list[float]:
-    bounds = [t_start]
-    emptied = False
-    for span in spans:
-        if span.phase == EMPTYING:
-            emptied = True
-        elif emptied and span.phase in LOADING_STARTS:
-            bounds.append(span.start_s)
-            emptied = False
-    bounds.append(t_end)
-    return bounds
-
-
-def _reversing(speed: _Signal, t0: float, t1: float) -> float | None:
-    """Time where the speed changes sign from reverse to forward in [t0, t1]."""
-    if len(speed.t) < 2:
-        return None
-    idx = np.flatnonzero((speed.t >= t0) & (speed.t <= t1))
-    if len(idx) < 2:
-        return None
-    v = speed.v[idx]
-    reversed_yet = np.maximum.accumulate(v < -REVERSE_SPEED_MIN)
-    cross = np.flatnonzero(reversed_yet[:-1] & (v[:-1] < 0.0) & (v[1:] >= 0.0))
-    if len(cross) == 0:
-        return None
-    i = idx[cross[0]]
-    ta, tb, va, vb = speed.t[i], speed.t[i + 1], speed.v[i], speed.v[i + 1]
-    return float(ta + (tb - ta) * (-va) / (vb - va)) if vb != va else float(ta)
-
-
-def _count_before(count: _Signal, t: float) -> float:
-    """The cycle count in force at ``t`` (0 before the first status frame)."""
-    i = int(np.searchsorted(count.t, t, side="left"))
-    return float(count.v[i - 1]) if i > 0 else 0.0
-
-
-def _count_max(count: _Signal, t0: float, t1: float) -> float:
-    sel = count.v[(count.t >= t0) & (count.t <= t1)]
-    return float(sel.max()) if len(sel) else _count_before(count, t0)
-
-
-def _positive_increments(sig: _Signal, t0: float, t1: float) -> float:
-    idx = np.flatnonzero((sig.t >= t0) & (sig.t < t1))
-    if len(idx) == 0:
-        return 0.0
-    lo = max(int(idx[0]) - 1, 0)
-    v = sig.v[lo : int(idx[-1]) + 1]
-    return float(np.clip(np.diff(v), 0.0, None).sum())
-
-
-def summarize(log: _Log) -> SessionSummary:
+def summarize(log: DecodedLogLike) -> SessionSummary:
     """Per-cycle and total figures of a loading session's decoded log."""
-    db = cantools.database.load_string(log.dbc_text, database_format="dbc")
-    assert isinstance(db, Database)
-    names = phase_names(db)
-    status = log.messages.get("OPERATOR_STATUS")
-    all_t = [s.t_s for s in log.messages.values() if len(s.t_s)]
-    if not all_t:
+    span = analysis.log_span(log)
+    if span is None:
         return SessionSummary([], Totals(0, 0.0, 0.0, 0.0, 0.0, 0.0))
-    t_start = float(min(t[0] for t in all_t))
-    t_end = float(max(t[-1] for t in all_t))
-    if status is None or len(status.t_s) == 0:
-        spans: list[PhaseSpan] = []
-        count = _Signal(np.zeros(0), np.zeros(0))
-    else:
-        spans = phase_spans(status.t_s, status.signals["Phase"], names, t_end)
-        count = _Signal(status.t_s, status.signals["CycleCount"])
+    t_start, t_end = span
+    spans = analysis.log_phase_spans(log, end_s=t_end)
+    count = analysis.sampled(log, "cycle_count")
+    speed = analysis.sampled(log, "speed_mps")
+    abs_speed = speed.map(np.abs(speed.v))
+    rev_speed = speed.map(np.where(speed.v < 0.0, -speed.v, 0.0))
+    to_forward = [
+        p.t_s
+        for p in analysis.reversing_points(speed.t, speed.v, REVERSE_SPEED_MIN)
+        if p.to_forward
+    ]
+    fuel_rate = analysis.sampled(log, "fuel_rate_lph")
+    x = analysis.sampled(log, "x_m")
+    z = analysis.sampled(log, "z_m")
+    theta_raw = analysis.sampled(log, "theta_deg")
+    theta = theta_raw.map(analysis.unwrap_deg(theta_raw.v))
+    height = analysis.sampled(log, "bucket_height_m")
+    receiver = analysis.sampled(log, "receiver_payload_kg")
 
-    speed = _signal(log, "VEHICLE_MOTION", "Speed")
-    abs_speed = _Signal(speed.t, np.abs(speed.v))
-    rev_speed = _Signal(speed.t, np.where(speed.v < 0.0, -speed.v, 0.0))
-    fuel_rate = _signal(log, "LFE1", "EngineFuelRate")
-    x = _signal(log, "VEHICLE_POSE", "PositionX")
-    z = _signal(log, "VEHICLE_POSE", "PositionZ")
-    theta_raw = _signal(log, "VEHICLE_POSE", "Orientation")
-    theta = _Signal(theta_raw.t, np.degrees(np.unwrap(np.radians(theta_raw.v))))
-    height = _signal(log, "IMPLEMENT_STATE", "BucketHeight")
-    receiver = _signal(log, "PAYLOAD", "ReceiverPayload")
-
-    bounds = _cycle_bounds(spans, t_start, t_end)
     cycles: list[CycleSummary] = []
+    bounds = analysis.cycle_bounds(spans, t_start, t_end)
     for i, (c0, c1) in enumerate(itertools.pairwise(bounds)):
-        mine = [
-            PhaseSpan(s.phase, max(s.start_s, c0), min(s.end_s, c1))
-            for s in spans
-            if s.end_s > c0 and s.start_s < c1
-        ]
-        completed = _count_before(count, c0) < _count_max(count, c0, c1)
-        leave = next((s.start_s for s in mine if s.phase == LEAVING_BANK), c0)
-        t_rev = _reversing(speed, leave, c1)
-        arrival_t = next((s.start_s for s in mine if s.phase in (LIFT_AT_RECEIVER, EMPTYING)), None)
+        mine = [s.clipped(c0, c1) for s in spans if s.end_s > c0 and s.start_s < c1]
+        completed = analysis.count_before(count, c0) < analysis.count_max(count, c0, c1)
+        leave = next((s.start_s for s in mine if s.name == analysis.LEAVING_BANK), c0)
+        t_rev = next((t for t in to_forward if leave <= t <= c1), None)
+        arrival_t = next(
+            (s.start_s for s in mine if s.name in (analysis.LIFT_AT_RECEIVER, analysis.EMPTYING)),
+            None,
+        )
         cycles.append(
             CycleSummary(
                 index=i,
@@ -261,14 +151,14 @@ def summarize(log: _Log) -> SessionSummary:
                 else Arrival(
                     x.at(arrival_t),
                     z.at(arrival_t),
-                    _wrap_deg(theta.at(arrival_t)),
+                    analysis.wrap_deg(theta.at(arrival_t)),
                     height.at(arrival_t),
                 ),
                 wait_at_receiver_s=sum(
-                    s.end_s - s.start_s for s in mine if s.phase == LIFT_AT_RECEIVER
+                    s.end_s - s.start_s for s in mine if s.name == analysis.LIFT_AT_RECEIVER
                 ),
                 fuel_l=fuel_rate.integral(c0, c1) / 3600.0,
-                payload_t=_positive_increments(receiver, c0, c1) / 1000.0,
+                payload_t=analysis.positive_increments(receiver, c0, c1) / 1000.0,
                 phases=mine,
             )
         )
@@ -285,10 +175,6 @@ def summarize(log: _Log) -> SessionSummary:
         tonnes_per_litre=tonnes / fuel if fuel > 0 else 0.0,
     )
     return SessionSummary(cycles, totals)
-
-
-def _wrap_deg(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
 
 
 def _fmt(v: float | None, spec: str) -> str:

@@ -1,209 +1,103 @@
-"""Derived quantities of a loading cycle, as the paper plots them.
+"""The quantities of the paper's figures, on one simulated-time base, from a decoded log.
 
-Pure functions on numpy arrays and on a decoded log (:class:`LogLike`, which
-``bus.mcaplog.reader.DecodedLog`` satisfies); no wall clock, no I/O.
+The analysis (travelled distance, reversing points, phase spans named from the log's
+DBC, which signal carries which field) is :mod:`bus.analysis`, the same one that
+``summary.json`` comes from; its names are re-exported here for the views. This module
+adds what only drawing needs:
 
-- :func:`travelled_distance`: the machine harmony diagram's abscissa, ``∫|speed| dt``
-  (paper Fig. 4/14: "integrated machine speed").
-- :func:`reversing_points`: where the signed speed changes sign (the cusp of the V-pattern,
-  paper Fig. 10a; Fig. 16/17 compare where it lies).
-- :func:`phase_spans`: contiguous runs of one operator phase (OPERATOR_STATUS.Phase, raw =
-  10 x phase number + sub-phase), labelled with the DBC's value names.
-- :func:`cycle_series`: the quantities of every figure on one common simulated-time base.
-- :func:`frame_outlines`: the loader's two frames drawn at a pose and articulation.
+- :func:`cycle_series`: every plotted quantity held on one common time base;
+- :func:`controls`: Fig. 13's control inputs, read with ``bus.signals``;
+- :func:`workplace_of`, :func:`theoretical_path`: the run's site and Eq. 5-7 path;
+- :func:`frame_outlines`: the loader's two frames drawn at a pose and articulation;
+- :func:`segments_by_phase`, :func:`phase_colour`: phase colouring.
 
-Signal names are the DBC's; enum values are looked up by their DBC value names, never as
-a second table of raw numbers. The control inputs are read with ``bus.signals`` (the one
-mapping of which signal carries which control), not re-derived here.
+Enum values are looked up by their DBC value names, never as a second table of raw numbers.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from functools import lru_cache
 from typing import Any, Protocol
 
-import cantools
 import numpy as np
 from cantools.database.can import Database
 
 from bus import contract, signals
 from bus import workplace as workplace_mod
+from bus.analysis import (
+    REVERSING_SPEED_MPS,
+    DecodedLogLike,
+    PhaseSpan,
+    ReversingPoint,
+    SeriesLike,
+    database_from_text,
+    hold,
+    phase_label,
+    phase_number,
+    phase_spans,
+    raw_of,
+    reversing_points,
+    signal_of,
+    travelled_distance,
+    value_names,
+)
+
+__all__ = [
+    "REVERSING_SPEED_MPS",
+    "CycleSeries",
+    "LogLike",
+    "PhaseSpan",
+    "ReversingPoint",
+    "SeriesLike",
+    "cycle_series",
+    "database_from_text",
+    "hold",
+    "phase_label",
+    "phase_number",
+    "phase_spans",
+    "raw_of",
+    "reversing_points",
+    "travelled_distance",
+    "value_names",
+]
 
 log = logging.getLogger(__name__)
 
 FloatArray = np.ndarray
 
-#: Name of the operator phase message and signal (DBC).
-PHASE_MESSAGE, PHASE_SIGNAL = "OPERATOR_STATUS", "Phase"
-#: Speed below which the machine counts as standing when looking for reversing points, m/s.
-STANDING_SPEED_MPS = 0.05
+#: Name of the operator phase message and signal (DBC), as bus.signals maps them.
+PHASE_MESSAGE, PHASE_SIGNAL = signal_of("phase")
+#: Speed up to which the machine counts as standing (the analysis' one threshold), m/s.
+STANDING_SPEED_MPS = REVERSING_SPEED_MPS
 
 
-class SeriesLike(Protocol):
-    """One DBC message's decoded samples (``bus.mcaplog.reader.MessageSeries``)."""
-
-    @property
-    def t_s(self) -> np.ndarray: ...
-
-    @property
-    def signals(self) -> Mapping[str, np.ndarray]: ...
-
-
-class LogLike(Protocol):
+class LogLike(DecodedLogLike, Protocol):
     """A decoded log (``bus.mcaplog.reader.DecodedLog``): what every view reads."""
-
-    @property
-    def dbc_text(self) -> str: ...
 
     @property
     def config(self) -> Mapping[str, Any]: ...
 
-    @property
-    def messages(self) -> Mapping[str, SeriesLike]: ...
-
-
-@lru_cache(maxsize=8)
-def database_from_text(dbc_text: str) -> Database:
-    """The cantools database of a log's DBC text (the contract when the text is empty)."""
-    if not dbc_text:
-        return contract.load_database()
-    db = cantools.database.load_string(dbc_text, database_format="dbc", strict=False)
-    assert isinstance(db, Database)
-    return db
-
-
-def hold(t_src: np.ndarray, v_src: np.ndarray, t: np.ndarray) -> FloatArray:
-    """Zero-order hold of samples ``(t_src, v_src)`` at times ``t`` (NaN before the first)."""
-    t_src = np.asarray(t_src, dtype=float)
-    v = np.asarray(v_src, dtype=float)
-    out = np.full(np.shape(t), np.nan)
-    if t_src.size == 0:
-        return out
-    idx = np.searchsorted(t_src, t, side="right") - 1
-    ok = idx >= 0
-    out[ok] = v[idx[ok]]
-    return out
-
-
-def travelled_distance(t_s: np.ndarray, speed_mps: np.ndarray) -> FloatArray:
-    """Cumulative travelled distance ``∫|v| dt`` (trapezoidal), m; NaN speeds count as 0."""
-    t = np.asarray(t_s, dtype=float)
-    v = np.abs(np.nan_to_num(np.asarray(speed_mps, dtype=float)))
-    out = np.zeros(t.shape)
-    if t.size > 1:
-        out[1:] = np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))
-    return out
-
-
-@dataclass(frozen=True)
-class ReversingPoint:
-    """A change of driving direction: the sample of least |speed| between the two motions."""
-
-    index: int
-    t_s: float
-    to_forward: bool  # True: reverse -> forward (the V-cycle's cusp before the receiver)
-
-
-def reversing_points(
-    t_s: np.ndarray, speed_mps: np.ndarray, standing_mps: float = STANDING_SPEED_MPS
-) -> list[ReversingPoint]:
-    """Direction changes of the signed speed, ignoring standstill jitter below ``standing_mps``."""
-    t = np.asarray(t_s, dtype=float)
-    v = np.nan_to_num(np.asarray(speed_mps, dtype=float))
-    moving = np.flatnonzero(np.abs(v) > standing_mps)
-    points: list[ReversingPoint] = []
-    if moving.size < 2:
-        return points
-    signs = np.sign(v[moving])
-    for k in np.flatnonzero(signs[1:] != signs[:-1]):
-        i0, i1 = int(moving[k]), int(moving[k + 1])
-        i = i0 + int(np.argmin(np.abs(v[i0 : i1 + 1])))
-        points.append(ReversingPoint(index=i, t_s=float(t[i]), to_forward=bool(signs[k + 1] > 0)))
-    return points
-
-
-@dataclass(frozen=True)
-class PhaseSpan:
-    """A contiguous run of one operator phase, [start_s, end_s)."""
-
-    raw: int
-    start_s: float
-    end_s: float
-    name: str  # DBC value name, e.g. "P5_TOWARDS_RECEIVER"
-
-    @property
-    def label(self) -> str:
-        return phase_label(self.raw)
-
-
-def phase_label(raw: int) -> str:
-    """The paper's phase number for a raw Phase value: 50 -> "5", 51 -> "5a"; else the raw."""
-    if 0 <= raw < 250:
-        number, sub = divmod(int(raw), 10)
-        return f"{number}{chr(ord('a') + sub - 1) if sub else ''}"
-    return str(raw)
-
-
-def phase_number(raw: np.ndarray) -> FloatArray:
-    """Phase as a plottable number (raw / 10: 5a -> 5.1); NaN for the special values >= 250."""
-    r = np.asarray(raw, dtype=float)
-    return np.where(r < 250, r / 10.0, np.nan)
-
-
-def value_names(db: Database, message: str, signal: str) -> dict[int, str]:
-    """Raw value -> DBC value name of an enum signal ({} if it has none)."""
-    choices: Mapping[Any, Any] = (
-        db.get_message_by_name(message).get_signal_by_name(signal).choices or {}
-    )
-    return {int(k): str(v) for k, v in choices.items()}
-
-
-def raw_of(db: Database, message: str, signal: str, name: str) -> int:
-    """The raw value of a DBC value name (KeyError if the DBC does not define it)."""
-    for raw, n in value_names(db, message, signal).items():
-        if n == name:
-            return raw
-    raise KeyError(f"{message}.{signal} has no value {name!r}")
-
-
-def phase_spans(
-    t_s: np.ndarray, phase_raw: np.ndarray, db: Database | None = None
-) -> list[PhaseSpan]:
-    """Runs of equal phase; the last span ends at the last sample's time."""
-    db = db or contract.load_database()
-    names = value_names(db, PHASE_MESSAGE, PHASE_SIGNAL)
-    t = np.asarray(t_s, dtype=float)
-    p = np.asarray(phase_raw)
-    spans: list[PhaseSpan] = []
-    if t.size == 0:
-        return spans
-    starts = np.concatenate([[0], np.flatnonzero(p[1:] != p[:-1]) + 1])
-    ends = np.concatenate([starts[1:], [t.size - 1]])
-    for s, e in zip(starts, ends, strict=True):
-        raw = int(p[s])
-        spans.append(PhaseSpan(raw, float(t[s]), float(t[e]), names.get(raw, str(raw))))
-    return spans
-
 
 # --- one time base for every figure ---------------------------------------------------------
 
-#: (attribute, message, signal) of the held quantities in :class:`CycleSeries`.
-_HELD: tuple[tuple[str, str, str], ...] = (
-    ("x", "VEHICLE_POSE", "PositionX"),
-    ("z", "VEHICLE_POSE", "PositionZ"),
-    ("theta", "VEHICLE_POSE", "Orientation"),
-    ("speed", "VEHICLE_MOTION", "Speed"),
-    ("articulation", "VEHICLE_MOTION", "ArticulationAngle"),
-    ("bucket_height", "IMPLEMENT_STATE", "BucketHeight"),
-    ("bucket_angle", "IMPLEMENT_STATE", "BucketAngle"),
-    ("engine_speed", "EEC1", "EngineSpeed"),
-    ("fuel_rate", "LFE1", "EngineFuelRate"),
-    ("bucket_payload", "PAYLOAD", "BucketPayload"),
-    ("phase_raw", PHASE_MESSAGE, PHASE_SIGNAL),
+#: (attribute of :class:`CycleSeries`, field of ``bus.signals`` carried on the bus) of the
+#: held quantities; the DBC message and signal come from :func:`bus.analysis.signal_of`.
+_HELD: tuple[tuple[str, str], ...] = (
+    ("x", "x_m"),
+    ("z", "z_m"),
+    ("theta", "theta_deg"),
+    ("speed", "speed_mps"),
+    ("articulation", "articulation_deg"),
+    ("bucket_height", "bucket_height_m"),
+    ("bucket_angle", "bucket_angle_deg"),
+    ("engine_speed", "engine_speed_rpm"),
+    ("fuel_rate", "fuel_rate_lph"),
+    ("bucket_payload", "bucket_payload_kg"),
+    ("phase_raw", "phase"),
 )
 
 #: Figure 13's control inputs: attribute -> (label, unit).
@@ -245,19 +139,29 @@ class CycleSeries:
     direction: FloatArray
     phase_raw: FloatArray
     distance: FloatArray
+    #: The log's DBC (phase names); None: the contract.
+    db: Database | None = None
+    #: The reversing points found on the logged speed samples (as ``summary.json`` finds
+    #: them), indexed onto ``t``; None: found on the held speed.
+    reversals: list[ReversingPoint] | None = None
 
     def __len__(self) -> int:
         return int(self.t.size)
 
     def spans(self, db: Database | None = None) -> list[PhaseSpan]:
+        """The phase spans, named from ``db`` or the log's DBC."""
         ok = ~np.isnan(self.phase_raw)
-        return phase_spans(self.t[ok], self.phase_raw[ok].astype(int), db)
+        return phase_spans(self.t[ok], self.phase_raw[ok].astype(int), db or self.db)
 
     def reversing(self) -> list[ReversingPoint]:
+        """Direction changes (:func:`bus.analysis.reversing_points`), ``index`` into ``t``."""
+        if self.reversals is not None:
+            return list(self.reversals)
         return reversing_points(self.t, self.speed)
 
 
-def _signal(log: LogLike, message: str, signal: str) -> tuple[np.ndarray, np.ndarray] | None:
+def _signal(log: LogLike, field: str) -> tuple[np.ndarray, np.ndarray] | None:
+    message, signal = signal_of(field)
     series = log.messages.get(message)
     if series is None or signal not in series.signals:
         return None
@@ -302,7 +206,7 @@ def time_base(log: LogLike) -> FloatArray:
 
 
 def _used_messages() -> list[str]:
-    return sorted({m for _, m, _ in _HELD} | set(signals.CONTROL_MESSAGES))
+    return sorted({signal_of(f)[0] for _, f in _HELD} | set(signals.CONTROL_MESSAGES))
 
 
 def cycle_series(log: LogLike) -> CycleSeries:
@@ -310,16 +214,23 @@ def cycle_series(log: LogLike) -> CycleSeries:
     db = database_from_text(log.dbc_text)
     t = time_base(log)
     held: dict[str, FloatArray] = {}
-    for attr, message, signal in _HELD:
-        s = _signal(log, message, signal)
+    for attr, name in _HELD:
+        s = _signal(log, name)
         held[attr] = np.full(t.shape, np.nan) if s is None else hold(s[0], s[1], t)
-    motion = _signal(log, "VEHICLE_MOTION", "Speed")
+    motion = _signal(log, "speed_mps")
+    reversals: list[ReversingPoint] = []
     if motion is None or motion[0].size == 0:
         distance = np.full(t.shape, np.nan)
     else:
         d_native = travelled_distance(motion[0], motion[1])
         distance = np.interp(t, motion[0], d_native, left=np.nan)
-    return CycleSeries(t=t, distance=distance, **controls(log, t, db), **held)
+        for p in reversing_points(motion[0], motion[1]):
+            # the first sample of the common base at or after the logged sample p.index
+            i = min(int(np.searchsorted(t, motion[0][p.index], side="left")), t.size - 1)
+            reversals.append(dataclasses.replace(p, index=i))
+    return CycleSeries(
+        t=t, distance=distance, db=db, reversals=reversals, **controls(log, t, db), **held
+    )
 
 
 # --- workplace and machine geometry ---------------------------------------------------------
