@@ -18,7 +18,6 @@ Messages longer than 8 bytes, IEEE float and multiplexed signals are not handled
 from __future__ import annotations
 
 import binascii
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from operator import itemgetter
@@ -31,7 +30,7 @@ from cantools.database.can import Message as DbcMessage
 
 from bus import e2e
 from bus.codec import MessageCodec, Parser, SignalCodec, message_codecs
-from bus.mcaplog.schema import signal_is_integer
+from bus.mcaplog.schema import records_from_json, signal_is_integer
 
 #: The codec's CRC table as an array, for column-wise lookups.
 _CRC_TABLE = np.array(e2e.CRC8_TABLE, dtype=np.uint8)
@@ -97,28 +96,13 @@ def columns_from_frames(
     )
 
 
-def _records(raw: Sequence[bytes]) -> list[dict[str, Any]]:
-    """The JSON objects of raw channel records, parsed by one ``json.loads``."""
-    if not raw:
-        return []
-    try:
-        parsed = json.loads(b"[" + b",".join(raw) + b"]")
-    except ValueError:
-        parsed = None
-    if not isinstance(parsed, list) or len(parsed) != len(raw):
-        # a bad record (or one that is not a single JSON value): parse one by one, so the
-        # error is that of the record, as on the per-frame path
-        parsed = [json.loads(bytes(r)) for r in raw]
-    return parsed
-
-
 def columns_from_json(raw: Sequence[bytes], log_time_ns: np.ndarray) -> RawColumns:
     """Columns of raw channel records (see :func:`bus.mcaplog.schema.frame_to_json`).
 
     Same field rules as :func:`bus.mcaplog.schema.frame_from_json`; one ``json.loads``
     over all records.
     """
-    recs = _records(raw)
+    recs = records_from_json(raw)
     remote = _flags(recs, "is_remote_frame")
     payloads = list(map(binascii.a2b_base64, _column(recs, "data")))
     for i in np.flatnonzero(remote).tolist():

@@ -65,6 +65,8 @@ from bus.mcaplog.schema import (
     DBC_ATTACHMENT,
     RAW_TOPIC,
     frame_from_json,
+    frame_from_record,
+    records_from_json,
     signal_is_integer,
 )
 
@@ -524,8 +526,8 @@ def iter_frames(path: str | os.PathLike[str]) -> Iterator[can.Message]:
     Chunk by chunk; works on truncated files (ends at the last readable chunk).
     """
     for batch in scan(path, Contents(), [RAW_TOPIC]):
-        for data in batch.data:
-            yield frame_from_json(data)
+        for record in records_from_json(batch.data):
+            yield frame_from_record(record)
 
 
 def stored_dbc_text(contents: Contents) -> str:

@@ -21,6 +21,7 @@ import binascii
 import hashlib
 import json
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import can
@@ -286,14 +287,18 @@ class DecodedJson:
 
 def frame_from_json(data: bytes | memoryview) -> can.Message:
     """Inverse of :func:`frame_to_json`."""
-    rec = json.loads(bytes(data))
+    return frame_from_record(json.loads(bytes(data)))
+
+
+def frame_from_record(rec: dict[str, Any]) -> can.Message:
+    """The frame of a parsed raw channel record (see :func:`frame_from_json`)."""
     channel = rec.get("channel") or None
     return can.Message(
         timestamp=float(rec["timestamp"]),
         arbitration_id=int(rec["arbitration_id"]),
         is_extended_id=bool(rec["is_extended_id"]),
         dlc=int(rec["dlc"]),
-        data=base64.b64decode(rec["data"]),
+        data=binascii.a2b_base64(rec["data"]),
         is_rx=rec.get("direction", "rx") == "rx",
         channel=channel,
         is_remote_frame=bool(rec.get("is_remote_frame", False)),
@@ -301,6 +306,23 @@ def frame_from_json(data: bytes | memoryview) -> can.Message:
         is_fd=bool(rec.get("is_fd", False)),
         check=False,
     )
+
+
+def records_from_json(raw: Sequence[bytes]) -> list[Any]:
+    """The JSON values of many records, parsed by one ``json.loads`` over all of them.
+
+    If that fails (a bad record), they are parsed one by one, so that the error raised is
+    the bad record's own, as with ``json.loads`` per record.
+    """
+    if not raw:
+        return []
+    try:
+        parsed = json.loads(b"[" + b",".join(raw) + b"]")
+    except ValueError:
+        parsed = None
+    if not isinstance(parsed, list) or len(parsed) != len(raw):
+        parsed = [json.loads(bytes(r)) for r in raw]
+    return parsed
 
 
 def timestamp_ns(msg: can.Message) -> int:
