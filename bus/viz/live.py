@@ -5,14 +5,25 @@ It decodes every frame with the DBC, assigns simulated time by the lock-step rul
 to the next one; without ``SIM_TICK`` frames the frame timestamps, from the first one),
 buffers the samples, and every ``flush_every_s`` of simulated time logs the new samples
 with the same entity paths as :mod:`bus.viz.rerun_log` (bulk ``send_columns``).
+
+Without a recording given, it starts the Rerun viewer that ships with rerun-sdk
+(:func:`spawn_viewer`, no PATH needed) or reuses one already listening on the port. A
+viewer that cannot start is a warning, never an error: the listener then drops the frames
+and the session and its log go on.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import socket
+import subprocess
+import tempfile
 import threading
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
@@ -24,6 +35,98 @@ from bus import contract
 from bus.viz import blueprint, rerun_log
 
 log = logging.getLogger(__name__)
+
+#: Rerun's default viewer port on 127.0.0.1 (a viewer already open there is reused).
+VIEWER_PORT = 9876
+#: How long a started viewer may take to listen on its port, s.
+VIEWER_START_TIMEOUT_S = 15.0
+#: How long stopping waits for the last data to reach the viewer, s.
+FLUSH_TIMEOUT_S = 5.0
+
+
+class ViewerNotStarted(RuntimeError):
+    """The Rerun viewer could not be started (missing binary, it exited, it never listened)."""
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def spawn_viewer(
+    recording: rr.RecordingStream,
+    *,
+    default_blueprint: Any = None,
+    port: int = VIEWER_PORT,
+    executable: str | Path | None = None,
+    headless: bool = False,
+    timeout_s: float = VIEWER_START_TIMEOUT_S,
+    env: Mapping[str, str] | None = None,
+) -> subprocess.Popen[bytes] | None:
+    """Connect ``recording`` to a Rerun viewer on ``127.0.0.1:port``, starting one if none
+    listens there: ``executable`` (default: the binary shipped with rerun-sdk,
+    :func:`bus.viz.rerun_log.viewer_binary`), in its own session so that it outlives the
+    run. Returns the started process (None when an open viewer was reused).
+
+    Raises :class:`ViewerNotStarted` when the binary is missing, exits, or does not
+    listen within ``timeout_s``; a process it started is then stopped.
+    """
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    proc: subprocess.Popen[bytes] | None = None
+    if not _listening(port):
+        try:
+            exe = Path(executable) if executable is not None else rerun_log.viewer_binary()
+        except FileNotFoundError as e:
+            raise ViewerNotStarted(str(e)) from None
+        argv = [str(exe), "--bind", "127.0.0.1", "--port", str(port), "--expect-data-soon"]
+        if headless:
+            argv.append("--headless")
+        with tempfile.TemporaryFile() as errors:  # the viewer's stderr, for the warning
+            proc = _start(argv, env, errors)
+            deadline = time.monotonic() + timeout_s
+            while not _listening(port):
+                if proc.poll() is not None:
+                    raise ViewerNotStarted(f"{exe} exited with {proc.returncode}{_tail(errors)}")
+                if time.monotonic() > deadline:
+                    _stop(proc)
+                    raise ViewerNotStarted(
+                        f"{exe} did not listen on port {port} in {timeout_s:g} s{_tail(errors)}"
+                    )
+                time.sleep(0.05)
+    recording.connect_grpc(url, default_blueprint=default_blueprint)
+    return proc
+
+
+def _start(argv: list[str], env: Mapping[str, str] | None, errors: Any) -> subprocess.Popen[bytes]:
+    """The viewer process, in its own session (it outlives the run), stderr to ``errors``."""
+    try:
+        return subprocess.Popen(
+            argv,
+            env=dict(os.environ if env is None else env, RERUN_APP_ONLY="true"),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=errors,
+            start_new_session=True,
+        )
+    except OSError as e:
+        raise ViewerNotStarted(f"cannot run {argv[0]}: {e.strerror or e}") from None
+
+
+def _tail(errors: Any, n: int = 300) -> str:
+    """': <last line(s) of the viewer's stderr>' (empty if it said nothing)."""
+    errors.seek(0)
+    text = errors.read().decode(errors="replace").strip()
+    return f": {text[-n:]}" if text else ""
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    proc.terminate()
+    try:
+        proc.wait(5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
 
 
 @dataclass
@@ -53,9 +156,11 @@ class _Snapshot:
 class RerunLiveListener(can.Listener):
     """Stream a bus into Rerun while it runs.
 
-    ``recording``: where to log (default: a new recording that spawns the native viewer).
-    ``config``: the run configuration (``{"plant", "operator", "workplace"}``) for the
-    workplace drawing and frame geometry.
+    ``recording``: where to log (default: a new recording connected to the native viewer,
+    started by :func:`spawn_viewer` with ``viewer`` options, e.g. ``port``, ``executable``).
+    If that viewer cannot start, a warning is logged and the listener ignores the bus
+    (:attr:`active` is False). ``config``: the run configuration (``{"plant",
+    "operator", "workplace"}``) for the workplace drawing and frame geometry.
     """
 
     def __init__(
@@ -66,16 +171,18 @@ class RerunLiveListener(can.Listener):
         db: Database | None = None,
         dbc_text: str = "",
         flush_every_s: float = 0.5,
+        viewer: Mapping[str, Any] | None = None,
     ) -> None:
         self.db = db or contract.load_database()
         self.dbc_text = dbc_text
         self.config: Mapping[str, Any] = dict(config or {})
         self.flush_every_s = float(flush_every_s)
+        #: The viewer process this listener started (it outlives the run), if any.
+        self.viewer_process: subprocess.Popen[bytes] | None = None
+        self.rec: rr.RecordingStream | None = recording
+        self._owns_recording = recording is None
         if recording is None:
-            recording = rr.RecordingStream("loaderbus")
-            site = rerun_log.location_bounds(_Snapshot(dbc_text, self.config, {}))
-            recording.spawn(default_blueprint=blueprint.default_blueprint(location_bounds=site))
-        self.rec = recording
+            self.rec = self._open_viewer(dict(viewer or {}))
         self._decoders = {(m.frame_id, m.is_extended_frame): m for m in self.db.messages}
         self._operator_ids = {m.frame_id for m in contract.messages_sent_by("OPERATOR", db=self.db)}
         tick = self.db.get_message_by_name(contract.SIM_TICK)
@@ -94,6 +201,23 @@ class RerunLiveListener(can.Listener):
         self._lock = threading.Lock()
         self.frames = 0
 
+    @property
+    def active(self) -> bool:
+        """Whether frames go anywhere (False: the viewer could not start)."""
+        return self.rec is not None
+
+    def _open_viewer(self, options: dict[str, Any]) -> rr.RecordingStream | None:
+        rec = rr.RecordingStream("loaderbus")
+        site = rerun_log.location_bounds(_Snapshot(self.dbc_text, self.config, {}))
+        try:
+            self.viewer_process = spawn_viewer(
+                rec, default_blueprint=blueprint.default_blueprint(location_bounds=site), **options
+            )
+        except ViewerNotStarted as e:
+            log.warning("no live Rerun view: %s (the bus and its log go on)", e)
+            return None
+        return rec
+
     def _sim_time(self, msg: can.Message, is_tick: bool, values: Mapping[str, float]) -> float:
         if is_tick:  # times from tick numbers in ns, so that equal ticks give equal floats
             self._last_tick = int(values.get("TickNumber", 0))
@@ -111,6 +235,8 @@ class RerunLiveListener(can.Listener):
         return (self._last_tick + 1) * self._period_ns / 1e9
 
     def on_message_received(self, msg: can.Message) -> None:
+        if self.rec is None:
+            return
         m = self._decoders.get((msg.arbitration_id, bool(msg.is_extended_id)))
         if m is None or msg.is_error_frame or msg.is_remote_frame:
             return
@@ -129,10 +255,20 @@ class RerunLiveListener(can.Listener):
             # at SIM_TICK(k) every frame with t < k*T has arrived (the bus keeps order)
             complete = m.frame_id == self._tick_id or self._t0 is not None
             if complete and t >= self._next_flush:
-                self._flush_locked(t)
+                self._flush_safely(t)
+
+    def _flush_safely(self, before: float) -> None:
+        """Flush; an error of the view turns the view off (a warning), never the caller."""
+        try:
+            self._flush_locked(before)
+        except Exception as e:
+            log.warning("live Rerun view stopped: %s (the bus and its log go on)", e)
+            self.rec = None
 
     def _flush_locked(self, before: float) -> None:
         """Log the samples with logged_until < t < before."""
+        if self.rec is None:
+            return
         snapshot = _Snapshot(
             self.dbc_text, self.config, {k: s.frozen(before) for k, s in self._series.items()}
         )
@@ -149,8 +285,18 @@ class RerunLiveListener(can.Listener):
         """Log everything buffered so far."""
         with self._lock:
             if self._series:
-                self._flush_locked(np.inf)
+                self._flush_safely(np.inf)
 
     def stop(self) -> None:
-        self.flush()
-        self.rec.flush()
+        """Log what is buffered and hand it to the viewer (waiting at most
+        :data:`FLUSH_TIMEOUT_S`: a viewer closed meanwhile does not hold the session)."""
+        if self.rec is None:
+            return
+        try:
+            self.flush()
+            if self.rec is not None:
+                self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+                if self._owns_recording:  # the viewer keeps what it got
+                    self.rec.disconnect()
+        except Exception as e:  # the live view is a convenience: never fail the session
+            log.warning("live Rerun view: %s", e)
