@@ -334,8 +334,11 @@ class OperatorModel:
             if self.leg.mirrored:
                 x, z, th = self.leg.pose(seen)
                 zr = z - self._stop_line(seen)
-            else:  # outbound: the hinge on the whole machine's heading, as steered
-                x, zr, th = self._machine_pose(seen)
+            else:  # outbound: the hinge on the whole machine's heading, as steered, to
+                # the stop line of a bucket at dump height (the plan's fixed frame)
+                x, zr, th = self._machine_pose(
+                    seen, float(self.params["approach"]["stop_distance"])
+                )
             self._plan = PlannedPath.plan(x, zr, th, self.leg.b)
         elif target is Phase.FINISHED:
             self._pending = None
@@ -466,7 +469,7 @@ class OperatorModel:
         square = self._square_up(seen, psi)
         if abs(machine_error) <= float(ap["terminal_band"]):
             return square
-        return self._cap(self._arc_articulation(x, s_left, th, dt), square)
+        return self._cap(self._arc_articulation(seen, x, s_left, th, dt), square)
 
     @staticmethod
     def _cap(gamma: float, square: float) -> float:
@@ -475,16 +478,18 @@ class OperatorModel:
             return min(gamma, square)
         return max(gamma, square)
 
-    def _arc_articulation(self, x: float, s_left: float, th: float, dt: float) -> float:
-        """Outbound Eq. 8 arc (or the PI plan) from the hinge pose to the square point."""
+    def _arc_articulation(
+        self, seen: MachineState, x: float, s_left: float, th: float, dt: float
+    ) -> float:
+        """Outbound Eq. 8 arc (or the PI plan, in its own frame: the stop line of a bucket
+        at dump height) from the hinge pose to the square point."""
         ap = self.params["approach"]
         k_heading = float(ap["heading_gain"])
         machine_error = math.degrees(geometry.HALF_PI - th)
         if bool(self.params["path_control"]["enabled"]) and self._plan is not None:
-            ff = self._plan.feed_forward_radius(x, s_left)
-            gamma_ff = math.degrees(geometry.articulation_for_radius(ff, self._lf, self._lr))
-            err = self._plan.cross_track_error(x, s_left)
-            return gamma_ff + self._pi.update(err, dt)
+            stop = float(ap["stop_distance"])
+            xp, zp, thp = self._machine_pose(seen, stop)
+            return self._follow_plan(self._plan, xp, zp, thp, dt)
         # the arc ends a straight run before the stop line: room to take the articulation
         # out before the machine stops
         path = estimation.path_to_receiver(x, s_left, th, self.leg.b)
@@ -498,6 +503,16 @@ class OperatorModel:
             else geometry.remaining_path(x, s_left, th, self.leg.b)[0]
         )
         return math.degrees(geometry.articulation_for_radius(r_c, self._lf, self._lr))
+
+    def _follow_plan(self, plan: PlannedPath, x: float, z: float, th: float, dt: float) -> float:
+        """The PI path controller (leg frame, deg): the plan's feed-forward articulation,
+        heading error against its tangent, PI on its cross-track error."""
+        ff = plan.feed_forward_radius(x, z)
+        gamma_ff = math.degrees(geometry.articulation_for_radius(ff, self._lf, self._lr))
+        heading_error = math.degrees(geometry.angle_difference(plan.tangent(x, z), th))
+        k_heading = float(self.params["path_control"]["heading_gain"])
+        err = plan.cross_track_error(x, z)
+        return gamma_ff + k_heading * heading_error + self._pi.update(err, dt)
 
     def _square_up(self, seen: MachineState, psi: float) -> float:
         """The terminal rule: the articulation (deg) from which straightening out at the
@@ -544,10 +559,7 @@ class OperatorModel:
         if abs(machine_error) <= float(ap["final_heading_band"]):
             return k_heading * machine_error
         if bool(self.params["path_control"]["enabled"]) and self._plan is not None:
-            ff = self._plan.feed_forward_radius(x, zr)
-            gamma_ff = math.degrees(geometry.articulation_for_radius(ff, self._lf, self._lr))
-            err = self._plan.cross_track_error(x, zr)
-            return gamma_ff + self._pi.update(err, dt)
+            return self._follow_plan(self._plan, x, zr, th, dt)
         path = estimation.path_to_receiver(x, zr, th, self.leg.b)
         if not path.exists:
             return _clip(k_heading * machine_error, -self._gamma_max, self._gamma_max)

@@ -18,6 +18,7 @@ import pytest
 from bus import contract
 from bus.signals import Controls, MachineState
 from bus.workplace import load_values, load_workplace
+from operator_ecu.levers import quick_changes, reversals
 from operator_ecu.model import OperatorModel
 from operator_ecu.params import load_operator
 from operator_ecu.phases import PAPER_PHASES, Phase
@@ -27,9 +28,13 @@ plant_params = pytest.importorskip("plant_ecu.params")
 
 #: Largest heading error on arrival at the receiver (deg), the stated tolerance.
 PERPENDICULAR_TOL_DEG = 3.0
-#: The same with the optional PI path controller (its plan is for the front frame's
-#: heading; the event-driven steering plans on the whole machine's heading).
-PATH_CONTROL_TOL_DEG = 6.0
+#: Largest articulation left on arrival (deg): the paper's "arrive with zero articulation
+#: and perpendicular to the load receiver".
+ARTICULATION_TOL_DEG = 3.0
+#: Largest offset of the front axle from the dump position b_k on arrival (m).
+APPROACH_LINE_TOL_M = 1.0
+#: A refill may fall short of the operator's "full" by the weighing's last steps (kg).
+REFILL_TOL_KG = 50.0
 
 
 @dataclass
@@ -133,7 +138,8 @@ def test_paper_cycle_phases_0_to_6() -> None:
     _assert_safe(r)
     arrival, needed_5a = _arrival(r)
     assert abs(arrival.theta_deg - 90.0) <= PERPENDICULAR_TOL_DEG
-    assert abs(arrival.x_m - r.model.b_k) < 1.0  # on the approach line
+    assert abs(arrival.articulation_deg) <= ARTICULATION_TOL_DEG  # the machine straight
+    assert abs(arrival.x_m - r.model.b_k) < APPROACH_LINE_TOL_M  # on the approach line
     i6 = r.first(Phase.P6_BUCKET_EMPTYING)
     assert r.states[i6].bucket_height_m >= r.model.dump_height  # on arrival or after 5a
     if not needed_5a:
@@ -187,9 +193,24 @@ def test_full_cycles_load_the_receiver_evenly() -> None:
     # the receiver's load grows every cycle; later buckets come from the pile (phase 1)
     loads = [r.states[i].receiver_payload_kg for i in dumps] + [r.states[-1].receiver_payload_kg]
     assert all(b > a + 1000.0 for a, b in itertools.pairwise(loads))
-    for i in dumps[1:]:
-        arrival, _ = _arrival(r, after=i - 400)
+    # every refill is what the operator calls full (filling.full_fraction of rated)
+    p = r.model.params
+    full = p["filling"]["full_fraction"] * p["knowledge"]["rated_payload"]
+    refills = [
+        r.states[i].bucket_payload_kg
+        for i in range(1, len(r.phases))
+        if r.phases[i] is Phase.P2_LEAVING_BANK and r.phases[i - 1] is Phase.P1A_TILT_BACK
+    ]
+    assert len(refills) == 3  # the start bucket and two from the pile
+    assert all(kg >= full - REFILL_TOL_KG for kg in refills)
+    # each dump delivered the bucket but what the operator leaves in an "empty" one
+    left = p["emptying"]["empty_fraction"] * p["knowledge"]["rated_payload"]
+    assert all(b - a >= full - left - REFILL_TOL_KG for a, b in itertools.pairwise(loads))
+    for k, i in enumerate(dumps):
+        arrival, _ = _arrival(r, after=max(0, i - 400))
         assert abs(arrival.theta_deg - 90.0) <= PERPENDICULAR_TOL_DEG
+        assert abs(arrival.articulation_deg) <= ARTICULATION_TOL_DEG
+        assert abs(arrival.x_m - r.model.dump_position(k)) < APPROACH_LINE_TOL_M
     # the return leg arrives at the bank perpendicular to it, on z = a
     for i in [
         j
@@ -208,7 +229,8 @@ def test_fig15_two_receiver_positions_two_successful_paths() -> None:
         _assert_safe(r)
         arrival, _ = _arrival(r)
         assert abs(arrival.theta_deg - 90.0) <= PERPENDICULAR_TOL_DEG
-        assert abs(arrival.x_m - r.model.b_k) < 1.0
+        assert abs(arrival.articulation_deg) <= ARTICULATION_TOL_DEG
+        assert abs(arrival.x_m - r.model.b_k) < APPROACH_LINE_TOL_M
     assert far.model.b_k - near.model.b_k == pytest.approx(4.0)
     assert _arrival(far)[0].x_m > _arrival(near)[0].x_m + 3.0
     assert reversing_point(far) != reversing_point(near)
@@ -246,12 +268,37 @@ def test_smooth_style_completes_the_cycle() -> None:
     assert any(0.0 < abs(v) < 1.0 for v in levers)  # proportional, not only on/off
 
 
-def test_path_controller_completes_the_cycle() -> None:
+def test_path_controller_completes_the_cycle_and_arrives_square() -> None:
     r = run(operator=("path_control.enabled=true",))
     assert r.model.finished
     _assert_safe(r)
     arrival, _ = _arrival(r)
-    assert abs(arrival.theta_deg - 90.0) <= PATH_CONTROL_TOL_DEG
+    assert abs(arrival.theta_deg - 90.0) <= PERPENDICULAR_TOL_DEG
+    assert abs(arrival.articulation_deg) <= ARTICULATION_TOL_DEG
+    assert abs(arrival.x_m - r.model.b_k) < APPROACH_LINE_TOL_M
+
+
+@pytest.mark.parametrize("style", ["rough", "smooth"])
+def test_levers_move_like_a_human_no_chatter_no_quick_reversal(style: str) -> None:
+    r = run(operator=(f"style.mode={style}",), cycles=2, max_time=150.0)
+    assert r.model.finished and r.model.cycle_count == 2
+    _assert_safe(r)
+    st = r.model.params["style"]
+    reaction = st["reaction_time"]
+    for lever in ("steering", "lift", "tilt"):
+        values = [getattr(c, lever) for c in r.controls]
+        assert any(v > 0 for v in values) and any(v < 0 for v in values)  # used both ways
+        assert reversals(r.t, values, reaction) == 0, lever
+    if style == "rough":  # on/off strokes: every position held at least the dwell
+        for lever in ("throttle", "brake", "steering", "lift", "tilt"):
+            values = [getattr(c, lever) for c in r.controls]
+            assert quick_changes(r.t, values, st["lever_dwell"]) == 0, lever
+    else:  # the hand's rate limit: no lever jumps
+        for lever in ("steering", "lift", "tilt"):
+            values = [getattr(c, lever) for c in r.controls]
+            dt = r.t[1] - r.t[0]
+            steps = [abs(b - a) for a, b in itertools.pairwise(values)]
+            assert max(steps) <= st["lever_rate"] * dt + 1e-9, lever
 
 
 def test_closed_loop_is_deterministic() -> None:
