@@ -415,3 +415,49 @@ def test_decoded_records_are_what_cantools_and_json_dumps_write(dbc_text: str) -
         for _ in range(200):
             data = bytes(rng.integers(0, 256, size=msg.length, dtype=np.uint8))
             assert encode(data) == encode.reference(data), (msg.name, data.hex())
+
+
+@pytest.mark.parametrize("layout", ["unchunked", "no-message-index", "channel-mid-chunk"])
+def test_the_fast_scan_reads_other_mcap_layouts_as_mcaps_reader(
+    tmp_path: Path, layout: str
+) -> None:
+    """Top-level messages, chunks without message index, a channel defined mid-chunk."""
+    from mcap.writer import IndexType, Writer
+
+    path = tmp_path / f"{layout}.mcap"
+    with open(path, "wb") as f:
+        w = Writer(
+            f,
+            chunk_size=2048,
+            use_chunking=layout != "unchunked",
+            index_types=IndexType.NONE if layout == "no-message-index" else IndexType.ALL,
+        )
+        w.start()
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        first = w.register_channel(RAW_TOPIC, "json", sid)
+        for i in range(400):
+            if i == 250:  # a second raw channel and a foreign one, registered mid-stream
+                second = w.register_channel(RAW_TOPIC, "json", sid)
+                other = w.register_channel("/other", "json", sid)
+            channel = first if i < 250 else (second, other)[i % 2]
+            w.add_message(channel, 10 * i, b'{"i":%d}' % i, 10 * i + 1, i)
+        w.finish()
+    data = path.read_bytes()
+    for cut in sorted({*np.linspace(8, len(data), 17).astype(int).tolist()}):
+        part = tmp_path / "part.mcap"
+        part.write_bytes(data[:cut])
+        status = ReadStatus()
+        records = list(iter_records(part, status))
+        topics = {r.id: r.topic for r in records if isinstance(r, Channel)}
+        want = [
+            (m.channel_id, m.sequence, m.log_time, m.publish_time, bytes(m.data))
+            for m in records
+            if isinstance(m, McapMessage) and topics[m.channel_id] == RAW_TOPIC
+        ]
+        got = read_contents(part, topics=[RAW_TOPIC])
+        assert got.complete == status.complete, cut
+        assert [
+            (m.channel_id, m.sequence, m.log_time, m.publish_time, bytes(m.data))
+            for m in got.messages
+        ] == want, cut
+    assert len(read_contents(path, topics=[RAW_TOPIC]).messages) == 250 + 75

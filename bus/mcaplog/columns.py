@@ -102,42 +102,62 @@ def columns_from_json(raw: Sequence[bytes], log_time_ns: np.ndarray) -> RawColum
     Same field rules as :func:`bus.mcaplog.schema.frame_from_json`; one ``json.loads``
     over all records.
     """
-    recs = records_from_json(raw)
-    remote = _flags(recs, "is_remote_frame")
-    payloads = list(map(binascii.a2b_base64, _column(recs, "data")))
+    fields = _fields(records_from_json(raw))
+    remote = _flags(fields["is_remote_frame"])
+    payloads = list(map(binascii.a2b_base64, fields["data"]))
     for i in np.flatnonzero(remote).tolist():
         payloads[i] = b""  # as can.Message: a remote frame carries no data
     data, lengths = _payload_matrix(payloads)
     return RawColumns(
         log_time_ns=np.asarray(log_time_ns, dtype=np.int64),
-        arbitration_id=np.array(_column(recs, "arbitration_id"), dtype=np.uint32),
-        is_extended_id=_flags(recs, "is_extended_id", required=True),
-        dlc=np.array(_column(recs, "dlc"), dtype=np.uint8),
+        arbitration_id=np.array(fields["arbitration_id"], dtype=np.uint32),
+        is_extended_id=_flags(fields["is_extended_id"]),
+        dlc=np.array(fields["dlc"], dtype=np.uint8),
         data=data,
         length=lengths,
-        is_rx=np.array([d == "rx" for d in _column(recs, "direction", "rx")], dtype=bool),
+        is_rx=np.array([d == "rx" for d in fields["direction"]], dtype=bool),
         is_remote_frame=remote,
-        is_error_frame=_flags(recs, "is_error_frame"),
-        channel=[str(c) if c else "" for c in _column(recs, "channel", None)],
+        is_error_frame=_flags(fields["is_error_frame"]),
+        channel=[str(c) if c else "" for c in fields["channel"]],
     )
 
 
-_MISSING = object()
+#: Fields read from every record, with their defaults (None: required; the timestamp is
+#: not used, the MCAP log time is, but a record without one is refused as per frame).
+_FIELDS: dict[str, Any] = {
+    "timestamp": None,
+    "arbitration_id": None,
+    "is_extended_id": None,
+    "dlc": None,
+    "data": None,
+    "direction": "rx",
+    "channel": None,
+    "is_remote_frame": False,
+    "is_error_frame": False,
+}
 
 
-def _column(recs: list[dict[str, Any]], key: str, default: Any = _MISSING) -> list[Any]:
-    """``rec[key]`` of every record (``default`` where missing, KeyError without one)."""
-    try:
-        return list(map(itemgetter(key), recs))
-    except KeyError:
-        if default is _MISSING:
-            raise
-        return [r.get(key, default) for r in recs]
+def _fields(recs: list[dict[str, Any]]) -> dict[str, Sequence[Any]]:
+    """:data:`_FIELDS` of every record: in one pass while every record has them all,
+    else field by field (a missing required field raises KeyError, as per frame)."""
+    if recs:
+        try:
+            rows = list(map(itemgetter(*_FIELDS), recs))
+        except KeyError:
+            pass
+        else:
+            return dict(zip(_FIELDS, zip(*rows, strict=True), strict=True))
+    out: dict[str, Sequence[Any]] = {}
+    for key, default in _FIELDS.items():
+        if default is None and key != "channel":
+            out[key] = [r[key] for r in recs]
+        else:
+            out[key] = [r.get(key, default) for r in recs]
+    return out
 
 
-def _flags(recs: list[dict[str, Any]], key: str, *, required: bool = False) -> np.ndarray:
-    """``bool(rec[key])`` of every record (False where missing unless ``required``)."""
-    values = _column(recs, key) if required else _column(recs, key, False)
+def _flags(values: Sequence[Any]) -> np.ndarray:
+    """``bool(value)`` of every value."""
     if set(map(type, values)) <= {bool}:
         return np.array(values, dtype=bool)
     return np.array([bool(v) for v in values], dtype=bool)

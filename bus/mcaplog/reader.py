@@ -167,13 +167,18 @@ _PARSED: dict[int, Any] = {
 
 @dataclass
 class MessageBatch:
-    """The messages of one chunk (or one top-level message record), as columns."""
+    """The messages of one chunk (or of several; or one top-level message record), as
+    columns: lists, or integer arrays where cut out with numpy."""
 
-    channel_id: list[int] = field(default_factory=list)
-    sequence: list[int] = field(default_factory=list)
-    log_time: list[int] = field(default_factory=list)
-    publish_time: list[int] = field(default_factory=list)
+    channel_id: list[int] | np.ndarray = field(default_factory=list)
+    sequence: list[int] | np.ndarray = field(default_factory=list)
+    log_time: list[int] | np.ndarray = field(default_factory=list)
+    publish_time: list[int] | np.ndarray = field(default_factory=list)
     data: list[bytes] = field(default_factory=list)
+
+
+def _ints(values: list[int] | np.ndarray) -> list[int]:
+    return values.tolist() if isinstance(values, np.ndarray) else values
 
 
 #: A chunk's decompressed records and where its message index pairs are in the file.
@@ -248,8 +253,7 @@ def scan(
                 group, pending, pending_bytes = pending, [], 0
                 yield from _cut(group, buf, contents, wanted, keep, path)
                 if opcode == Opcode.MESSAGE:
-                    batch = MessageBatch()
-                    _add_message(buf, pos, end, contents, keep, batch, path)
+                    batch = _add_message(buf, pos, end, contents, keep, path)
                     if batch.data:
                         yield batch
                 else:
@@ -413,18 +417,17 @@ def _cut_indexed(
         return None
     channel = _u(head, 9, 11, "<u2")
     take = np.isin(channel, np.fromiter(keep, dtype=np.int64, count=len(keep)))
-    if not take.all():
-        for c in channel[~take].tolist():
-            if c not in contents.channels:
-                log.warning("%s: message on unknown channel %d", path, c)
+    known = np.fromiter(contents.channels, dtype=np.int64, count=len(contents.channels))
+    for c in channel[~take & ~np.isin(channel, known)].tolist():
+        log.warning("%s: message on unknown channel %d", path, c)
     rows = np.flatnonzero(take)
     head = head[rows]
     begin, stop = (starts[rows] + 31).tolist(), ends[rows].tolist()
     return MessageBatch(
-        channel_id=channel[rows].tolist(),
-        sequence=_u(head, 11, 15, "<u4").tolist(),
-        log_time=_u(head, 15, 23, "<u8").tolist(),
-        publish_time=_u(head, 23, 31, "<u8").tolist(),
+        channel_id=channel[rows],
+        sequence=_u(head, 11, 15, "<u4"),
+        log_time=_u(head, 15, 23, "<u8"),
+        publish_time=_u(head, 23, 31, "<u8"),
         data=[data[a:b] for a, b in zip(begin, stop, strict=True)],
     )
 
@@ -438,20 +441,17 @@ def _walk_chunk(
 ) -> MessageBatch:
     """Take a chunk's records one by one (its schemas and channels at the end, once the
     whole chunk parsed, as mcap's breakup_chunk)."""
-    batch = MessageBatch()
     records: list[Any] = []  # schemas and channels of this chunk, taken at the end
     chunk_keep = keep
     known: set[int] = set(contents.channels)
     pos, size = 0, len(data)
     view = memoryview(data)
     head, message_head = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
-    ids, seqs, logs, pubs, payloads = (
-        batch.channel_id,
-        batch.sequence,
-        batch.log_time,
-        batch.publish_time,
-        batch.data,
-    )
+    ids: list[int] = []
+    seqs: list[int] = []
+    logs: list[int] = []
+    pubs: list[int] = []
+    payloads: list[bytes] = []
     while pos < size:
         opcode, length = head(data, pos)
         end = pos + 9 + length
@@ -477,7 +477,7 @@ def _walk_chunk(
         pos = end
     for record in records:
         _take(record, contents, wanted, keep)
-    return batch
+    return MessageBatch(ids, seqs, logs, pubs, payloads)
 
 
 def _add_message(
@@ -486,20 +486,15 @@ def _add_message(
     end: int,
     contents: Contents,
     keep: set[int],
-    batch: MessageBatch,
     path: str | os.PathLike[str],
-) -> None:
-    """Add the top-level message record at ``data[pos:end]`` if its channel is wanted."""
+) -> MessageBatch:
+    """The top-level message record at ``data[pos:end]`` if its channel is wanted."""
     channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, pos + 9)
     if channel not in keep:
         if channel not in contents.channels:
             log.warning("%s: message on unknown channel %d", path, channel)
-        return
-    batch.channel_id.append(channel)
-    batch.sequence.append(sequence)
-    batch.log_time.append(log_time)
-    batch.publish_time.append(publish_time)
-    batch.data.append(data[pos + 31 : end])
+        return MessageBatch()
+    return MessageBatch([channel], [sequence], [log_time], [publish_time], [data[pos + 31 : end]])
 
 
 def read_contents(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> Contents:
@@ -509,10 +504,10 @@ def read_contents(path: str | os.PathLike[str], topics: Iterable[str] | None = N
         out.messages.extend(
             McapMessage(channel_id=c, sequence=s, log_time=t, publish_time=p, data=d)
             for c, s, t, p, d in zip(
-                batch.channel_id,
-                batch.sequence,
-                batch.log_time,
-                batch.publish_time,
+                _ints(batch.channel_id),
+                _ints(batch.sequence),
+                _ints(batch.log_time),
+                _ints(batch.publish_time),
                 batch.data,
                 strict=True,
             )
@@ -805,21 +800,21 @@ def load_log(path: str | os.PathLike[str]) -> DecodedLog:
     """
     path = Path(path)
     contents = Contents()
-    log_time: list[int] = []
+    log_times: list[np.ndarray] = []
     raw: list[bytes] = []
     for batch in scan(path, contents, [RAW_TOPIC]):
-        log_time.extend(batch.log_time)
+        log_times.append(np.asarray(batch.log_time, dtype=np.uint64))
         raw.extend(batch.data)
     if contents.header is None:
         raise LogFormatError(f"{path}: not an MCAP file ({contents.status.error})")
     dbc_text = stored_dbc_text(contents)
     db = database_from_text(dbc_text)
-    times = np.array(log_time, dtype=np.int64)
+    times = np.concatenate([np.zeros(0, dtype=np.uint64), *log_times]).astype(np.int64)
     if columns.supported(db):
         table, series = decode_columns(columns.columns_from_json(raw, times), db)
     else:
         frames = [frame_from_json(d) for d in raw]
-        table, series = decode_frames(frames, db, log_time)
+        table, series = decode_frames(frames, db, times.tolist())
     if not contents.complete:
         log.warning("%s is truncated: read %d frames up to the last complete chunk", path, len(raw))
     return DecodedLog(

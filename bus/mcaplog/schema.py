@@ -317,7 +317,10 @@ def records_from_json(raw: Sequence[bytes]) -> list[Any]:
     if not raw:
         return []
     try:
-        parsed = json.loads(b"[" + b",".join(raw) + b"]")
+        text = bytearray(b"[")
+        text += b",".join(raw)
+        text += b"]"
+        parsed = json.loads(text)
     except ValueError:
         parsed = None
     if not isinstance(parsed, list) or len(parsed) != len(raw):
