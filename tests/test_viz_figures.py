@@ -66,3 +66,67 @@ def test_harmony_and_location_plot_the_logged_data(logs: list[Path]) -> None:
     lift_axis = fig13.axes[list(derive.CONTROL_SIGNALS).index("lift")]
     (line,) = lift_axis.lines
     np.testing.assert_allclose(line.get_ydata(), cs.lift, atol=1e-9)
+
+
+def _with_layout(b: float) -> derive.LogLike:
+    """The synthetic V-cycle in a workplace whose receiver is centred at x = b."""
+    log = synthetic_log()
+    log.config["workplace"]["layout"]["b"] = b
+    return log
+
+
+def test_a_two_layout_comparison_draws_both_receivers_and_both_theoretical_paths() -> None:
+    """Paper Fig. 15 compares b = 10 m with b = 14 m: each run's receiver and Eq. 5-7
+    path are drawn, in the colour of that run's driven path."""
+    from matplotlib.colors import to_rgba
+    from matplotlib.patches import Rectangle
+
+    logs = [_with_layout(10.0), _with_layout(14.0)]
+    fig = figures.build_compare14(logs, names=["b = 10", "b = 14"])
+    location = fig.axes[0]
+    receivers = [
+        p
+        for p in location.patches
+        if isinstance(p, Rectangle) and str(p.get_label()).startswith(figures.RECEIVER_LABEL)
+    ]
+    paths = [ln for ln in location.lines if str(ln.get_label()).startswith(figures.PATH_LABEL)]
+    driven = {
+        str(ln.get_label()): ln for ln in location.lines if ln.get_label() in ("b = 10", "b = 14")
+    }
+    assert len(receivers) == 2 and len(paths) == 2 and len(driven) == 2
+    for b, name, receiver, path in zip(
+        (10.0, 14.0), ("b = 10", "b = 14"), receivers, paths, strict=True
+    ):
+        wp = derive.workplace_of(_with_layout(b))
+        # the receiver's outline is this layout's: centred on x = b
+        assert receiver.get_x() == pytest.approx(wp.receiver_x_min)
+        assert receiver.get_x() + receiver.get_width() / 2 == pytest.approx(b)
+        # the dashed path is Eq. 5-7 for (a, b) of this run
+        expected = derive.theoretical_path(wp.a, wp.b)
+        assert expected is not None
+        np.testing.assert_allclose(path.get_xdata(), expected[:, 0])
+        np.testing.assert_allclose(path.get_ydata(), expected[:, 1])
+        colour = to_rgba(driven[name].get_color())
+        assert to_rgba(receiver.get_edgecolor()) == colour
+        assert to_rgba(path.get_color()) == colour
+        assert name in str(receiver.get_label()) and name in str(path.get_label())
+    # two runs, two colours
+    assert to_rgba(receivers[0].get_edgecolor()) != to_rgba(receivers[1].get_edgecolor())
+    # the paths end at their receivers' centres (x = b), 4 m apart
+    assert paths[1].get_xdata()[-1] - paths[0].get_xdata()[-1] == pytest.approx(4.0)
+
+
+def test_names_go_before_the_logs_and_name_the_per_run_files(
+    logs: list[Path], tmp_path: Path
+) -> None:
+    args = ["report", "--names", "b=10, steep a", str(logs[0]), str(logs[1]), "-o", str(tmp_path)]
+    assert cli.main(args) == 0
+    written = {p.name for p in tmp_path.glob("*.png")}
+    assert {"fig13_controls_b=10.png", "fig14_location_harmony_steep_a.png"} <= written
+    assert {figures.COMPARE14, figures.COMPARE5} <= written
+    assert not any(n.endswith(("_1.png", "_2.png")) for n in written)
+
+
+def test_names_must_match_the_logs(logs: list[Path], tmp_path: Path) -> None:
+    assert cli.main(["report", *map(str, logs), "--names", "only-one", "-o", str(tmp_path)]) == 2
+    assert not list(tmp_path.glob("*.png"))

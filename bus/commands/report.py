@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +25,21 @@ def build_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("logs", type=Path, nargs="+", help="loaderbus MCAP logs")
     parser.add_argument("-o", "--out", type=Path, default=Path("report"), help="output folder")
     parser.add_argument(
-        "--names", nargs="*", default=None, help="run names for the overlay legends"
+        "--names",
+        type=run_names,
+        default=None,
+        metavar="A,B,...",
+        help="comma-separated run names, one per log in order: the overlay legends and the "
+        "per-run file names (fig13_controls_<name>.png); default run 1, run 2, ...",
     )
+
+
+def run_names(text: str) -> list[str]:
+    """``--names`` as a list: comma-separated, blanks around each name removed."""
+    names = [n.strip() for n in text.split(",")]
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"empty run name in {text!r}")
+    return names
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -38,6 +52,12 @@ def run(args: argparse.Namespace) -> int:
     from bus.mcaplog.reader import load_log
     from bus.viz.figures import write_report
 
+    if args.names is not None and len(args.names) != len(args.logs):
+        print(
+            f"loaderbus report: --names gives {len(args.names)} names for {len(args.logs)} logs",
+            file=sys.stderr,
+        )
+        return 2
     logs = [load_log(p) for p in args.logs]
     for path in write_report(logs, args.out, names=args.names):
         print(path)

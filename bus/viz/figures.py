@@ -4,15 +4,18 @@ One run: ``fig13_controls.png`` (control inputs over the cycle, phase below),
 ``fig14_location_harmony.png`` (location plot and machine harmony diagram),
 ``fig05_bucket.png`` (bucket height over bucket angle). Several runs, in addition:
 ``compare_location_harmony.png`` and ``compare_bucket.png`` overlay the runs (as the
-paper's Fig. 15-17 compare runs).
+paper's Fig. 15-17 compare runs), each run in its colour with its own receiver and Eq. 5-7
+path (runs of different layouts, e.g. b = 10 and b = 14 m as in Fig. 15, show both).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -23,8 +26,10 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch, Polygon, Rectangle
 
+from bus import analysis
 from bus.viz import derive
 from bus.viz.derive import CycleSeries, LogLike
+from bus.workplace import Workplace
 
 log = logging.getLogger(__name__)
 
@@ -46,8 +51,8 @@ def _phase_lines(ax: Axes, xs: np.ndarray, ys: np.ndarray, cs: CycleSeries) -> s
     return seen
 
 
-def _phase_legend(ax: Axes, raws: set[int], loc: str = "best") -> None:
-    names = derive.value_names(derive.database_from_text(""), "OPERATOR_STATUS", "Phase")
+def _phase_legend(ax: Axes, raws: set[int], cs: CycleSeries, loc: str = "best") -> None:
+    names = analysis.phase_names(cs.db)
     handles = [
         Patch(color=_rgb(r), label=f"{derive.phase_label(r)} {names.get(r, '')}")
         for r in sorted(raws)
@@ -55,25 +60,51 @@ def _phase_legend(ax: Axes, raws: set[int], loc: str = "best") -> None:
     ax.legend(handles=handles, fontsize=7, title="phase", title_fontsize=8, loc=loc)  # type: ignore[call-overload]
 
 
-def _site(ax: Axes, decoded: LogLike) -> None:
-    wp = derive.workplace_of(decoded)
+def _bank_and_pile(ax: Axes, wp: Workplace) -> None:
+    """The bank face line x = 0 and the pile's footprint up to its crest."""
     crest = -wp.pile_height / max(math.tan(math.radians(wp.pile_repose_angle)), 1e-6)
     ax.axvline(0.0, color="saddlebrown", lw=1.5)
     ax.axvspan(crest, 0.0, color="burlywood", alpha=0.5, label="pile")
+
+
+#: Legend texts of a run's receiver and Eq. 5-7 path.
+RECEIVER_LABEL, PATH_LABEL = "load receiver", "theoretical path (Eq. 5-7)"
+
+
+def _receiver_and_path(
+    ax: Axes, wp: Workplace, colour: Any, path_colour: Any = None, run: str | None = None
+) -> None:
+    """The load receiver's outline and the theoretical path of the run's layout (a, b), in
+    ``colour`` (the path in ``path_colour`` if given); ``run``: the run's name for the
+    legend when several runs are drawn."""
+    suffix = "" if run is None else f", {run}"
     ax.add_patch(
         Rectangle(
             (wp.receiver_x_min, -wp.receiver_width),
             wp.receiver_length,
             wp.receiver_width,
             fill=False,
-            ec="tab:blue",
+            ec=colour,
             lw=1.5,
-            label="load receiver",
+            label=RECEIVER_LABEL + suffix,
         )
     )
     path = derive.theoretical_path(wp.a, wp.b)
     if path is not None:
-        ax.plot(path[:, 0], path[:, 1], "k--", lw=1.0, label="theoretical path (Eq. 5-7)")
+        ax.plot(
+            path[:, 0],
+            path[:, 1],
+            "--",
+            color=colour if path_colour is None else path_colour,
+            lw=1.0,
+            label=PATH_LABEL + suffix,
+        )
+
+
+def _site(ax: Axes, decoded: LogLike) -> None:
+    wp = derive.workplace_of(decoded)
+    _bank_and_pile(ax, wp)
+    _receiver_and_path(ax, wp, "tab:blue", path_colour="k")
 
 
 def _location(ax: Axes, decoded: LogLike, cs: CycleSeries, *, site: bool = True) -> set[int]:
@@ -158,7 +189,7 @@ def build_figure14(decoded: LogLike) -> Figure:
     seen = _location(a1, decoded, cs)
     a1.legend(fontsize=7, loc="upper left")
     seen |= _harmony(a2, cs)
-    _phase_legend(a2, seen, loc="lower right")
+    _phase_legend(a2, seen, cs, loc="lower right")
     fig.suptitle("Machine location plot and harmony diagram (cf. paper Fig. 14)")
     fig.tight_layout()
     return fig
@@ -172,7 +203,7 @@ def build_figure5(decoded: LogLike) -> Figure:
     ax.set_ylabel("bucket height [m]")
     ax.set_title("Bucket height over bucket angle (cf. paper Fig. 5)")
     ax.grid(alpha=0.3)
-    _phase_legend(ax, seen, loc="best")
+    _phase_legend(ax, seen, cs, loc="best")
     fig.tight_layout()
     return fig
 
@@ -190,21 +221,25 @@ def _run_label(i: int, decoded: LogLike, names: Sequence[str] | None) -> str:
     return f"run {i + 1} (a = {wp.a:g} m, b = {wp.b:g} m)"
 
 
-def compare(
-    logs: Sequence[LogLike], out_dir: Path, names: Sequence[str] | None = None
-) -> list[Path]:
-    """Overlay figures of several runs: location + harmony, and bucket height over angle."""
+def run_colours(n: int) -> list[Any]:
+    """One colour per run (matplotlib's default cycle), the same in every overlay."""
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    return [colours[i % len(colours)] for i in range(n)]
+
+
+def build_compare14(logs: Sequence[LogLike], names: Sequence[str] | None = None) -> Figure:
+    """Location plot and harmony diagram of several runs overlaid (cf. paper Fig. 15-17):
+    each run's path, receiver and Eq. 5-7 path for its layout, and reversing points, in
+    the run's colour; the bank and pile of the first run."""
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 5), dpi=DPI)
-    fig5, b1 = plt.subplots(figsize=(6.5, 5), dpi=DPI)
-    for i, decoded in enumerate(logs):
+    for i, (decoded, c) in enumerate(zip(logs, run_colours(len(logs)), strict=True)):
         cs = derive.cycle_series(decoded)
-        c, label = colours[i % len(colours)], _run_label(i, decoded, names)
+        wp, label = derive.workplace_of(decoded), _run_label(i, decoded, names)
         if i == 0:
-            _site(a1, decoded)
+            _bank_and_pile(a1, wp)
+        _receiver_and_path(a1, wp, c, run=label)
         a1.plot(cs.x, cs.z, color=c, lw=1.8, label=label)
         a2.plot(cs.distance, cs.bucket_height, color=c, lw=1.8, label=label)
-        b1.plot(cs.bucket_angle, cs.bucket_height, color=c, lw=1.8, label=label)
         for rp in cs.reversing():
             a1.plot(cs.x[rp.index], cs.z[rp.index], "v", color=c, ms=8)
             a2.plot(cs.distance[rp.index], cs.bucket_height[rp.index], "v", color=c, ms=8)
@@ -215,35 +250,67 @@ def compare(
         ylabel="bucket height [m]",
         title="Machine harmony diagram",
     )
-    b1.set(
-        xlabel="bucket angle [deg]",
-        ylabel="bucket height [m]",
-        title="Bucket height over bucket angle",
-    )
-    for ax in (a1, a2, b1):
+    for ax in (a1, a2):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.suptitle("Runs compared (cf. paper Fig. 15-17)")
     fig.tight_layout()
-    fig5.tight_layout()
-    p1, p2 = out_dir / COMPARE14, out_dir / COMPARE5
-    fig.savefig(p1)
-    fig5.savefig(p2)
-    plt.close(fig)
-    plt.close(fig5)
-    return [p1, p2]
+    return fig
+
+
+def build_compare5(logs: Sequence[LogLike], names: Sequence[str] | None = None) -> Figure:
+    """Bucket height over bucket angle of several runs overlaid, in the runs' colours."""
+    fig, ax = plt.subplots(figsize=(6.5, 5), dpi=DPI)
+    for i, (decoded, c) in enumerate(zip(logs, run_colours(len(logs)), strict=True)):
+        cs = derive.cycle_series(decoded)
+        ax.plot(
+            cs.bucket_angle, cs.bucket_height, color=c, lw=1.8, label=_run_label(i, decoded, names)
+        )
+    ax.set(
+        xlabel="bucket angle [deg]",
+        ylabel="bucket height [m]",
+        title="Bucket height over bucket angle",
+    )
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def compare(
+    logs: Sequence[LogLike], out_dir: Path, names: Sequence[str] | None = None
+) -> list[Path]:
+    """Overlay figures of several runs: location + harmony, and bucket height over angle."""
+    return [
+        _save(build_compare14(logs, names), out_dir / COMPARE14),
+        _save(build_compare5(logs, names), out_dir / COMPARE5),
+    ]
+
+
+def run_suffixes(n: int, names: Sequence[str] | None = None) -> list[str]:
+    """File name suffix of each run's figures: none for one run; else ``_<name>`` from
+    ``names`` (made file-safe, numbered if two come out equal) or ``_<n>``."""
+    if n == 1:
+        return [""]
+    out: list[str] = []
+    for i in range(n):
+        given = names[i] if names is not None and i < len(names) else ""
+        safe = re.sub(r"[^A-Za-z0-9.=+-]+", "_", given).strip("_.")
+        suffix = f"_{safe}" if safe else f"_{i + 1}"
+        out.append(suffix if suffix not in out else f"{suffix}_{i + 1}")
+    return out
 
 
 def write_report(
     logs: Sequence[LogLike], out_dir: str | Path, names: Sequence[str] | None = None
 ) -> list[Path]:
-    """Write the figures of ``logs`` into ``out_dir``: per run (suffix ``_<n>`` when there
-    are several) Fig. 13, 14 and 5; with several runs also the overlays. Returns the paths."""
+    """Write the figures of ``logs`` into ``out_dir``: per run Fig. 13, 14 and 5 (with
+    several runs named by :func:`run_suffixes`: ``_<name>`` from ``names``, else ``_<n>``);
+    with several runs also the overlays. Returns the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
-    for i, decoded in enumerate(logs):
-        suffix = "" if len(logs) == 1 else f"_{i + 1}"
+    for decoded, suffix in zip(logs, run_suffixes(len(logs), names), strict=True):
         for name, build in (
             (FIG13, build_figure13),
             (FIG14, build_figure14),
