@@ -138,20 +138,15 @@ _FIELDS: dict[str, Any] = {
 
 
 def _fields(recs: list[dict[str, Any]]) -> dict[str, Sequence[Any]]:
-    """:data:`_FIELDS` of every record: in one pass while every record has them all,
-    else field by field (a missing required field raises KeyError, as per frame)."""
-    if recs:
-        try:
-            rows = list(map(itemgetter(*_FIELDS), recs))
-        except KeyError:
-            pass
-        else:
-            return dict(zip(_FIELDS, zip(*rows, strict=True), strict=True))
+    """:data:`_FIELDS` of every record, field by field (a missing required field raises
+    KeyError, as per frame)."""
     out: dict[str, Sequence[Any]] = {}
     for key, default in _FIELDS.items():
-        if default is None and key != "channel":
-            out[key] = [r[key] for r in recs]
-        else:
+        try:
+            out[key] = list(map(itemgetter(key), recs))
+        except KeyError:
+            if default is None and key != "channel":
+                raise
             out[key] = [r.get(key, default) for r in recs]
     return out
 
