@@ -3,7 +3,9 @@
 The synthetic log follows the paper's theoretical path for a = b = 10 m (paper-notes,
 checked values of Eq. 5-7: r_a = r_b = 24.1421 m, alpha = 45 deg, cusp at (17.07, 17.07)):
 reverse along arc a from (0, a), cusp, forward along arc b to the receiver. Raw enum values
-are the DBC's VAL_ numbers. Other viz tests import :func:`synthetic_log` from here.
+are looked up by name in the DBC's value tables, the sample period is the lock-step tick and
+the slower messages are sampled at their DBC cycle times. Other viz tests import
+:func:`synthetic_log` from here.
 """
 
 from __future__ import annotations
@@ -16,12 +18,46 @@ import numpy as np
 import pytest
 
 import dbc
+from bus import analysis, contract
 from bus.viz import derive
 
 A = B = 10.0
 R = 24.1421  # r_a = r_b for a = b = 10 (paper-notes, Eq. 5-7)
 ALPHA = math.radians(45.0)
-T = 0.02  # s, the 20 ms cycle of the pose, motion, implement and control frames
+DB = contract.load_database()
+T = contract.tick_period_s(DB)  # s, the lock-step tick: one sample of the fast frames each
+
+
+def raw(message: str, signal: str, name: str) -> int:
+    """The raw value of a DBC value name (``VAL_``)."""
+    return analysis.raw_of(DB, message, signal, name)
+
+
+def phase_raw(name: str) -> int:
+    return raw("OPERATOR_STATUS", "Phase", name)
+
+
+def every(message: str) -> int:
+    """A message's cycle time in ticks (DBC)."""
+    cycle_ms = DB.get_message_by_name(message).cycle_time
+    assert cycle_ms is not None
+    return round(cycle_ms / 1000.0 / T)
+
+
+P0, P1A, P2, P3, P4, P5, P5A, P6, P7 = (
+    phase_raw(n)
+    for n in (
+        "P0_INITIALISATION",
+        "P1A_TILT_BACK",
+        "P2_LEAVING_BANK",
+        "P3_RETARDATION",
+        "P4_REVERSING",
+        "P5_TOWARDS_RECEIVER",
+        "P5A_LIFT_AT_RECEIVER",
+        "P6_BUCKET_EMPTYING",
+        "P7_LEAVING_RECEIVER",
+    )
+)
 V_MAX = 2.5  # m/s
 Z_STOP = 3.0  # m, front axle stops this far from the receiver line
 
@@ -47,7 +83,7 @@ def _travel(length: float, duration: float, t: np.ndarray) -> tuple[np.ndarray, 
 
 
 def synthetic_log(a: float = A, start_height: float = 1.0, t_emptying: float = 3.0) -> Log:
-    """One V-cycle on the theoretical path: phases 0, 1a, 2, 3, 4, 5, 6, 7 (raw 0..70)."""
+    """One V-cycle on the theoretical path: phases 0, 1a, 2, 3, 4, 5, 6, 7."""
     r = R * a / A
     l_a = r * ALPHA  # arc a length
     psi_stop = math.asin(Z_STOP / r)
@@ -67,35 +103,35 @@ def synthetic_log(a: float = A, start_height: float = 1.0, t_emptying: float = 3
     theta = np.zeros(n)
     v = np.zeros(n)
     art = np.zeros(n)
-    phase = np.zeros(n, dtype=np.int64)
-    phase[t >= t0] = 11
+    phase = np.full(n, P0, dtype=np.int64)
+    phase[t >= t0] = P1A
     rev = (t >= t1) & (t < t2)
     s, sp = _travel(l_a, d_a, t[rev] - t1)
     phi = s / r
     x[rev], z[rev], theta[rev] = r * np.sin(phi), a + r - r * np.cos(phi), np.degrees(phi)
     v[rev] = -sp
     art[rev] = -30.0
-    phase[rev] = 20
-    phase[rev & (t >= t2 - 1.5)] = 30
+    phase[rev] = P2
+    phase[rev & (t >= t2 - 1.5)] = P3
     cx, cz, cth = r * math.sin(ALPHA), a + r - r * math.cos(ALPHA), 45.0
     cusp = (t >= t2) & (t < t_cusp_end)
     x[cusp], z[cusp], theta[cusp] = cx, cz, cth
-    phase[cusp] = 40
+    phase[cusp] = P4
     fwd = (t >= t_cusp_end) & (t < t3)
     s, sp = _travel(l_b, d_b, t[fwd] - t_cusp_end)
     psi = ALPHA - s / r
     x[fwd], z[fwd], theta[fwd] = a + r - r * np.cos(psi), r * np.sin(psi), 90.0 - np.degrees(psi)
     v[fwd] = sp
     art[fwd] = 30.0
-    phase[fwd] = 50
+    phase[fwd] = P5
     stop = t >= t3
     x[stop], z[stop], theta[stop] = (
         a + r - r * math.cos(psi_stop),
         Z_STOP,
         90.0 - math.degrees(psi_stop),
     )
-    phase[(t >= t3) & (t < t4)] = 60
-    phase[t >= t4] = 70
+    phase[(t >= t3) & (t < t4)] = P6
+    phase[t >= t4] = P7
     # bucket: lifted at rest in phase 0 (the harmony diagram's vertical line), then
     # linearly in travelled distance from start_height to 4.0 m at the receiver
     dist = derive.travelled_distance(t, v)
@@ -109,16 +145,27 @@ def synthetic_log(a: float = A, start_height: float = 1.0, t_emptying: float = 3
     angle[t >= t4] = -45.0
     payload = np.where(t < t3, 9000.0, np.where(t < t4, 9000.0 * (1 - (t - t3) / t_emptying), 0.0))
     payload = np.clip(payload, 0.0, 9000.0)
-    # controls (raw DBC values): Direction 0 NEUTRAL, 1 FORWARD, 2 REVERSE
-    direction = np.where((phase == 20) | (phase == 30), 2, np.where(phase >= 40, 1, 0))
-    throttle = np.where(np.isin(phase, [20, 50, 60]), 100.0, 0.0)
-    brake = np.where(phase == 30, 80.0, 0.0)
-    steering = np.where(phase == 20, -100.0, np.where(phase == 50, 60.0, 0.0))
-    lift = np.where(np.isin(phase, [0, 20, 30, 40, 50]), 100.0, 0.0)  # + raise
-    tilt = np.where(phase == 11, 100.0, np.where(phase == 60, -100.0, 0.0))  # + roll back
+    # controls, enums as the DBC's raw values of their names
+    c = "MACHINE_CONTROLS"
+    direction = np.full(n, raw(c, "Direction", "NEUTRAL"))
+    direction[np.isin(phase, [P2, P3])] = raw(c, "Direction", "REVERSE")
+    direction[np.isin(phase, [P4, P5, P6, P7])] = raw(c, "Direction", "FORWARD")
+    throttle = np.where(np.isin(phase, [P2, P5, P6]), 100.0, 0.0)
+    brake = np.where(phase == P3, 80.0, 0.0)
+    steering = np.where(phase == P2, -100.0, np.where(phase == P5, 60.0, 0.0))
+    lift = np.where(np.isin(phase, [P0, P2, P3, P4, P5]), 100.0, 0.0)  # + raise
+    tilt = np.where(phase == P1A, 100.0, np.where(phase == P6, -100.0, 0.0))  # + roll back
     engine = np.where(throttle > 0, 1800.0, 800.0)
-    slow = np.arange(0, n, 5)  # 100 ms messages
-    t_dm = np.arange(0.0, t_end, 1.0)  # DM1 every second
+    slow = np.arange(0, n, every("LFE1"))
+    assert every("PAYLOAD") == every("LFE1")
+    t_dm = t[:: every("DM1_ENGINE")]
+
+    def status(on: np.ndarray, message: str, signal: str, yes: str, no: str) -> np.ndarray:
+        return np.where(on, raw(message, signal, yes), raw(message, signal, no))
+
+    side = ("ON_NEGATIVE_SIDE", "NOT_ON_NEGATIVE_SIDE")
+    positive = ("ON_POSITIVE_SIDE", "NOT_ON_POSITIVE_SIDE")
+    neutral = ("IN_NEUTRAL", "NOT_IN_NEUTRAL")
     msgs = {
         "VEHICLE_POSE": Series(t, {"PositionX": x, "PositionZ": z, "Orientation": theta}),
         "VEHICLE_MOTION": Series(
@@ -135,22 +182,22 @@ def synthetic_log(a: float = A, start_height: float = 1.0, t_emptying: float = 3
                 "ServiceBrake": brake,
                 "SteeringLever": steering,
                 "Direction": direction,
-                "GearRequest": np.zeros(n, dtype=np.int64),  # AUTO
-                "KickDown": (phase == 11).astype(np.int64),  # ON while tilting back
+                "GearRequest": np.full(n, raw(c, "GearRequest", "AUTO")),
+                "KickDown": status(phase == P1A, c, "KickDown", "ON", "OFF"),  # tilting back
             },
         ),
         "BJM1": Series(
             t,
             {
-                # BJM1: Y back (ON_NEGATIVE_SIDE = 1) raises; X left (1) rolls back
+                # BJM1: Y back (its negative side) raises; X left (negative) rolls back
                 "Y_AxisPosition": np.abs(lift),
-                "Y_AxisBackStatus": (lift > 0).astype(np.int64),
-                "Y_AxisForwardStatus": (lift < 0).astype(np.int64),
-                "Y_AxisNeutralStatus": (lift == 0).astype(np.int64),
+                "Y_AxisBackStatus": status(lift > 0, "BJM1", "Y_AxisBackStatus", *side),
+                "Y_AxisForwardStatus": status(lift < 0, "BJM1", "Y_AxisForwardStatus", *positive),
+                "Y_AxisNeutralStatus": status(lift == 0, "BJM1", "Y_AxisNeutralStatus", *neutral),
                 "X_AxisPosition": np.abs(tilt),
-                "X_AxisLeftStatus": (tilt > 0).astype(np.int64),
-                "X_AxisRightStatus": (tilt < 0).astype(np.int64),
-                "X_AxisNeutralStatus": (tilt == 0).astype(np.int64),
+                "X_AxisLeftStatus": status(tilt > 0, "BJM1", "X_AxisLeftStatus", *side),
+                "X_AxisRightStatus": status(tilt < 0, "BJM1", "X_AxisRightStatus", *positive),
+                "X_AxisNeutralStatus": status(tilt == 0, "BJM1", "X_AxisNeutralStatus", *neutral),
             },
         ),
         "OPERATOR_STATUS": Series(t, {"Phase": phase, "CycleCount": (t >= t4).astype(np.int64)}),
@@ -167,7 +214,7 @@ def synthetic_log(a: float = A, start_height: float = 1.0, t_emptying: float = 3
     # one DM1 fault on the engine from t = 10 s: SPN 110 (coolant temperature), FMI 16
     dm1 = msgs["DM1_ENGINE"].signals
     on = msgs["DM1_ENGINE"].t_s >= 10.0
-    dm1["AmberWarningLampStatus"][on] = 1
+    dm1["AmberWarningLampStatus"][on] = raw("DM1_ENGINE", "AmberWarningLampStatus", "ON")
     dm1["DTC1_SPN_Low"][on] = 110
     dm1["DTC1_FMI"][on] = 16
     config = {"plant": {}, "operator": {}, "workplace": {"layout": {"a": a, "b": B}}}
@@ -195,13 +242,13 @@ def test_reversing_points_find_the_cusp_and_ignore_standstill_jitter() -> None:
 
 def test_phase_spans_carry_the_dbc_names() -> None:
     t = np.arange(6) * 1.0
-    raw = np.array([0, 0, 11, 20, 20, 51])
-    spans = derive.phase_spans(t, raw)
+    values = np.array([P0, P0, P1A, P2, P2, P5A])
+    spans = derive.phase_spans(t, values)
     assert [(s.raw, s.start_s, s.end_s) for s in spans] == [
-        (0, 0.0, 2.0),
-        (11, 2.0, 3.0),
-        (20, 3.0, 5.0),
-        (51, 5.0, 5.0),
+        (P0, 0.0, 2.0),
+        (P1A, 2.0, 3.0),
+        (P2, 3.0, 5.0),
+        (P5A, 5.0, 5.0),
     ]
     assert [s.name for s in spans] == [
         "P0_INITIALISATION",
@@ -231,14 +278,14 @@ def test_cycle_series_of_a_v_cycle() -> None:
     expected = R * ALPHA + R * (ALPHA - math.asin(Z_STOP / R))
     assert cs.distance[-1] == pytest.approx(expected, rel=0.01)
     # signed controls: lift raises while reversing, tilt dumps while emptying
-    assert np.all(cs.lift[cs.phase_raw == 20] == 100.0)
-    assert np.all(cs.tilt[cs.phase_raw == 60] == -100.0)
-    assert np.all(cs.tilt[cs.phase_raw == 11] == 100.0)
-    assert np.all(cs.direction[cs.phase_raw == 20] == -1.0)
-    assert np.all(cs.direction[cs.phase_raw == 50] == 1.0)
+    assert np.all(cs.lift[cs.phase_raw == P2] == 100.0)
+    assert np.all(cs.tilt[cs.phase_raw == P6] == -100.0)
+    assert np.all(cs.tilt[cs.phase_raw == P1A] == 100.0)
+    assert np.all(cs.direction[cs.phase_raw == P2] == -1.0)
+    assert np.all(cs.direction[cs.phase_raw == P5] == 1.0)
     # slower messages are held between their samples
     assert not np.any(np.isnan(cs.fuel_rate))
-    assert [s.raw for s in cs.spans()] == [0, 11, 20, 30, 40, 50, 60, 70]
+    assert [s.raw for s in cs.spans()] == [P0, P1A, P2, P3, P4, P5, P6, P7]
 
 
 def test_frame_outlines_follow_heading_and_articulation() -> None:
