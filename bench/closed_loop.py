@@ -8,7 +8,8 @@ a circuit at its relief valve, articulation on arrival.
 
 Usage: ``.venv/bin/python bench/closed_loop.py [--cycles 4] [--set section.key=value]``
 (``--set`` items go to the machine, ``--operator-set`` to the operator, ``--workplace-set``
-to the workplace).
+to the workplace). Per cycle also the operator's lever and pedal changes, how many came
+less than 0.1 s after the previous one, and lever reversals within the reaction time.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from bus.mcaplog.reader import decode_frames
 from bus.session import run_session
 from bus.summary import SessionSummary, summarize
 from bus.workplace import Workplace, load_values
+from operator_ecu.levers import quick_changes, reversals
 from operator_ecu.model import OperatorModel
 from operator_ecu.params import load_operator
 from operator_ecu.phases import Phase
@@ -87,6 +89,14 @@ class DirectCycle:
     arrival_gamma: float = float("nan")
     fuel_l: float = 0.0
     duration_s: float = 0.0
+    reversals: int = 0  # steering, lift, tilt pushed the other way within the reaction time
+    quick: int = 0  # lever/pedal changes less than 0.1 s after the previous one
+    changes: int = 0  # lever/pedal changes
+
+
+#: The levers and pedals counted per cycle.
+LEVERS = ("steering", "lift", "tilt")
+PEDALS = ("throttle", "brake")
 
 
 def direct_run(
@@ -112,9 +122,25 @@ def direct_run(
     emptied = False
     fuel0 = 0.0
     t0 = 0.0
+    reaction = float(op["style"]["reaction_time"])
+    ts: list[float] = []
+    series: dict[str, list[float]] = {n: [] for n in LEVERS + PEDALS}
+
+    def count(cycle: DirectCycle) -> None:
+        for name, v in series.items():
+            if name in LEVERS:
+                cycle.reversals += reversals(ts, v, reaction)
+            cycle.quick += quick_changes(ts, v, 0.1)
+            cycle.changes += sum(1 for i in range(1, len(v)) if v[i] != v[i - 1])
+            v.clear()
+        ts.clear()
+
     while k * dt < max_time and not model.finished:
         s = plant.state()
         c = model.step(k * dt, s)
+        ts.append(k * dt)
+        for name, v in series.items():
+            v.append(float(getattr(c, name)))
         cur = out[-1]
         ph = model.phase
         if ph is not prev_phase:
@@ -133,6 +159,7 @@ def direct_run(
                 cur.duration_s = k * dt - t0
                 fuel0 = internals["fuel_used_l"]
                 t0 = k * dt
+                count(cur)
                 out.append(DirectCycle())
                 cur = out[-1]
             prev_phase = ph
@@ -178,13 +205,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"direct run (no bus, {time.perf_counter() - w0:.1f} s wall):")
     print(
         f"{'cycle':>5} {'payload t':>9} {'fill t':>6} {'fill s':>6} {'min rpm':>7} "
-        f"{'relief s':>8} {'relief kJ':>9} {'theta':>6} {'gamma':>6} {'fuel l':>6} {'time s':>6}"
+        f"{'relief s':>8} {'relief kJ':>9} {'theta':>6} {'gamma':>6} {'fuel l':>6} {'time s':>6} "
+        f"{'changes':>7} {'<0.1s':>5} {'revers':>6}"
     )
     for i, c in enumerate(cycles):
         print(
             f"{i:>5} {c.payload_kg / 1000:>9.2f} {c.fill_kg / 1000:>6.2f} {c.fill_time_s:>6.1f} "
             f"{c.min_engine_rpm:>7.0f} {c.relief_s:>8.2f} {c.relief_kj:>9.0f} "
-            f"{c.arrival_theta:>6.1f} {c.arrival_gamma:>6.1f} {c.fuel_l:>6.2f} {c.duration_s:>6.1f}"
+            f"{c.arrival_theta:>6.1f} {c.arrival_gamma:>6.1f} {c.fuel_l:>6.2f} "
+            f"{c.duration_s:>6.1f} {c.changes:>7} {c.quick:>5} {c.reversals:>6}"
         )
     return 0
 

@@ -12,6 +12,7 @@ import sys
 import time
 from collections.abc import Sequence
 
+from bus.contract import tick_period_s
 from bus.signals import Controls
 from bus.workplace import load_workplace
 from plant_ecu.loader import WheelLoader
@@ -38,7 +39,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             Controls(throttle=0.8, direction=-1, lift=0.7, steering=0.2),
         ),
     }
-    tick = 0.02
+    tick = tick_period_s()  # the bus tick: steps as the plant ECU takes them
     for name, (pose, controls) in cases.items():
         wl = WheelLoader(machine, workplace)
         if pose:

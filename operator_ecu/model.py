@@ -136,7 +136,9 @@ class OperatorModel:
         self._t_last: float | None = None
         self._phase_t0 = 0.0
         self._travel = 0.0
-        self._ratio = estimation.LiftDriveRatio(float(p["estimation"]["window"]))
+        self._ratio = estimation.LiftDriveRatio(
+            float(p["estimation"]["window"]), float(p["estimation"]["min_travel"])
+        )
         self._bearing_mode = False
         self._lift_resumed = False
         self._shifted = False

@@ -39,6 +39,7 @@ class Engine:
     """The engine's state (``omega`` rad/s, fuel fraction ``u``) and its step."""
 
     __slots__ = (
+        "_alt_min",
         "_alt_w",
         "_armed",
         "_bsfc",
@@ -84,6 +85,7 @@ class Engine:
         fan_omega = float(p["fan_rated_speed"]) / RPM
         self._fan_k = fan_w / fan_omega**3
         self._alt_w = float(p["alternator_power"]) * 1000.0
+        self._alt_min = float(p["alternator_min_speed"])  # rad/s
         self._stall = float(p["stall_speed"])
         self._firing = float(p["firing_speed"])
         self._starter = float(p["starter_torque"])
@@ -103,8 +105,9 @@ class Engine:
         return self.low_idle + throttle * (self.high_idle - self.low_idle)
 
     def aux_torque(self, omega: float) -> float:
-        """Fan (cube law in speed) and alternator (constant power) torque, N*m."""
-        return self._fan_k * omega * omega + self._alt_w / max(omega, 20.0)
+        """Fan (cube law in speed) and alternator (constant power down to its regulation
+        speed, constant torque below) torque, N*m."""
+        return self._fan_k * omega * omega + self._alt_w / max(omega, self._alt_min)
 
     def step(self, dt: float, throttle: float, load_torque: float, crank: bool = False) -> None:
         """Advance by ``dt``: governor, torque, fuel, then the shaft speed (explicit Euler;

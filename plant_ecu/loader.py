@@ -78,6 +78,7 @@ class WheelLoader:
         self.engine = Engine(m["engine"], float(init["engine_speed"]))
         self.converter = TorqueConverter(m["torque_converter"])
         self.transmission = Transmission(m["transmission"])
+        self._gears = len(m["transmission"]["forward_ratios"])  # highest gear request
         ch = m["chassis"]
         self.steering = Steering(m["steering"], float(ch["articulation_max"]))
         self.hydraulics = WorkingHydraulics(
@@ -208,7 +209,7 @@ class WheelLoader:
         lift = _clamp(float(c.lift), -1.0, 1.0)
         tilt = _clamp(float(c.tilt), -1.0, 1.0)
         direction = 1 if c.direction > 0 else (-1 if c.direction < 0 else 0)
-        gear_req = int(c.gear_request) if 0 <= int(c.gear_request) <= 4 else 0
+        gear_req = int(c.gear_request) if 0 <= int(c.gear_request) <= self._gears else 0
         kick = bool(c.kickdown)
         self._controls = Controls(throttle, brake, steer, direction, gear_req, kick, lift, tilt)
         n = round(duration / self.dt)
@@ -287,8 +288,9 @@ class WheelLoader:
             bucket_payload_kg=self.payload.bucket_kg,
             receiver_payload_kg=self.payload.receiver_kg,
             engine_speed_rpm=eng.omega * RPM,
-            engine_torque_pct=_clamp(100.0 * eng.torque / ref, -125.0, 125.0),
-            demand_torque_pct=_clamp(100.0 * eng.demand_torque() / ref, -125.0, 125.0),
+            # in % of the reference torque; the codec clips to the DBC's signal range
+            engine_torque_pct=100.0 * eng.torque / ref,
+            demand_torque_pct=100.0 * eng.demand_torque() / ref,
             fuel_rate_lph=eng.fuel_gps * 3.6 / float(self.machine["engine"]["fuel_density"]),
             selected_gear=tr.target_direction * tr.target_gear,
             current_gear=tr.direction * tr.gear,

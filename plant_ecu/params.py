@@ -31,6 +31,7 @@ _POSITIVE = {
         "inertia",
         "fuel_density",
         "fan_rated_speed",
+        "alternator_min_speed",
     ],
     "torque_converter": ["turbine_inertia"],
     "transmission": ["efficiency", "shift_time"],
@@ -85,7 +86,7 @@ _FRACTION = {
     "engine": [],
     "transmission": ["efficiency"],
     "driveline": ["axle_efficiency", "rolling_resistance", "brake_pressed_threshold"],
-    "steering": ["pump_volumetric_efficiency", "pump_total_efficiency"],
+    "steering": ["pump_volumetric_efficiency", "pump_total_efficiency", "leakage_fraction"],
     "working_hydraulics": ["pump_volumetric_efficiency", "pump_total_efficiency"],
 }
 

@@ -21,6 +21,7 @@ class Payload:
     __slots__ = (
         "_full_angle",
         "_full_rate",
+        "_residual",
         "_start_angle",
         "bucket_kg",
         "capacity_m3",
@@ -32,6 +33,7 @@ class Payload:
         self._start_angle = math.radians(float(emptying["start_angle"]))
         self._full_angle = math.radians(float(emptying["full_rate_angle"]))
         self._full_rate = float(emptying["full_rate"])
+        self._residual = float(emptying["residual_mass"])
         self.capacity_m3 = capacity_m3
         self.bucket_kg = 0.0
         self.receiver_kg = 0.0
@@ -52,7 +54,7 @@ class Payload:
         if rate == 0.0:
             return 0.0
         out = self.bucket_kg * rate * dt
-        if self.bucket_kg - out < 0.5:  # the last half kilogram goes with it
+        if self.bucket_kg - out < self._residual:  # the last crumbs go with it
             out = self.bucket_kg
         self.bucket_kg -= out
         if over_receiver:

@@ -49,6 +49,7 @@ class Steering:
         "_disp",
         "_eta",
         "_eta_v",
+        "_leak",
         "_m0",
         "_relief",
         "_standby",
@@ -65,6 +66,7 @@ class Steering:
         self._disp = float(p["pump_displacement"]) * 1e-6 / (2.0 * math.pi)  # m^3/rad
         self._eta_v = float(p["pump_volumetric_efficiency"])
         self._eta = float(p["pump_total_efficiency"])
+        self._leak = float(p["leakage_fraction"])
         self._valve = float(p["valve_max_flow"]) / 60000.0
         self._vrad = float(p["volume_per_radian"])
         self._m0 = float(p["standstill_moment"])
@@ -100,7 +102,8 @@ class Steering:
             p = moment / self._vrad + self._standby
             self.pressure = p if p < self._relief else self._relief
             rate = q / self._vrad if lever > 0.0 else -q / self._vrad
-        # pump torque: delivered flow (plus ~2 % leakage) at the pump pressure
-        q_del = q + 0.02 * q_pump
+        # pump torque: delivered flow (plus leakage, a fraction of the pump's flow) at the
+        # pump pressure
+        q_del = q + self._leak * q_pump
         self.pump_torque = self.pressure * q_del / (max(omega_e, 1.0) * self._eta)
         return rate
