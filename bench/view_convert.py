@@ -1,14 +1,20 @@
 """How long `loaderbus view` takes for a 10-minute log: prints seconds per stage.
 
 The log is the synthetic V-cycle of tests/test_viz_derive.py repeated to 10 minutes of
-simulated time (about 30 000 ticks, 400 000 frames), written with the project's MCAP writer.
+simulated time (about 30 000 ticks, 310 000 frames), written with the project's MCAP
+writer. Loading and converting are timed best of ``--repeat`` (the machine is shared);
+the roadmap's budget for log -> Rerun is 200 000 frames/s.
+
+    .venv/bin/python bench/view_convert.py [--minutes 10] [--repeat 3]
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -17,10 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from test_viz_derive import Log, Series, synthetic_log, write_synthetic_mcap
 
-from bus.mcaplog.reader import load_log
+from bus.mcaplog.reader import DecodedLog, load_log
 from bus.viz import rerun_log
-
-MINUTES = 10.0
 
 
 def long_log(minutes: float) -> Log:
@@ -34,22 +38,34 @@ def long_log(minutes: float) -> Log:
     return Log(one.dbc_text, one.config, msgs)
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--minutes", type=float, default=10.0, help="simulated minutes")
+    parser.add_argument("--repeat", type=int, default=3, help="best of N")
+    args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         mcap, rrd = Path(tmp) / "long.mcap", Path(tmp) / "long.rrd"
         t0 = time.perf_counter()
-        write_synthetic_mcap(mcap, long_log(MINUTES))
-        t1 = time.perf_counter()
-        decoded = load_log(mcap)
-        t2 = time.perf_counter()
-        counts = rerun_log.write_rrd(decoded, rrd)
-        t3 = time.perf_counter()
-        frames = sum(s.t_s.size for s in decoded.messages.values())
-        print(f"view_convert: {MINUTES:g} min log, {frames} frames, {len(counts)} entities")
-        print(f"  write mcap (setup)  {t1 - t0:6.2f} s")
-        print(f"  load_log            {t2 - t1:6.2f} s")
-        print(f"  write_rrd           {t3 - t2:6.2f} s  ({rrd.stat().st_size / 1e6:.1f} MB)")
-        print(f"  view total          {t3 - t1:6.2f} s")
+        write_synthetic_mcap(mcap, long_log(args.minutes))
+        t_write = time.perf_counter() - t0
+        t_load = t_rrd = float("inf")
+        decoded: DecodedLog | None = None
+        counts: dict[str, int] = {}
+        for _ in range(max(1, args.repeat)):
+            t1 = time.perf_counter()
+            decoded = load_log(mcap)
+            t2 = time.perf_counter()
+            counts = rerun_log.write_rrd(decoded, rrd)
+            t3 = time.perf_counter()
+            t_load, t_rrd = min(t_load, t2 - t1), min(t_rrd, t3 - t2)
+        assert decoded is not None
+        n = len(decoded.frames)
+        total = t_load + t_rrd
+        print(f"view_convert: {args.minutes:g} min log, {n} frames, {len(counts)} entities")
+        print(f"  write mcap (setup)  {t_write:6.2f} s")
+        print(f"  load_log            {t_load:6.2f} s  ({n / t_load:8.0f} frames/s)")
+        print(f"  write_rrd           {t_rrd:6.2f} s  ({rrd.stat().st_size / 1e6:.1f} MB)")
+        print(f"  view total          {total:6.2f} s  ({n / total:8.0f} frames/s)")
 
 
 if __name__ == "__main__":
