@@ -10,8 +10,9 @@ Everything derived from the DBC (schemas, channels, decoders) is built once at s
 per frame the writer only encodes: the raw record formatted directly, the decoded one
 from the codec's bit layout (both the same bytes as ``json.dumps``, see schema.py), the
 record appended to the chunk without mcap's per-message objects (:class:`_Writer`);
-about 75 000 frames/s (``bench/logger_throughput.py``). Bad frames (unknown id, wrong length, bad CRC or
-counter) still go to the raw channel; decoded channels get only what the codec accepts.
+about 75 000 frames/s (``bench/logger_throughput.py``). Bad frames (unknown id, wrong
+length, bad CRC or counter) still go to the raw channel; decoded channels get only what
+the codec accepts.
 The codec is fed the frame timestamps (ns), never the clock.
 """
 
