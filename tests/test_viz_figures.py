@@ -122,7 +122,7 @@ def test_names_go_before_the_logs_and_name_the_per_run_files(
     args = ["report", "--names", "b=10, steep a", str(logs[0]), str(logs[1]), "-o", str(tmp_path)]
     assert cli.main(args) == 0
     written = {p.name for p in tmp_path.glob("*.png")}
-    assert {"fig13_controls_b=10.png", "fig14_location_harmony_steep_a.png"} <= written
+    assert {"fig13_controls_b_10.png", "fig14_location_harmony_steep_a.png"} <= written
     assert {figures.COMPARE14, figures.COMPARE5} <= written
     assert not any(n.endswith(("_1.png", "_2.png")) for n in written)
 

@@ -295,7 +295,7 @@ def run_suffixes(n: int, names: Sequence[str] | None = None) -> list[str]:
     out: list[str] = []
     for i in range(n):
         given = names[i] if names is not None and i < len(names) else ""
-        safe = re.sub(r"[^A-Za-z0-9.=+-]+", "_", given).strip("_.")
+        safe = re.sub(r"[^A-Za-z0-9.+-]+", "_", given).strip("_.")
         suffix = f"_{safe}" if safe else f"_{i + 1}"
         out.append(suffix if suffix not in out else f"{suffix}_{i + 1}")
     return out
