@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import socket
 import subprocess
 import tempfile
@@ -113,11 +114,12 @@ def _start(argv: list[str], env: Mapping[str, str] | None, errors: Any) -> subpr
         raise ViewerNotStarted(f"cannot run {argv[0]}: {e.strerror or e}") from None
 
 
-def _tail(errors: Any, n: int = 300) -> str:
-    """': <last line(s) of the viewer's stderr>' (empty if it said nothing)."""
+def _tail(errors: Any, lines: int = 1, n: int = 400) -> str:
+    """': <the last line of the viewer's stderr>' without colour codes ('' if silent)."""
     errors.seek(0)
-    text = errors.read().decode(errors="replace").strip()
-    return f": {text[-n:]}" if text else ""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", errors.read().decode(errors="replace"))
+    last = [ln.strip() for ln in text.splitlines() if ln.strip()][-lines:]
+    return f": {' | '.join(last)[-n:]}" if last else ""
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
@@ -214,7 +216,11 @@ class RerunLiveListener(can.Listener):
                 rec, default_blueprint=blueprint.default_blueprint(location_bounds=site), **options
             )
         except ViewerNotStarted as e:
-            log.warning("no live Rerun view: %s (the bus and its log go on)", e)
+            log.warning(
+                "no live Rerun view: %s (the bus and its log go on; `loaderbus view LOG.mcap`"
+                " shows the log afterwards)",
+                e,
+            )
             return None
         return rec
 
