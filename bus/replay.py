@@ -16,6 +16,7 @@ which advances its alive counter without changing anything else.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import logging
 import time
@@ -27,7 +28,7 @@ from typing import Any, Protocol, cast
 import can
 from cantools.database.can import Database
 
-from bus import contract
+from bus import config, contract
 from bus.codec import CHECKSUM, COUNTER
 from bus.ecu import Application, EcuRunner, Mode, Role
 from bus.mcaplog.reader import (
@@ -233,20 +234,152 @@ class VerifyResult:
 PlantFactory = Callable[[Mapping[str, Any], Database], Application]
 
 
-def plant_from_config(config: Mapping[str, Any], db: Database) -> Application:
-    """A fresh plant ECU application from a log's stored configuration."""
-    from bus.workplace import Workplace
-    from plant_ecu.ecu import PlantApplication
+def with_defaults(
+    stored: Mapping[str, Any], defaults: Mapping[str, Any], prefix: str = ""
+) -> tuple[dict[str, Any], list[str]]:
+    """``stored`` completed with every parameter of ``defaults`` it lacks.
 
-    if "plant" not in config or "workplace" not in config:
+    Returns the completed copy and the dotted names (``prefix`` + ``section.key``) that
+    were filled in: a log written before a parameter existed replays with today's
+    default for it. Parameters ``stored`` has are kept as they are.
+    """
+    out = copy.deepcopy(dict(stored))
+    filled: list[str] = []
+    for path, value in config.flatten(defaults):
+        node: Any = out
+        for part in path[:-1]:
+            if part not in node:
+                node[part] = {}
+            node = node[part]
+            if not isinstance(node, dict):
+                break
+        else:
+            if path[-1] not in node:
+                node[path[-1]] = copy.deepcopy(value)
+                filled.append(prefix + ".".join(path))
+    return out, filled
+
+
+def completed_config(stored: Mapping[str, Any]) -> dict[str, Any]:
+    """The log's plant and workplace configuration with missing parameters filled in.
+
+    Logs a single warning naming every filled parameter.
+    """
+    from bus.workplace import load_values
+    from plant_ecu.params import load_machine
+
+    if "plant" not in stored or "workplace" not in stored:
         raise ValueError(
             "the log holds no plant/workplace configuration (written without --config?)"
         )
+    plant, missing = with_defaults(stored["plant"], load_machine(), "plant.")
+    site, missing_site = with_defaults(stored["workplace"], load_values(), "workplace.")
+    missing += missing_site
+    if missing:
+        log.warning(
+            "the log's configuration predates %d parameter(s), replayed with today's defaults: %s",
+            len(missing),
+            ", ".join(missing),
+        )
+    return {**stored, "plant": plant, "workplace": site}
+
+
+def plant_from_config(config: Mapping[str, Any], db: Database) -> Application:
+    """A fresh plant ECU application from a log's stored configuration (parameters the
+    log predates take today's defaults, see :func:`completed_config`)."""
+    from bus.workplace import Workplace
+    from plant_ecu.ecu import PlantApplication
+
+    full = completed_config(config)
     return PlantApplication(
-        config["plant"],
-        Workplace.from_values(config["workplace"]),
+        full["plant"],
+        Workplace.from_values(full["workplace"]),
         tick_period_s=contract.tick_period_s(db),
     )
+
+
+class NotLockstepError(ValueError):
+    """The log was not recorded in lock-step, so it cannot be replayed tick by tick."""
+
+
+#: A log whose ticks kept within this factor of the wall clock was recorded in real time.
+REALTIME_PACE = 1.05
+#: Simulated seconds needed before the pace of a log says anything.
+PACE_MIN_SPAN_S = 1.0
+
+
+def check_lockstep(logged: LoggedFrames, ticks: Sequence[TickFrames]) -> None:
+    """Raise :class:`NotLockstepError` (``not a lock-step log: ...``) for a real-time log.
+
+    The schedule stored by ``loaderbus run`` (``config["run"]["schedule"]``) decides when
+    present. Otherwise the log itself: in lock-step every ``SIM_TICK(k + 1)`` follows
+    ``SIM_TICK_ACK(k)``, and the ticks run ahead of the wall clock (unless the frames are
+    stamped with simulated time, as in-process sessions do); in real time the plant
+    ticks on the wall clock whether or not the operator answered.
+    """
+    run = logged.config.get("run")
+    schedule = run.get("schedule") if isinstance(run, Mapping) else None
+    if schedule is not None:
+        if schedule != "lockstep":
+            raise NotLockstepError(f"not a lock-step log: recorded with schedule {schedule!r}")
+        return
+    acked = _acked_ticks(logged)
+    unanswered = [t.tick for t in ticks[:-1] if t.tick not in acked]
+    if unanswered:
+        raise NotLockstepError(
+            f"not a lock-step log: {len(unanswered)} of {len(ticks) - 1} SIM_TICKs were not "
+            f"answered by SIM_TICK_ACK before the next one (first: tick {unanswered[0]}); "
+            "recorded in real time, or the plant ticked without its peer?"
+        )
+    pace = _wall_clock_pace(ticks)
+    if pace is not None and pace[0] < REALTIME_PACE:
+        rate, sim_s, wall_s = pace
+        raise NotLockstepError(
+            f"not a lock-step log: its SIM_TICKs follow the wall clock ({sim_s:.2f} s "
+            f"simulated in {wall_s:.2f} s, {rate:.2f}x real time); recorded in real time?"
+        )
+
+
+def _acked_ticks(logged: LoggedFrames) -> set[int]:
+    """Ticks k whose SIM_TICK_ACK(k) came before SIM_TICK(k + 1)."""
+    db = logged.db
+    tick_msg = db.get_message_by_name(contract.SIM_TICK)
+    ack_msg = db.get_message_by_name(contract.SIM_TICK_ACK)
+    current: int | None = None
+    acked: set[int] = set()
+    for f in logged.frames:
+        name = logged.message_name(f)
+        if name not in (contract.SIM_TICK, contract.SIM_TICK_ACK):
+            continue
+        try:
+            number = int(
+                _decode(tick_msg if name == contract.SIM_TICK else ack_msg, f.data)["TickNumber"]
+            )
+        except Exception:  # malformed: counted as missing
+            continue
+        if name == contract.SIM_TICK:
+            current = number
+        elif number == current:
+            acked.add(number)
+    return acked
+
+
+def _wall_clock_pace(ticks: Sequence[TickFrames]) -> tuple[float, float, float] | None:
+    """(simulated / wall seconds, simulated s, wall s) between the first and last tick,
+    from the timestamps of the frames before each ``SIM_TICK``; None when the log is too
+    short or its timestamps are simulated time."""
+    stamped = [(t.tick, t.machine[-1].timestamp) for t in ticks if t.machine]
+    if len(stamped) < 2:
+        return None
+    (k0, w0), (k1, w1) = stamped[0], stamped[-1]
+    period = contract.tick_period_s()
+    sim_s = (k1 - k0) * period
+    if sim_s < PACE_MIN_SPAN_S:
+        return None
+    if all(abs(w - k * period) < 1e-6 for k, w in stamped):
+        return None  # stamped with simulated time: an in-process lock-step session
+    wall_s = w1 - w0
+    return (sim_s / wall_s if wall_s > 0 else float("inf"), sim_s, wall_s)
 
 
 def _decode(message: Any, data: bytes | bytearray) -> dict[str, Any]:
@@ -320,6 +453,7 @@ def verify(
         raise ValueError("the log holds no SIM_TICK frames: not a lock-step session")
     if ticks[0].tick != 0:
         raise ValueError(f"the log starts at tick {ticks[0].tick}, not 0: cannot replay")
+    check_lockstep(logged, ticks)
     tick_msg = db.get_message_by_name(contract.SIM_TICK)
     channel = f"loaderbus-verify-{next(_verify_runs)}-{id(logged)}"
     app = plant(logged.config, db)
