@@ -133,7 +133,9 @@ def test_frames_reach_the_real_viewer_headless(
 
     deadline = time.monotonic() + 20.0
     state = client.get_state()
-    while not state.recordings and time.monotonic() < deadline:
+    while time.monotonic() < deadline and not (
+        state.recordings and not state.loading and len(state.views) == len(blueprint.VIEW_NAMES)
+    ):
         time.sleep(0.2)
         state = client.get_state()
     assert state.recordings, "the viewer got no recording"
@@ -145,3 +147,44 @@ def test_frames_reach_the_real_viewer_headless(
     last_tick = max(listener._last_tick, 1)
     assert sim.end is not None and sim.end >= 0.9 * last_tick * contract.tick_period_s() * 1e9
     assert {v.name for v in state.views} == set(blueprint.VIEW_NAMES)
+
+
+def test_flushes_keep_their_share_of_time_and_the_last_one_logs_everything(
+    frames: list[can.Message], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every flush redraws the static views from the whole run; with flushes that take
+    1 s of (injected) wall time and a busy fraction of 1/4, the next may start 3 s later,
+    however much simulated time passed; stop() logs the rest."""
+    now = [0.0]
+    logged_until: list[float] = []
+    real_log = rerun_log.log_recording
+
+    def slow_log(decoded: object, rec: object, **kw: object) -> dict[str, int]:
+        now[0] += 1.0  # this flush costs 1 s
+        ends = [float(s.t_s[-1]) for s in decoded.messages.values() if s.t_s.size]  # type: ignore[attr-defined]
+        logged_until.append(max(ends, default=0.0))
+        return real_log(decoded, rec, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(rerun_log, "log_recording", slow_log)
+    rec = rr.RecordingStream("loaderbus-test", recording_id="throttle")
+    rec.save(str(tmp_path / "throttle.rrd"))
+    listener = live.RerunLiveListener(
+        recording=rec, flush_every_s=0.5, busy_fraction=0.25, clock=lambda: now[0]
+    )
+    half = len(frames) // 2
+    for frame in frames[:half]:
+        listener(frame)
+    assert listener.flushes == 1  # the wall clock stood still after the first flush
+    now[0] += 2.9
+    for frame in frames[half : half + 200]:
+        listener(frame)
+    assert listener.flushes == 1  # 3.9 s after its start: its 1 s plus 2.9 s idle < 4 s
+    now[0] += 0.2
+    for frame in frames[half + 200 :]:
+        listener(frame)
+    assert listener.flushes == 2
+    listener.stop()
+    rec.disconnect()
+    assert listener.flushes == 3
+    assert logged_until == sorted(logged_until)
+    assert logged_until[-1] == pytest.approx(listener._last_tick * contract.tick_period_s())

@@ -4,7 +4,11 @@ It decodes every frame with the DBC, assigns simulated time by the lock-step rul
 (docs/DESIGN.md: an operator frame belongs to the last ``SIM_TICK``, a machine-side frame
 to the next one; without ``SIM_TICK`` frames the frame timestamps, from the first one),
 buffers the samples, and every ``flush_every_s`` of simulated time logs the new samples
-with the same entity paths as :mod:`bus.viz.rerun_log` (bulk ``send_columns``).
+with the same entity paths as :mod:`bus.viz.rerun_log` (bulk ``send_columns``). The static
+views (path, diagrams) are redrawn from the whole run at each flush, so flushes are also
+spaced in wall-clock time to keep the listener's share of time in them at most
+``busy_fraction``: a long lock-step run updates its view less often, never falls behind
+the bus (the view only, not the log's content, depends on that timing).
 
 Without a recording given, it starts the Rerun viewer that ships with rerun-sdk
 (:func:`spawn_viewer`, no PATH needed) or reuses one already listening on the port. A
@@ -15,6 +19,7 @@ and the session and its log go on.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import re
 import socket
@@ -22,7 +27,7 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -174,11 +179,19 @@ class RerunLiveListener(can.Listener):
         dbc_text: str = "",
         flush_every_s: float = 0.5,
         viewer: Mapping[str, Any] | None = None,
+        busy_fraction: float = 0.25,
+        clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.db = db or contract.load_database()
         self.dbc_text = dbc_text
         self.config: Mapping[str, Any] = dict(config or {})
         self.flush_every_s = float(flush_every_s)
+        if not 0.0 < busy_fraction <= 1.0:
+            raise ValueError(f"busy_fraction must be in (0, 1], not {busy_fraction}")
+        self.busy_fraction = float(busy_fraction)
+        self._clock = clock
+        self._wall_next = -math.inf
+        self.flushes = 0
         #: The viewer process this listener started (it outlives the run), if any.
         self.viewer_process: subprocess.Popen[bytes] | None = None
         self.rec: rr.RecordingStream | None = recording
@@ -260,7 +273,7 @@ class RerunLiveListener(can.Listener):
             self.frames += 1
             # at SIM_TICK(k) every frame with t < k*T has arrived (the bus keeps order)
             complete = m.frame_id == self._tick_id or self._t0 is not None
-            if complete and t >= self._next_flush:
+            if complete and t >= self._next_flush and self._clock() >= self._wall_next:
                 self._flush_safely(t)
 
     def _flush_safely(self, before: float) -> None:
@@ -275,6 +288,7 @@ class RerunLiveListener(can.Listener):
         """Log the samples with logged_until < t < before."""
         if self.rec is None:
             return
+        start = self._clock()
         snapshot = _Snapshot(
             self.dbc_text, self.config, {k: s.frozen(before) for k, s in self._series.items()}
         )
@@ -286,6 +300,9 @@ class RerunLiveListener(can.Listener):
         if ends:
             self._logged_until = max(ends)
         self._next_flush = before + self.flush_every_s
+        self.flushes += 1
+        end = self._clock()
+        self._wall_next = end + (end - start) * (1.0 / self.busy_fraction - 1.0)
 
     def flush(self) -> None:
         """Log everything buffered so far."""
