@@ -317,10 +317,9 @@ def records_from_json(raw: Sequence[bytes]) -> list[Any]:
     if not raw:
         return []
     try:
-        text = bytearray(b"[")
-        text += b",".join(raw)
-        text += b"]"
-        parsed = json.loads(text)
+        ends = [b"[" + bytes(raw[0]), *raw[1:]]  # one join, no copy of the whole text
+        ends[-1] = bytes(ends[-1]) + b"]"
+        parsed = json.loads(b",".join(ends))
     except ValueError:
         parsed = None
     if not isinstance(parsed, list) or len(parsed) != len(raw):
