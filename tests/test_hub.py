@@ -192,3 +192,15 @@ def test_leak_fixture_fails_a_test_that_leaks_a_process(pytester: pytest.Pyteste
     text = result.stdout.str()
     assert "leaked process" in text and "time.sleep(60)" in text
     assert "leaked bus" in text
+
+
+def test_free_port_never_hands_out_the_default_hub_port(monkeypatch: pytest.MonkeyPatch) -> None:
+    from bus import hub as hub_module
+    from bus.transport import DEFAULT_PORT
+
+    offers = iter([DEFAULT_PORT, DEFAULT_PORT, 40123])
+    monkeypatch.setattr(hub_module, "_kernel_port", lambda host: next(offers))
+    assert hub_module.free_port() == 40123
+    monkeypatch.undo()
+    port = hub_module.free_port()
+    assert port != DEFAULT_PORT and 0 < port < 65536

@@ -80,3 +80,43 @@ def test_loaderbus_log_explains_a_missing_hub(tmp_path: Path, free_port: int) ->
     assert result.returncode == 1
     assert "no hub listening" in result.stderr
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_loaderbus_log_starts_a_hub_on_demand_and_stops_it(tmp_path: Path, free_port: int) -> None:
+    from bus.transport import BusSpec, port_accepts
+
+    channel = f"ws://127.0.0.1:{free_port}/"
+    out = tmp_path / "bus.mcap"
+    ready = tmp_path / "ready"
+    cmd = [sys.executable, "-m", "bus.cli", "log", "-o", str(out), "--ready-file", str(ready)]
+    frames = session_frames(5)
+    with running([*cmd, "--start-hub", "-i", "remote", "-c", channel]) as proc:
+        deadline = time.monotonic() + 60
+        while not ready.exists():
+            assert proc.poll() is None, proc.communicate()[1]
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        bus = open_bus(BusSpec(interface="remote", channel=channel))  # the hub it started
+        try:
+            for f in frames:
+                bus.send(f)
+            _wait_until_logged(out, len(frames), proc)
+        finally:
+            close_bus(bus)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+    assert not port_accepts("127.0.0.1", free_port)  # stopped at exit
+    assert [bytes(m.data) for m in iter_frames(out)] == [bytes(f.data) for f in frames]
+    assert load_log(out).complete
+
+
+@pytest.mark.parametrize("command", ["log", "replay", "recover"])
+def test_help_texts_are_plain_text(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from bus import cli
+
+    with pytest.raises(SystemExit):
+        cli.main([command, "--help"])
+    text = capsys.readouterr().out
+    assert f"loaderbus {command}" in text
+    assert "``" not in text and ":class:" not in text

@@ -319,3 +319,134 @@ def test_a_multi_process_session_replays_bit_for_bit(tmp_path: Path, hub: Hub) -
     result = run([*py, "bus.cli", "replay", "--verify", str(out)], timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "identical" in result.stdout and "over 200 ticks" in result.stdout
+
+
+# -- logs of other versions and schedules ------------------------------------------------
+
+
+def test_with_defaults_fills_only_what_the_stored_values_lack() -> None:
+    from bus.replay import with_defaults
+
+    stored = {"engine": {"inertia": 1.5}, "extra": {"kept": True}}
+    defaults = {"engine": {"inertia": 2.0, "stall_speed": 300.0}, "pump": {"map": [1.0, 2.0]}}
+    out, filled = with_defaults(stored, defaults, "plant.")
+    assert out == {
+        "engine": {"inertia": 1.5, "stall_speed": 300.0},
+        "extra": {"kept": True},
+        "pump": {"map": [1.0, 2.0]},
+    }
+    assert filled == ["plant.engine.stall_speed", "plant.pump.map"]
+    assert stored == {"engine": {"inertia": 1.5}, "extra": {"kept": True}}  # not modified
+    out["pump"]["map"].append(3.0)
+    assert defaults["pump"]["map"] == [1.0, 2.0]  # copies, not shared lists
+
+
+def test_a_log_that_predates_parameters_replays_with_todays_defaults(
+    plant_log: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A log written before engine.stall_speed existed (no KeyError, one warning)."""
+    import copy
+    import dataclasses
+    import logging
+
+    logged = load_frames(plant_log)
+    old = copy.deepcopy(logged.config)
+    del old["plant"]["engine"]["stall_speed"]
+    del old["workplace"]["pile"]["density"]
+    with caplog.at_level(logging.WARNING, logger="bus.replay"):
+        result = verify(dataclasses.replace(logged, config=old))
+    assert result.divergence is None, str(result.divergence)
+    assert result.ticks == 501
+    warnings = [r.getMessage() for r in caplog.records if r.name == "bus.replay"]
+    assert len(warnings) == 1
+    assert "plant.engine.stall_speed" in warnings[0]
+    assert "workplace.pile.density" in warnings[0]
+    assert "predates 2 parameter" in warnings[0]
+
+
+def _restamped(logged: Any, pace: float) -> Any:
+    """The log's frames re-stamped as if it ran at ``pace`` x real time on a wall clock."""
+    import dataclasses
+
+    ticks = len(split_ticks(logged))
+    span = (ticks - 1) * contract.tick_period_s() / pace
+    step = span / len(logged.frames)
+    frames = []
+    for i, f in enumerate(logged.frames):
+        g = can.Message(
+            timestamp=1.7e9 + i * step,
+            arbitration_id=f.arbitration_id,
+            is_extended_id=f.is_extended_id,
+            dlc=f.dlc,
+            data=bytes(f.data),
+        )
+        frames.append(g)
+    return dataclasses.replace(logged, frames=frames)
+
+
+def test_a_log_recorded_in_real_time_is_refused(toy_log: Path) -> None:
+    import dataclasses
+
+    from bus.replay import NotLockstepError
+
+    logged = load_frames(toy_log)
+    # the schedule stored by `loaderbus run` decides
+    realtime = dataclasses.replace(
+        logged, config={**logged.config, "run": {"schedule": "realtime", "cycles": 4}}
+    )
+    with pytest.raises(NotLockstepError, match=r"^not a lock-step log: .*'realtime'"):
+        verify(realtime, plant=_toy())
+    lockstep = dataclasses.replace(
+        logged, config={**logged.config, "run": {"schedule": "lockstep"}}
+    )
+    assert verify(lockstep, plant=_toy()).ok
+    # no schedule stored: ticks that kept pace with the wall clock
+    with pytest.raises(NotLockstepError, match="follow the wall clock") as exc:
+        verify(_restamped(logged, pace=1.0), plant=_toy())
+    assert "x real time" in str(exc.value) and "2.38 s simulated" in str(exc.value)
+    # ... while a lock-step run ahead of the wall clock is replayed
+    assert verify(_restamped(logged, pace=10.0), plant=_toy()).ok
+
+
+def test_ticks_without_their_ack_are_not_lock_step(toy_log: Path) -> None:
+    import dataclasses
+
+    from bus.replay import NotLockstepError
+
+    logged = load_frames(toy_log)
+    ack_id = contract.load_database().get_message_by_name(contract.SIM_TICK_ACK).frame_id
+    acks = [i for i, f in enumerate(logged.frames) if f.arbitration_id == ack_id]
+    dropped = set(acks[60::2])  # every other ACK from tick 60 on never came
+    frames = [f for i, f in enumerate(logged.frames) if i not in dropped]
+    with pytest.raises(NotLockstepError, match="not answered") as exc:
+        verify(dataclasses.replace(logged, frames=frames), plant=_toy())
+    assert "first: tick 60" in str(exc.value)
+
+
+def test_loaderbus_replay_refuses_a_real_time_log_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from bus import cli
+
+    path = tmp_path / "rt.mcap"
+    write_log(path, session_frames(10), config={"run": {"schedule": "realtime"}})
+    assert cli.main(["replay", "--verify", str(path)]) == 1
+    err = capsys.readouterr().err
+    assert err.strip().splitlines() == [
+        "loaderbus replay: not a lock-step log: recorded with schedule 'realtime'"
+    ]
+
+
+def test_loaderbus_replay_starts_a_hub_on_demand(logged: Path, free_port: int) -> None:
+    from bus.transport import port_accepts
+
+    channel = f"ws://127.0.0.1:{free_port}/"
+    cmd = [sys.executable, "-m", "bus.cli", "replay", str(logged), "--no-timing"]
+    result = run([*cmd, "--start-hub", "-i", "remote", "-c", channel], timeout=120)
+    assert result.returncode == 0, result.stderr
+    n = len(load_frames(logged).frames)
+    assert f"replayed {n} of {n} frames onto remote on {channel}" in result.stderr
+    assert not port_accepts("127.0.0.1", free_port)  # the hub it started is stopped
+    # without --start-hub there is nothing to send to
+    result = run([*cmd, "-i", "remote", "-c", channel], timeout=120)
+    assert result.returncode == 1 and "no hub listening" in result.stderr
