@@ -8,6 +8,7 @@ real session log, on logs with corrupted frames, and on truncated files.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -461,3 +462,52 @@ def test_the_fast_scan_reads_other_mcap_layouts_as_mcaps_reader(
             for m in got.messages
         ] == want, cut
     assert len(read_contents(path, topics=[RAW_TOPIC]).messages) == 250 + 75
+
+
+def _dup_direction(rec: bytes, i: int) -> bytes:
+    return rec[:-1] + b',"direction":"tx"}'  # a repeated key: the last one counts
+
+
+def _spaced(rec: bytes, i: int) -> bytes:
+    return json.dumps(json.loads(rec), indent=1).encode()
+
+
+def _reordered(rec: bytes, i: int) -> bytes:
+    return json.dumps(dict(reversed(json.loads(rec).items()))).encode()
+
+
+def _brace_channel(rec: bytes, i: int) -> bytes:
+    value = json.loads(rec)
+    value["channel"] = "x" if i % 3 else "bus{1}"
+    return json.dumps(value, separators=(",", ":")).encode()
+
+
+def _bracket_timestamp(rec: bytes, i: int) -> bytes:
+    value = json.loads(rec)
+    if i % 5 == 0:
+        value["extra"] = [1, {"a": "}"}]
+    return json.dumps(value, separators=(",", ":")).encode()
+
+
+@pytest.mark.parametrize(
+    "rewrite", [_dup_direction, _spaced, _reordered, _brace_channel, _bracket_timestamp]
+)
+def test_raw_records_in_other_layouts_decode_as_frame_by_frame(
+    tmp_path: Path, session: list[can.Message], rewrite: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Valid JSON records not in the writer's layout (as another writer may leave them)."""
+    from bus.mcaplog import schema, writer
+
+    count = [0]
+
+    def foreign(msg: can.Message) -> bytes:
+        count[0] += 1
+        return rewrite(schema.frame_to_json(msg), count[0])
+
+    monkeypatch.setattr(writer, "frame_to_json", foreign)
+    path = tmp_path / "foreign.mcap"
+    write_log(path, corrupt(session[:3000], seed=9))
+    got = load_log(path)
+    assert_same(got, reference(path))
+    if rewrite is _dup_direction:
+        assert not got.frames.is_rx.any()

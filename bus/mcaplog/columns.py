@@ -18,6 +18,7 @@ Messages longer than 8 bytes, IEEE float and multiplexed signals are not handled
 from __future__ import annotations
 
 import binascii
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from operator import itemgetter
@@ -102,7 +103,11 @@ def columns_from_json(raw: Sequence[bytes], log_time_ns: np.ndarray) -> RawColum
     Same field rules as :func:`bus.mcaplog.schema.frame_from_json`; one ``json.loads``
     over all records.
     """
-    fields = _fields(records_from_json(raw))
+    return _columns(_fields(records_from_json(raw)), log_time_ns)
+
+
+def _columns(fields: dict[str, Sequence[Any]], log_time_ns: np.ndarray) -> RawColumns:
+    """The columns of the record fields (see :func:`_fields`)."""
     remote = _flags(fields["is_remote_frame"])
     payloads = list(map(binascii.a2b_base64, fields["data"]))
     for i in np.flatnonzero(remote).tolist():
@@ -148,6 +153,146 @@ def _fields(recs: list[dict[str, Any]]) -> dict[str, Sequence[Any]]:
             if default is None and key != "channel":
                 raise
             out[key] = [r.get(key, default) for r in recs]
+    return out
+
+
+#: How the writer's raw records begin, and where their tail (direction, channel, flags)
+#: begins; within a log the tail is nearly always the same for every record.
+_HEAD = b'{"timestamp":'
+_TAIL = b',"direction":'
+#: Payloads: (buffer, begin, stop) as cut out of chunks with numpy, or a list of bytes.
+Payloads = tuple[bytes, np.ndarray, np.ndarray] | list[bytes]
+
+
+def columns_from_payloads(blocks: Sequence[Payloads], log_time_ns: np.ndarray) -> RawColumns:
+    """:func:`columns_from_json` of raw records given where they are (see :data:`Payloads`).
+
+    Faster for the writer's records: the tail they all share (direction, channel, flags)
+    is parsed once and cut off every record before the one ``json.loads``, so that parses
+    half the text. Exact: a record is cut only when it starts like the writer's and ends
+    with the tail; the joined text must hold exactly one brace pair per record and no
+    bracket but the list's (so no record can run into the next one), else (or when the
+    parse fails) every record is parsed whole by :func:`columns_from_json`.
+    """
+    cut = _cut_tails(blocks)
+    if cut is not None:
+        pieces, is_cut, tail = cut
+        fields = _fields_of_cut(pieces, is_cut, tail)
+        if fields is not None:
+            return _columns(fields, log_time_ns)
+    raw: list[bytes] = []
+    for block in blocks:
+        if isinstance(block, list):
+            raw.extend(block)
+        else:
+            buffer, begin, stop = block
+            raw.extend(buffer[a:b] for a, b in zip(begin.tolist(), stop.tolist(), strict=True))
+    return columns_from_json(raw, log_time_ns)
+
+
+def _first_tail(blocks: Sequence[Payloads]) -> bytes | None:
+    for block in blocks:
+        if isinstance(block, list):
+            if block:
+                first = block[0]
+                break
+        elif len(block[1]):
+            buffer, begin, stop = block
+            first = buffer[int(begin[0]) : int(stop[0])]
+            break
+    else:
+        return None
+    at = first.rfind(_TAIL)
+    if not first.startswith(_HEAD) or at < 0 or not first.endswith(b"}"):
+        return None
+    return bytes(first[at:])
+
+
+def _cut_tails(
+    blocks: Sequence[Payloads],
+) -> tuple[list[bytes], np.ndarray, dict[str, Any]] | None:
+    """Each record without its closing brace, and without the common tail where it has
+    it: (pieces, which were cut, the tail's fields). None: no common tail, or a record
+    that does not end with a brace."""
+    tail = _first_tail(blocks)
+    if tail is None:
+        return None
+    try:
+        tail_fields = json.loads(b"{" + tail[1:])
+    except ValueError:
+        return None
+    if not isinstance(tail_fields, dict):
+        return None
+    k, h = len(tail), len(_HEAD)
+    pieces: list[bytes] = []
+    masks: list[np.ndarray] = []
+    for block in blocks:
+        if isinstance(block, list):
+            mask = np.array([r.startswith(_HEAD) and r.endswith(tail) for r in block], bool)
+            if not all(r.endswith(b"}") for r in block):
+                return None
+            pieces.extend(
+                r[:-k] if m else r[:-1] for r, m in zip(block, mask.tolist(), strict=True)
+            )
+            masks.append(mask)
+            continue
+        buffer, begin, stop = block
+        if len(begin) == 0:
+            continue
+        arr = np.frombuffer(buffer, dtype=np.uint8)
+        if ((stop - begin) < 1).any() or (arr[stop - 1] != ord("}")).any():
+            return None
+        has = buffer.startswith
+        flags: list[bool] = []
+        for a, b in zip(begin.tolist(), stop.tolist(), strict=True):
+            if b - a >= h + k and has(tail, b - k) and has(_HEAD, a):
+                pieces.append(buffer[a : b - k])
+                flags.append(True)
+            else:
+                pieces.append(buffer[a : b - 1])
+                flags.append(False)
+        masks.append(np.array(flags, dtype=bool))
+    if not pieces:
+        return None
+    return pieces, np.concatenate(masks), tail_fields
+
+
+def _fields_of_cut(
+    pieces: list[bytes], is_cut: np.ndarray, tail: dict[str, Any]
+) -> dict[str, Sequence[Any]] | None:
+    """:func:`_fields` of the records the pieces were cut from (None: not safely)."""
+    n = len(pieces)
+    text = b"},".join([b"[" + pieces[0], *pieces[1:]]) + b"}]"
+    if text.count(b"{") != n or text.count(b"}") != n:
+        return None
+    if text.count(b"[") != 1 or text.count(b"]") != 1:
+        return None
+    try:
+        recs = json.loads(text)
+    except ValueError:
+        return None
+    if not isinstance(recs, list) or len(recs) != n or set(map(type, recs)) != {dict}:
+        return None
+    every = bool(is_cut.all())
+    out: dict[str, Sequence[Any]] = {}
+    for key, default in _FIELDS.items():
+        if key in tail and every:
+            out[key] = [tail[key]] * n
+        elif key in tail:
+            value = tail[key]
+            out[key] = [
+                value
+                if cut
+                else (r[key] if default is None and key != "channel" else r.get(key, default))
+                for r, cut in zip(recs, is_cut.tolist(), strict=True)
+            ]
+        else:
+            try:
+                out[key] = list(map(itemgetter(key), recs))
+            except KeyError:
+                if default is None and key != "channel":
+                    raise
+                out[key] = [r.get(key, default) for r in recs]
     return out
 
 

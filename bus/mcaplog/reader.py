@@ -181,7 +181,25 @@ class MessageBatch:
     sequence: list[int] | np.ndarray = field(default_factory=list)
     log_time: list[int] | np.ndarray = field(default_factory=list)
     publish_time: list[int] | np.ndarray = field(default_factory=list)
-    data: list[bytes] = field(default_factory=list)
+    payloads: list[bytes] | None = None  # None: cut from `buffer` when asked for
+    #: where cut out with numpy: the decompressed chunks and each payload's [begin, stop)
+    buffer: bytes = b""
+    begin: np.ndarray | None = None
+    stop: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.log_time)
+
+    @property
+    def data(self) -> list[bytes]:
+        """Each message's payload."""
+        if self.payloads is None:
+            assert self.begin is not None and self.stop is not None
+            buffer = self.buffer
+            self.payloads = [
+                buffer[a:b] for a, b in zip(self.begin.tolist(), self.stop.tolist(), strict=True)
+            ]
+        return self.payloads
 
 
 def _ints(values: list[int] | np.ndarray) -> list[int]:
@@ -254,14 +272,14 @@ def scan(
                     group, pending, pending_bytes = pending, [], 0
                     yield from _cut(group, buf, contents, wanted, keep, path)
                     batch = _walk_chunk(data, contents, wanted, keep, path)
-                    if batch.data:
+                    if len(batch):
                         yield batch
             elif opcode == Opcode.MESSAGE or opcode in _PARSED:
                 group, pending, pending_bytes = pending, [], 0
                 yield from _cut(group, buf, contents, wanted, keep, path)
                 if opcode == Opcode.MESSAGE:
                     batch = _add_message(buf, pos, end, contents, keep, path)
-                    if batch.data:
+                    if len(batch):
                         yield batch
                 else:
                     record = _PARSED[opcode].read(ReadDataStream(io.BytesIO(view[start:end])))
@@ -378,14 +396,14 @@ def _cut(
         return
     batch = _cut_indexed(pending, buf, contents, keep, path)
     if batch is not None:
-        if batch.data:
+        if len(batch):
             yield batch
         return
     for one in pending:
         batch = _cut_indexed([one], buf, contents, keep, path)
         if batch is None:
             batch = _walk_chunk(one[0], contents, wanted, keep, path)
-        if batch.data:
+        if len(batch):
             yield batch
 
 
@@ -429,13 +447,14 @@ def _cut_indexed(
         log.warning("%s: message on unknown channel %d", path, c)
     rows = np.flatnonzero(take)
     head = head[rows]
-    begin, stop = (starts[rows] + 31).tolist(), ends[rows].tolist()
     return MessageBatch(
         channel_id=channel[rows],
         sequence=_u(head, 11, 15, "<u4"),
         log_time=_u(head, 15, 23, "<u8"),
         publish_time=_u(head, 23, 31, "<u8"),
-        data=[data[a:b] for a, b in zip(begin, stop, strict=True)],
+        buffer=data,
+        begin=starts[rows] + 31,
+        stop=ends[rows],
     )
 
 
@@ -791,6 +810,13 @@ def decode_columns(
     return table, series
 
 
+def _payload_list(block: columns.Payloads) -> list[bytes]:
+    if isinstance(block, list):
+        return block
+    buffer, begin, stop = block
+    return [buffer[a:b] for a, b in zip(begin.tolist(), stop.tolist(), strict=True)]
+
+
 def _find(db: Database, name: str) -> Any:
     try:
         return db.get_message_by_name(name)
@@ -808,22 +834,27 @@ def load_log(path: str | os.PathLike[str]) -> DecodedLog:
     path = Path(path)
     contents = Contents()
     log_times: list[np.ndarray] = []
-    raw: list[bytes] = []
+    blocks: list[columns.Payloads] = []
     for batch in scan(path, contents, [RAW_TOPIC]):
         log_times.append(np.asarray(batch.log_time, dtype=np.uint64))
-        raw.extend(batch.data)
+        if batch.begin is not None and batch.stop is not None and batch.payloads is None:
+            blocks.append((batch.buffer, batch.begin, batch.stop))
+        else:
+            blocks.append(batch.data)
     if contents.header is None:
         raise LogFormatError(f"{path}: not an MCAP file ({contents.status.error})")
     dbc_text = stored_dbc_text(contents)
     db = database_from_text(dbc_text)
     times = np.concatenate([np.zeros(0, dtype=np.uint64), *log_times]).astype(np.int64)
     if columns.supported(db):
-        table, series = decode_columns(columns.columns_from_json(raw, times), db)
+        table, series = decode_columns(columns.columns_from_payloads(blocks, times), db)
     else:
-        frames = [frame_from_json(d) for d in raw]
+        frames = [frame_from_json(d) for b in blocks for d in _payload_list(b)]
         table, series = decode_frames(frames, db, times.tolist())
     if not contents.complete:
-        log.warning("%s is truncated: read %d frames up to the last complete chunk", path, len(raw))
+        log.warning(
+            "%s is truncated: read %d frames up to the last complete chunk", path, len(times)
+        )
     return DecodedLog(
         dbc_text=dbc_text,
         config=stored_config(contents),
