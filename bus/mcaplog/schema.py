@@ -213,7 +213,7 @@ def frame_to_json(msg: can.Message) -> bytes:
     channel = _channel_json.get(msg.channel)
     if channel is None:
         channel = json.dumps("" if msg.channel is None else str(msg.channel))
-        if len(_channel_json) < 64 and isinstance(msg.channel, (str, int, type(None))):
+        if len(_channel_json) < 64 and (msg.channel is None or type(msg.channel) is str):
             _channel_json[msg.channel] = channel
     return (
         _FRAME_JSON
