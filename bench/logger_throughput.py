@@ -18,7 +18,15 @@ from pathlib import Path
 import can
 
 from bus import scenario
-from bus.mcaplog.reader import iter_frames, load_log
+from bus.mcaplog.reader import (
+    Contents,
+    database_from_text,
+    decode_frames,
+    iter_frames,
+    iter_records,
+    load_log,
+    stored_dbc_text,
+)
 from bus.mcaplog.recover import recover
 from bus.mcaplog.writer import McapLogWriter
 from bus.session import run_session
@@ -40,6 +48,28 @@ def session_frames(sim_s: float) -> list[can.Message]:
         listeners=[collect],
     )  # fmt: skip
     return collect.frames
+
+
+def per_frame_load(path: Path) -> None:
+    """The reference path load_log is checked against: mcap's StreamReader, one JSON
+    record and one Parser.update at a time."""
+    from mcap.records import Attachment, Channel
+    from mcap.records import Message as McapMessage
+
+    from bus.mcaplog.schema import RAW_TOPIC, frame_from_json
+
+    raw: set[int] = set()
+    contents = Contents()
+    frames, times = [], []
+    for rec in iter_records(path):
+        if isinstance(rec, Channel) and rec.topic == RAW_TOPIC:
+            raw.add(rec.id)
+        elif isinstance(rec, McapMessage) and rec.channel_id in raw:
+            frames.append(frame_from_json(rec.data))
+            times.append(rec.log_time)
+        elif isinstance(rec, Attachment):
+            contents.attachments.append(rec)
+    decode_frames(frames, database_from_text(stored_dbc_text(contents)), times)
 
 
 def best_of(repeat: int, fn: object) -> float:
@@ -72,6 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         size = path.stat().st_size
         t_load = best_of(args.repeat, lambda: load_log(path))
         t_iter = best_of(args.repeat, lambda: sum(1 for _ in iter_frames(path)))
+        t_reference = best_of(1, lambda: per_frame_load(path))
         fixed = Path(tmp) / "fixed.mcap"
         cut = Path(tmp) / "cut.mcap"
         cut.write_bytes(path.read_bytes()[: size * 9 // 10])
@@ -81,6 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"write (raw + decoded, zstd, 32 KiB chunks): {n / t_write:10.0f} frames/s")
     print(f"file size: {size / n:.1f} B/frame ({size / 1024:.0f} KiB)")
     print(f"load_log (decode with the stored DBC):      {n / t_load:10.0f} frames/s")
+    print(f"  per-frame reference path:                 {n / t_reference:10.0f} frames/s")
     print(f"iter_frames (raw frames only):              {n / t_iter:10.0f} frames/s")
     print(f"recover (90 % of the file, all channels):   {n * 0.9 / t_recover:10.0f} frames/s")
     return 0
