@@ -12,10 +12,11 @@ Two levels:
 
 Speed: :func:`scan` reads the file once into memory and cuts chunks into message
 columns with numpy where the chunk's message index allows (checked exactly), else walks
-records; ``load_log`` parses all raw records with one ``json.loads`` and decodes each DBC
-message's frames at once (:mod:`bus.mcaplog.columns`): about 230 000 frames/s against
-19 000 for the per-frame path (:func:`iter_records` + :func:`decode_frames`, kept as the
-reference the tests compare with). ``bench/logger_throughput.py``, ``bench/view_convert.py``.
+records; ``load_log`` parses all raw records with one ``json.loads`` (their common tail
+once) and decodes each DBC message's frames at once (:mod:`bus.mcaplog.columns`): about
+250 000 frames/s against 45 000 for the per-frame path (:func:`iter_records` +
+:func:`decode_frames`, kept as the reference the tests compare with), see
+``bench/logger_throughput.py`` and ``bench/view_convert.py``.
 
 Simulated time of a frame (``t_s``, see docs/DESIGN.md): a machine-side frame belongs to
 the ``SIM_TICK`` that follows it, an operator-side frame (sent by the sender of
