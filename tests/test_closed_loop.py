@@ -15,10 +15,11 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 from functools import cache
 
 import pytest
-from helpers.closed_loop import Run, bus_run, direct_run
+from helpers.closed_loop import BusRecordError, Run, bus_run, direct_run, records_from_session
 
 from bus import contract
 from bus.codec import Packer, Parser
@@ -386,6 +387,22 @@ def test_the_records_are_what_the_operator_perceived_and_sent() -> None:
         assert replay.phase is r.phases[k], k
         assert controls_from_values(parser.values) == r.controls[k], k
     assert replay.finished and replay.cycle_count == r.cycle_count
+
+
+def test_a_tick_without_the_operators_controls_is_no_record() -> None:
+    """The records come from the frames: drop one MACHINE_CONTROLS frame and the tick it
+    belonged to cannot be rebuilt (no silent reuse of the previous tick's controls)."""
+    r = run()
+    assert r.session is not None
+    controls_id = contract.load_database().get_message_by_name("MACHINE_CONTROLS").frame_id
+    dropped = next(
+        i
+        for i, f in enumerate(r.session.frames)
+        if f.arbitration_id == controls_id and f.tick == 300
+    )
+    frames = r.session.frames[:dropped] + r.session.frames[dropped + 1 :]
+    with pytest.raises(BusRecordError, match="tick 300: no valid MACHINE_CONTROLS"):
+        records_from_session(replace(r.session, frames=frames), Run(r.plan, r.machine))
 
 
 def test_later_buckets_are_filled_from_the_pile_to_a_realistic_fill_factor() -> None:
