@@ -3,6 +3,10 @@
 - :mod:`bus.mcaplog.schema`  topics, JSON schemas and the frame encoding (the file layout)
 - :mod:`bus.mcaplog.writer`  :class:`McapLogWriter`, a ``can.Listener`` (``loaderbus log``)
 - :mod:`bus.mcaplog.reader`  :func:`load_log` -> :class:`DecodedLog`, :func:`iter_frames`
+- :mod:`bus.mcaplog.scan`    a front-to-back scan of the file into record columns (stops
+  cleanly at the end of a truncated file)
+- :mod:`bus.mcaplog.columns` the bulk decoder: every message's signals and validity
+  (CRC, counter, range) column-wise, with the codec's rules
 - :mod:`bus.mcaplog.recover` :func:`recover` a truncated file (``loaderbus recover``)
 - :mod:`bus.mcaplog.plugin`  the ``.mcap`` file format for python-can's tools
 """
