@@ -198,44 +198,18 @@ BANK_PERPENDICULAR_TOL_DEG = 8.0
 BANK_LINE_TOL_M = 1.0
 
 
-def _known_failure(value: int, reason: str) -> object:
-    """A case that fails over the bus today: strict, so that a fix shows as XPASS (and the
-    marker must go), and only an assertion failure counts; the tolerance is kept."""
-    return pytest.param(
-        value,
-        marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason),
-    )
-
-
 def _bank_arrival(r: Run, ret: int) -> MachineState:
     """State on arriving back at the bank (entry of phase 1) on return ``ret``."""
     return r.states[r.entries(Phase.P1_BUCKET_FILLING)[ret]]
 
 
-_RETURN_1_OVERSHOOT = (
-    "over the bus the first return overshoots the turn onto the bank line (on/off steering "
-    "at the articulation limit, theta -21 deg, 2.8 m from the face): reaches the bank at "
-    "theta -20.14 deg (tol 8), z 11.18 m (a = 10, tol 1); bus-less +2.2 deg, 9.48 m"
-)
-
-
-@pytest.mark.parametrize("ret", [_known_failure(0, _RETURN_1_OVERSHOOT), 1])
+@pytest.mark.parametrize("ret", [0, 1])
 def test_every_return_reaches_the_bank_on_its_line(ret: int) -> None:
     arrival = _bank_arrival(run(cycles=3, max_time=150.0), ret)
     assert abs(arrival.z_m - load_workplace().a) < BANK_LINE_TOL_M
 
 
-@pytest.mark.parametrize(
-    "ret",
-    [
-        _known_failure(0, _RETURN_1_OVERSHOOT),
-        _known_failure(
-            1,
-            "over the bus the second return reaches the bank at theta -12.23 deg (tol 8); "
-            "bus-less -7.57 deg, already close to the tolerance",
-        ),
-    ],
-)
+@pytest.mark.parametrize("ret", [0, 1])
 def test_every_return_arrives_at_the_bank_perpendicular(ret: int) -> None:
     arrival = _bank_arrival(run(cycles=3, max_time=150.0), ret)
     assert abs(arrival.theta_deg) < BANK_PERPENDICULAR_TOL_DEG
@@ -260,19 +234,7 @@ def test_every_cycle_arrives_perpendicular_on_its_approach_line(cycle: int) -> N
     assert r.states[i6].bucket_height_m >= r.plan.dump_height
 
 
-@pytest.mark.parametrize(
-    "cycle",
-    [
-        0,
-        1,
-        _known_failure(
-            2,
-            "over the bus the third arrival keeps -5.66 deg articulation (tol 3): phase 5 "
-            "starts at x 15.02, z 12.74, theta 27.3 deg, the on/off steering overshoots to "
-            "theta 95.4 deg and counter-steers too late; bus-less it is 0.12 deg",
-        ),
-    ],
-)
+@pytest.mark.parametrize("cycle", [0, 1, 2])
 def test_every_cycle_arrives_with_the_machine_straight(cycle: int) -> None:
     arrival = _cycle_arrival(run(cycles=3, max_time=150.0), cycle)
     assert abs(arrival.articulation_deg) <= ARTICULATION_TOL_DEG
