@@ -383,3 +383,51 @@ def test_later_buckets_are_filled_from_the_pile_to_a_realistic_fill_factor() -> 
         assert 2.0 < r.t[j] - r.t[i] < 9.0  # filling and tilt back, seconds
     # the engine is never dragged near its stall speed by the hydraulics or the pile
     assert min(s.engine_speed_rpm for s in r.states) > machine["engine"]["stall_speed"] + 200.0
+
+
+def _assert_cycles_arrive_square_and_return_on_the_line(r: Run, cycles: int) -> None:
+    """Every arrival at the receiver square, straight, on its approach line; every return
+    to the bank perpendicular and on its line; never unsafe."""
+    assert r.finished and r.cycle_count == cycles
+    _assert_safe(r)
+    for cycle in range(cycles):
+        arrival = _cycle_arrival(r, cycle)
+        assert abs(arrival.theta_deg - 90.0) <= PERPENDICULAR_TOL_DEG, cycle
+        assert abs(arrival.articulation_deg) <= ARTICULATION_TOL_DEG, cycle
+        assert abs(arrival.x_m - b_k(r, cycle)) < APPROACH_LINE_TOL_M, cycle
+    for ret in range(cycles - 1):
+        back = _bank_arrival(r, ret)
+        assert abs(back.theta_deg) < BANK_PERPENDICULAR_TOL_DEG, ret
+        assert abs(back.z_m - r.plan.workplace.a) < BANK_LINE_TOL_M, ret
+
+
+@pytest.mark.parametrize(
+    "workplace",
+    [
+        ("layout.a=10.05",),
+        ("layout.a=9.95",),
+        ("layout.a=10.5",),
+        ("layout.a=9.5",),
+        ("layout.b=10.5",),
+        ("layout.b=9.5",),
+    ],
+)
+def test_three_cycles_hold_the_tolerances_on_perturbed_layouts(workplace: tuple[str]) -> None:
+    """Robustness: the anticipating steering does not depend on the exact layout; moved by
+    a few centimetres or half a metre, every arrival and return stays within tolerance."""
+    _assert_cycles_arrive_square_and_return_on_the_line(
+        run(workplace=workplace, cycles=3, max_time=150.0), 3
+    )
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="smooth style over the bus: the first arrival stops at x 7.64 m, 1.46 m on the "
+    "bank side of its approach line b_k 9.10 m (tol 1; 1.38 m before the anticipating "
+    "steering, cause not yet diagnosed); later arrivals and both returns are within tolerance",
+)
+def test_smooth_style_holds_the_tolerances_over_three_cycles() -> None:
+    _assert_cycles_arrive_square_and_return_on_the_line(
+        run(operator=("style.mode=smooth",), cycles=3, max_time=200.0), 3
+    )
