@@ -39,7 +39,6 @@ Phases, events and actions are listed in :mod:`operator_ecu.phases`. How the mod
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 from collections.abc import Callable, Mapping
@@ -48,7 +47,7 @@ from typing import Any
 
 from bus.signals import Controls, MachineState, OperatorStatus
 from bus.workplace import Workplace
-from operator_ecu import anticipation, estimation, geometry
+from operator_ecu import estimation, geometry
 from operator_ecu.end_stops import LeverRelease
 from operator_ecu.levers import Hand
 from operator_ecu.path_control import PIController, PlannedPath
@@ -158,24 +157,6 @@ class OperatorModel:
         rate = None if rough else float(st["lever_rate"])
         self._release_ratio = float(st["release_ratio"])
         self._hands = {name: Hand(dwell, self._reaction, rate) for name in HANDS}
-        an = p["anticipation"]
-        ap_ = p["approach"]
-        self._steering = anticipation.Steering(
-            l_front=self._lf,
-            l_rear=self._lr,
-            rate=math.radians(float(k["articulation_rate"])),
-            delay=self._reaction,
-            gamma_max=geometry.articulation_for_radius(self.r_min, self._lf, self._lr),
-            square_tolerance=math.radians(float(p["approach"]["square_tolerance"])),
-            step=float(an["step"]),
-            iterations=int(an["iterations"]),
-            begun=math.radians(float(st["steering_deadband"])),
-            margin=float(an["turn_margin"]),
-            slack=float(ap_["final_straight"]),
-        )
-        # the terminal rule outbound: straightening out begins as the rule asks (the
-        # reaction time is in the hand's dwell, not taken off the articulation again)
-        self._square_steering = dataclasses.replace(self._steering, delay=0.0)
         self.b_k = self.dump_position(0)
         self.leg = self._outbound_leg()
         self.last_estimate: estimation.LiftEstimate | None = None
@@ -471,51 +452,26 @@ class OperatorModel:
     def _approach_articulation(self, seen: MachineState, dt: float) -> float:
         """Leg-frame articulation (deg) on the way to the stop line (phases 5 and 9).
 
-        The operator plans on the whole machine's heading (front and rear frame weighted
-        by their lengths, which articulating alone does not change) and the hinge, to
-        where the machine is to be square and straight, ``final_straight`` before the
-        stop line. Outbound (phase 5): the Eq. 8 arc (or the PI path controller's plan)
-        while the heading error is large, never more articulation than the terminal rule
-        (:func:`operator_ecu.anticipation.square_up`) allows, and that rule alone within
-        ``approach.terminal_band``: the articulation is taken out at the steering's known
-        rate just as the machine comes square. On the return leg (phase 9, and phase 10
-        while still turning) the operator anticipates
-        (:func:`operator_ecu.anticipation.turn_articulation`): re-planned from the
-        current pose at every step, the turn that, begun now at the steering's known rate
-        and a reaction time late, and straightened out in time, ends on the bank line;
-        straight on while it would end past the square point. With the PI path controller
-        the return leg steers :meth:`_return_articulation`.
+        Outbound, the operator plans on the whole machine's heading (front and rear frame
+        weighted by their lengths, which articulating alone does not change): the Eq. 8
+        arc (or the PI path controller's plan) to where the machine is to be square,
+        ``final_straight`` before the stop line, while the heading error is large; within
+        ``approach.terminal_band`` the terminal rule (:meth:`_square_up`), which takes the
+        articulation out just as the machine comes square: it arrives with zero
+        articulation, perpendicular. The return leg to the bank steers on the front
+        frame's heading.
         """
         ap = self.params["approach"]
-        x, s_left, th = self._machine_pose(seen)
-        gamma = math.radians(self.leg.steer_sign * seen.articulation_deg)
-        v = max(abs(seen.speed_mps), float(ap["creep_speed"]))
-        psi = geometry.HALF_PI - th
-        path_control = bool(self.params["path_control"]["enabled"]) and self._plan is not None
-        if path_control and self.leg.mirrored:
-            xf, z, th_front = self.leg.pose(seen)
-            return self._return_articulation(xf, z - self._stop_line(seen), th_front, dt)
-        if not self.leg.mirrored:
-            square = math.degrees(anticipation.square_up(psi, v, self._square_steering))
-            if abs(math.degrees(psi)) <= float(ap["terminal_band"]):
-                return square
-            return self._cap(self._arc_articulation(seen, x, s_left, th, dt), square)
-        # the turn is driven at the speed the phase drives at, not at today's
         if self.leg.mirrored:
-            v_turn = max(v, float(self.params["return"]["max_speed"]))
-        else:
-            v_turn = max(v, self._approach_speed(seen, ap))
-        return math.degrees(
-            anticipation.turn_articulation(
-                x, s_left, th, gamma, v, self.leg.b, self._steering, v_turn
-            )
-        )
-
-    def _turn_fits(self, seen: MachineState, speed: float) -> bool:
-        """Reversing may stop here: the anticipated turn back fits
-        (:func:`operator_ecu.anticipation.turn_fits`)."""
+            x, z, th_front = self.leg.pose(seen)
+            return self._return_articulation(x, z - self._stop_line(seen), th_front, dt)
         x, s_left, th = self._machine_pose(seen)
-        return anticipation.turn_fits(x, s_left, th, speed, self.leg.b, self._steering)
+        psi = geometry.HALF_PI - th
+        machine_error = math.degrees(psi)
+        square = self._square_up(seen, psi)
+        if abs(machine_error) <= float(ap["terminal_band"]):
+            return square
+        return self._cap(self._arc_articulation(seen, x, s_left, th, dt), square)
 
     @staticmethod
     def _cap(gamma: float, square: float) -> float:
@@ -560,28 +516,40 @@ class OperatorModel:
         err = plan.cross_track_error(x, z)
         return gamma_ff + k_heading * heading_error + self._pi.update(err, dt)
 
+    def _square_up(self, seen: MachineState, psi: float) -> float:
+        """The terminal rule: the articulation (deg) from which straightening out at the
+        steering's speed turns the whole machine just the remaining ``psi`` (rad).
+
+        Straightening out from ``g`` at the articulation rate ``w`` still turns the machine
+        by about ``v g^2 / (2 w L)`` (``L`` the wheelbase): the operator holds
+        ``g = sqrt(2 w L |psi| / v)`` towards the receiver, which comes down to zero
+        articulation just as the machine is square (within ``approach.square_tolerance``,
+        taken off ``|psi|``).
+        """
+        k = self.params["knowledge"]
+        ap = self.params["approach"]
+        w = math.radians(float(k["articulation_rate"]))
+        v = max(abs(seen.speed_mps), float(ap["creep_speed"]))
+        left = max(0.0, abs(psi) - math.radians(float(ap["square_tolerance"])))
+        g = math.sqrt(2.0 * w * (self._lf + self._lr) * left / v)
+        return math.copysign(min(math.degrees(g), self._gamma_max), psi)
+
     def _machine_pose(
         self, seen: MachineState, stop: float | None = None
     ) -> tuple[float, float, float]:
-        """In the leg's frame: the hinge's ``x``, its distance to where it is to be
-        straight and square (``final_straight`` before the stop line; ``stop``: that
-        line's z instead of the present one; on the return leg before the pile face,
-        where the bucket reaches the pile, phase 10 rolling on) and the whole machine's
-        heading.
+        """Outbound: the hinge's ``x``, its distance to where it is to be straight and
+        square (``final_straight`` before the stop line; ``stop``: that line's z instead
+        of the present one) and the whole machine's heading.
 
         The hinge moves along the whole machine's heading (exactly so for a hinge
         centred between the axles), which articulating alone does not change; when the
         machine is straight and square, the hinge is on the front axle's line x = b.
         """
         x, z, th_front = self.leg.pose(seen)
-        gamma = math.radians(self.leg.steer_sign * seen.articulation_deg)
-        th = th_front - self._lr / (self._lf + self._lr) * gamma
+        th = th_front - self._lr / (self._lf + self._lr) * math.radians(seen.articulation_deg)
         xh = x + self._lf * math.cos(th_front)
         zh = z + self._lf * math.sin(th_front)
-        if self.leg.mirrored:
-            stop_z = float(self.params["knowledge"]["bucket_reach"])
-        else:
-            stop_z = self._stop_line(seen) if stop is None else stop
+        stop_z = self._stop_line(seen) if stop is None else stop
         line = stop_z + self._lf + float(self.params["approach"]["final_straight"])
         return xh, zh - line, th
 
@@ -921,7 +889,7 @@ class OperatorModel:
             margin=float(self.params["estimation"]["margin"]),
         )
         self.last_estimate = est
-        if est.ready and self._turn_fits(s, float(r["max_speed"])):
+        if est.ready:
             return c, (Phase.P8_RETARDATION_AND_REVERSING, "return path achievable, bucket down")
         return c, None
 
@@ -969,10 +937,7 @@ class OperatorModel:
         r = self.params["return"]
         f = self.params["filling"]
         throttle, brake = self._drive(s.speed_mps, float(f["entry_speed"]))
-        if bool(self.params["path_control"]["enabled"]):
-            heading = -float(self.params["approach"]["heading_gain"]) * s.theta_deg
-        else:  # still steering onto the bank line, as in phase 9
-            heading = self.leg.steer_sign * self._approach_articulation(s, dt)
+        heading = -float(self.params["approach"]["heading_gain"]) * s.theta_deg
         c = Controls(
             throttle=throttle,
             brake=brake,

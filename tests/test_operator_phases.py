@@ -16,7 +16,7 @@ import pytest
 from bus.contract import load_database
 from bus.signals import Controls, MachineState
 from bus.workplace import load_workplace
-from operator_ecu import anticipation, estimation, geometry
+from operator_ecu import estimation, geometry
 from operator_ecu.model import OperatorModel
 from operator_ecu.params import load_operator
 from operator_ecu.phases import Phase
@@ -409,23 +409,13 @@ def test_return_leg_phases_7_to_10_and_back_to_filling() -> None:
     assert leg.mirrored and leg.r_reverse == pytest.approx(r_a2)
     zc, xc = geometry.cusp(b, a, r_a2, alpha2)
     sc.set(bucket_height_m=sc.params["return"]["carry_height"])
-    # ... and only once the anticipated turn back (straight on, then the tightest turn the
-    # steering's known rate allows, a reaction time late) still ends on the bank line: the
-    # machine still turning on the Eq. 5 arc, 5 deg past the aim-at-origin heading
     fired = False
-    instant_only = 0  # poses where the instant-arc check alone would already have fired
     for i in range(400):
         f = 0.5 + 0.005 * i
-        theta = 90.0 - math.degrees(alpha2) + 5.0
-        sc.set(x_m=xc * f, z_m=zc * f, theta_deg=theta, speed_mps=-3.0)
+        sc.set(x_m=xc * f, z_m=zc * f, theta_deg=90.0 - math.degrees(alpha2), speed_mps=-3.0)
         xl, zl, tl = leg.pose(sc.s)
         path = estimation.path_to_receiver(xl, zl - leg.stop, tl, leg.b)
-        instant = zl > leg.b and path.exists and path.r_c >= sc.model.r_min
-        xh, zh, th = sc.model._machine_pose(sc.s)
-        speed = sc.params["return"]["max_speed"]
-        fits = anticipation.turn_fits(xh, zh, th, speed, leg.b, sc.model._steering)
-        instant_only += instant and not fits
-        event = instant and fits
+        event = zl > leg.b and path.exists and path.r_c >= sc.model.r_min
         sc.step()
         assert (sc.phase is Phase.P8_RETARDATION_AND_REVERSING) == event
         if event:
@@ -433,7 +423,6 @@ def test_return_leg_phases_7_to_10_and_back_to_filling() -> None:
             assert sc.s.z_m > a
             break
     assert fired
-    assert instant_only > 0  # the anticipation reverses further than the instant arc
     c = sc.step()
     assert c.throttle == 0.0 and c.brake > 0 and c.direction == -1
     sc.set(speed_mps=-0.5)
