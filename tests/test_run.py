@@ -93,8 +93,10 @@ def test_summary_json_has_the_documented_keys_and_sensible_values(
     bucket_min_t = operator["filling"]["full_fraction"] * rated_t - 0.5
     bucket_max_t = 1.1 * rated_t
     for c in s["cycles"]:
-        assert 5.0 < c["duration_s"] < 200.0
-        assert 5.0 < c["distance_m"] < 150.0
+        # a short loading cycle on a 10 m x 11 m V: well under a minute and under 90 m
+        # (a return leg that wanders off across the site fails here)
+        assert 5.0 < c["duration_s"] < 60.0
+        assert 5.0 < c["distance_m"] < 90.0
         rp = c["reversing_point"]
         assert rp["x_m"] > 0.0 and rp["z_m"] > 0.0, "reverses inside the quadrant"
         assert 0.0 < c["reverse_distance_m"] < c["distance_m"]
