@@ -63,6 +63,13 @@ def die_with_parent(signum: int = signal.SIGTERM) -> bool:
     return True
 
 
+def _arm_death_signal() -> None:  # runs in the child between fork and exec
+    if not sys.platform.startswith("linux"):
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+
+
 class ChildError(RuntimeError):
     """A child process could not be started or did not become ready."""
 
@@ -72,7 +79,9 @@ class ChildProcess:
 
     ``ready``: a predicate that becomes true once the child serves (polled until
     ``start_timeout``); ``output``: where its stdout and stderr go (``None``: a temporary
-    file quoted in start errors, removed on :meth:`stop`).
+    file quoted in start errors, removed on :meth:`stop`). ``foreign``: the child is not
+    a loaderbus entry point (e.g. the Rerun viewer binary), so the death signal is armed
+    between fork and exec instead of by :func:`die_with_parent`.
     """
 
     name = "child"
@@ -86,8 +95,10 @@ class ChildProcess:
         stop_grace: float = 3.0,
         output: IO[bytes] | int | None = None,
         env: dict[str, str] | None = None,
+        foreign: bool = False,
     ) -> None:
         self.argv = list(argv)
+        self.foreign = foreign
         self.ready = ready
         self.start_timeout = start_timeout
         self.stop_grace = stop_grace
@@ -116,6 +127,16 @@ class ChildProcess:
         kept = [ln for ln in text.splitlines() if ln.strip()]
         return "\n".join(kept[-lines:])
 
+    def start(self) -> ChildProcess:
+        """Start the child and wait until it is ready."""
+        if not self.running():
+            self.spawn()
+            self.wait_ready()
+        return self
+
+    def describe(self) -> str:
+        return f"{self.name} (pid {self.pid})"
+
     def spawn(self) -> None:
         """Start the child (without waiting for it to be ready)."""
         if self._output_target is None:
@@ -130,6 +151,7 @@ class ChildProcess:
             stderr=out,
             env=child_env(self._env),
             start_new_session=True,  # Ctrl-C reaches the parent, which stops us in order
+            preexec_fn=_arm_death_signal if self.foreign else None,
         )
         _running.add(self)
 

@@ -9,7 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from bus.mcaplog.reader import load_log
-from loaderbus.viz import blueprint, derive, rerun_log, screenshot
+from dbc.errors import RunError
+from loaderbus.command import stop_on_signals
+from loaderbus.viz import rerun_log, screenshot, serve
 
 log = logging.getLogger(__name__)
 
@@ -32,7 +34,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--spawn", action="store_true", help="open the native Rerun viewer on it")
     parser.add_argument(
-        "--serve", action="store_true", help="serve it to the web viewer (until Ctrl-C)"
+        "--serve",
+        action="store_true",
+        help="serve it to the web viewer until Ctrl-C (prints the addresses it listens on)",
+    )
+    parser.add_argument(
+        "--bind",
+        default=serve.DEFAULT_BIND,
+        metavar="ADDR",
+        help=f"address --serve listens on (default: {serve.DEFAULT_BIND}; anything else "
+        "exposes the recording to that network, unauthenticated)",
+    )
+    parser.add_argument(
+        "--port",
+        type=int,
+        default=serve.DEFAULT_GRPC_PORT,
+        help=f"gRPC port of --serve (default: {serve.DEFAULT_GRPC_PORT}; 0: any free port)",
+    )
+    parser.add_argument(
+        "--web-port",
+        type=int,
+        default=serve.DEFAULT_WEB_PORT,
+        help=f"web viewer port of --serve (default: {serve.DEFAULT_WEB_PORT}; 0: any free port)",
     )
     parser.add_argument(
         "--screenshot",
@@ -82,22 +105,25 @@ def run(args: argparse.Namespace) -> int:
 
         subprocess.Popen([str(rerun_log.viewer_binary()), str(rrd)], start_new_session=True)
     if args.serve:
-        import rerun as rr
-
-        rec = rr.RecordingStream("loaderbus")
-        bounds = rerun_log.location_bounds(decoded, derive.cycle_series(decoded))
-        url = rec.serve_grpc(default_blueprint=blueprint.default_blueprint(location_bounds=bounds))
-        rerun_log.log_recording(decoded, rec)
-        rr.serve_web_viewer(connect_to=url, open_browser=False)
-        print(f"serving {url}; web viewer on http://127.0.0.1:9090 (Ctrl-C to stop)")
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            pass
-        finally:
-            rec.disconnect()
+        return _serve(rrd, args)
     return 0
+
+
+def _serve(rrd: Path, args: argparse.Namespace) -> int:
+    with stop_on_signals() as stop:
+        viewer = serve.serve(rrd, bind=args.bind, grpc_port=args.port, web_port=args.web_port)
+        try:
+            served = viewer.served
+            assert served is not None
+            print(f"serving {rrd} on {served.grpc} (gRPC); web viewer: {served.open}", flush=True)
+            print("Ctrl-C to stop", flush=True)
+            while not stop.is_set() and viewer.running():
+                stop.wait(0.5)
+            if not stop.is_set():
+                raise RunError(f"the web viewer exited: {viewer.output_tail(3)}")
+        finally:
+            viewer.stop()
+    return stop.exit_code()
 
 
 def _middle_s(decoded: Any) -> float:

@@ -1,0 +1,412 @@
+"""The loaderbus bus: one small broker process, clients on a Unix stream socket.
+
+Why a broker (docs/transports.md has the measurements): a CAN bus has one order of
+frames that every node sees, which lock-step, the tick rule and the logger rely on; a
+single process that forwards every frame in the order it takes them gives that order,
+where a mesh of peers would not. The broker:
+
+- listens on a Unix socket in a directory only its user can enter (mode 0700), so it is
+  reachable from this machine and this user only; a network listener is opt-in
+  (``--listen``, TLS and a shared token; see :mod:`bus.transports.gateway`);
+- reads records (:mod:`bus.transports.wire`) without ever allocating from a length it
+  was not checked against, checks every frame (:func:`bus.frames.fields_problem`), drops
+  a bad one and counts it for its sender alone, and ends the connection of a client
+  that breaks the format;
+- never blocks: what a client cannot take yet waits in its own buffer; a client whose
+  backlog passes ``max_backlog`` bytes and that takes nothing for ``stall_time_s`` is
+  dropped (at ten times the bound at once), so no client can stall the others;
+- serves at most ``max_clients`` clients.
+
+Run it as ``python -m bus.transports.broker [--socket PATH]``; :class:`BrokerProcess`
+(``loaderbus hub``, ``loaderbus run``) starts it as a child that dies with its parent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import os
+import selectors
+import signal
+import socket
+import stat
+import struct
+import sys
+import threading
+import time
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+
+from bus.frames import fields_problem
+from bus.lifecycle import ChildError, ChildProcess, die_with_parent
+from bus.transports import wire
+from dbc.errors import LinkError
+
+log = logging.getLogger(__name__)
+
+#: Clients served at a time.
+MAX_CLIENTS = 64
+#: Bytes queued for one client beyond which it is dropped if it takes nothing for
+#: :data:`STALL_TIME_S` (about 50 000 frames).
+MAX_BACKLOG = 2 * 1024 * 1024
+STALL_TIME_S = 2.0
+#: Bytes read from a socket at a time (into one buffer kept for it: a fresh large
+#: buffer per read would cost an mmap and its page faults every time).
+READ_SIZE = 64 * 1024
+#: Name of the default bus.
+DEFAULT_NAME = "default"
+_RID = struct.Struct("<IBBd")
+
+
+class BrokerError(LinkError):
+    """The broker could not start (a broker already serves the socket, a directory that
+    is not the user's own)."""
+
+
+def runtime_dir() -> Path:
+    """Where the user's bus sockets live: ``$XDG_RUNTIME_DIR/loaderbus`` or
+    ``/tmp/loaderbus-UID``, created with mode 0700 and refused when it is not the user's
+    own or others may enter it."""
+    base = os.environ.get("XDG_RUNTIME_DIR")
+    path = Path(base) / "loaderbus" if base else Path(f"/tmp/loaderbus-{os.getuid()}")
+    with contextlib.suppress(FileExistsError):
+        path.mkdir(mode=0o700, parents=False)
+    st = path.lstat()
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid():
+        raise BrokerError(f"{path} is not a directory of this user's own")
+    if st.st_mode & 0o077:
+        raise BrokerError(f"{path} can be entered by other users (mode {st.st_mode & 0o777:o})")
+    return path
+
+
+def socket_path(channel: str | int | None) -> Path:
+    """The socket of a bus: a path as given (``/run/x.sock``, ``./bus.sock``), or the
+    named bus in :func:`runtime_dir` (``default`` -> ``.../default.sock``)."""
+    name = DEFAULT_NAME if channel in (None, "", 0) else str(channel)
+    if "://" in name:
+        raise ValueError(f"{name!r} is a URL, not a bus name or a socket path")
+    if "/" in name or name.endswith(".sock"):
+        return Path(name)
+    if not name.replace("-", "").replace("_", "").replace(".", "").isalnum():
+        raise ValueError(f"bus name {name!r}: letters, digits, '-', '_' and '.' only")
+    return runtime_dir() / f"{name}.sock"
+
+
+def listening(path: Path) -> bool:
+    """True when a broker accepts connections on ``path`` right now."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(0.5)
+        try:
+            s.connect(str(path))
+        except OSError:
+            return False
+        return True
+
+
+class _Client:
+    __slots__ = (
+        "accepted",
+        "inbuf",
+        "last_taken",
+        "name",
+        "number",
+        "outbuf",
+        "rejected",
+        "sock",
+        "welcomed",
+    )
+
+    def __init__(self, sock: socket.socket, number: int) -> None:
+        self.sock = sock
+        self.number = number
+        self.name = f"client {number}"
+        self.inbuf = bytearray()
+        self.outbuf = bytearray()
+        self.last_taken = time.monotonic()
+        self.welcomed = False
+        self.accepted = 0
+        self.rejected: Counter[str] = Counter()
+
+
+class Broker:
+    """The broker's loop, in this process (``serve`` until ``stop`` is set)."""
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        max_clients: int = MAX_CLIENTS,
+        max_backlog: int = MAX_BACKLOG,
+        stall_time_s: float = STALL_TIME_S,
+    ) -> None:
+        self.path = path
+        self.max_clients = max_clients
+        self.max_backlog = max_backlog
+        self.stall_time_s = stall_time_s
+        self.frames = 0
+        self.rejected = 0
+        self._numbers = 0
+        self._clients: dict[socket.socket, _Client] = {}
+        self._rx = bytearray(READ_SIZE)
+        self._rxview = memoryview(self._rx)
+        self._sel = selectors.DefaultSelector()
+        self._listener = self._bind(path)
+        self._sel.register(self._listener, selectors.EVENT_READ)
+
+    def _bind(self, path: Path) -> socket.socket:
+        if path.exists() or path.is_symlink():
+            if listening(path):
+                raise BrokerError(f"a broker already serves {path}")
+            if not stat.S_ISSOCK(path.lstat().st_mode):
+                raise BrokerError(f"{path} exists and is not a socket")
+            path.unlink()  # a socket left by a broker that was killed
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        old = os.umask(0o177)
+        try:
+            sock.bind(str(path))
+        finally:
+            os.umask(old)
+        sock.listen(self.max_clients)
+        sock.setblocking(False)
+        return sock
+
+    # ------------------------------------------------------------------ the loop
+    def serve(self, stop: threading.Event) -> None:
+        try:
+            while not stop.is_set():
+                for key, events in self._sel.select(timeout=0.2):
+                    if key.fileobj is self._listener:
+                        self._accept()
+                        continue
+                    client = key.data
+                    if events & selectors.EVENT_READ:
+                        self._read(client)
+                    if events & selectors.EVENT_WRITE and client.sock in self._clients:
+                        self._write(client)
+                self._watch(time.monotonic())
+        finally:
+            self.close()
+
+    def _accept(self) -> None:
+        try:
+            sock, _ = self._listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        if len(self._clients) >= self.max_clients:
+            log.warning("refused a client: %d served already", self.max_clients)
+            sock.close()
+            return
+        sock.setblocking(False)
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1024 * 1024)
+        self._numbers += 1
+        client = _Client(sock, self._numbers)
+        self._clients[sock] = client
+        self._sel.register(sock, selectors.EVENT_READ, client)
+
+    def _read(self, client: _Client) -> None:
+        try:
+            n = client.sock.recv_into(self._rx)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self._drop(client, f"read failed: {exc}")
+            return
+        if not n:
+            self._drop(client, None)
+            return
+        buf = client.inbuf
+        buf += self._rxview[:n]
+        try:
+            used = self._records(client, buf)
+        except wire.ProtocolError as exc:
+            self._drop(client, f"not the loaderbus protocol ({exc})")
+            return
+        del buf[:used]
+
+    def _records(self, client: _Client, buf: bytearray) -> int:
+        """Take every complete record of ``buf``; the bytes used."""
+        used = 0
+        out = bytearray()
+        for kind, start, end in wire.split(buf):
+            used = end
+            if kind == wire.FRAME:
+                problem = _frame_problem(buf, start, end)
+                if problem is None:
+                    out += buf[start:end]
+                    client.accepted += 1
+                    self.frames += 1
+                else:
+                    self._reject(client, problem)
+            elif kind == wire.HELLO and not client.welcomed:
+                client.name = bytes(buf[start + 4 : end]).decode("utf-8", "replace")
+                client.name += f" (client {client.number})"
+                client.welcomed = True
+                client.outbuf += wire.welcome(client.number)
+                self._write(client)
+                log.info("%s connected", client.name)
+        if out:
+            for other in self._clients.values():
+                if other is not client:
+                    other.outbuf += out
+                    self._write(other)
+        return used
+
+    def _reject(self, client: _Client, problem: str) -> None:
+        client.rejected[problem] += 1
+        self.rejected += 1
+        n = client.rejected[problem]
+        if n in (1, 10, 100, 1000) or n % 10000 == 0:
+            log.warning("%s: dropped %d frame(s): %s", client.name, n, problem)
+
+    def _write(self, client: _Client) -> None:
+        if not client.outbuf:
+            return
+        try:
+            sent = client.sock.send(client.outbuf)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError as exc:
+            self._drop(client, f"write failed: {exc}")
+            return
+        if sent:
+            del client.outbuf[:sent]
+            client.last_taken = time.monotonic()
+        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if client.outbuf else 0)
+        with contextlib.suppress(KeyError, ValueError):
+            self._sel.modify(client.sock, events, client)
+
+    def _watch(self, now: float) -> None:
+        for client in list(self._clients.values()):
+            backlog = len(client.outbuf)
+            if backlog <= self.max_backlog:
+                client.last_taken = now if not backlog else client.last_taken
+                continue
+            idle = now - client.last_taken
+            if idle >= self.stall_time_s or backlog > 10 * self.max_backlog:
+                self._drop(client, f"{backlog} bytes undelivered, none taken for {idle:.1f} s")
+
+    def _drop(self, client: _Client, reason: str | None) -> None:
+        self._clients.pop(client.sock, None)
+        with contextlib.suppress(KeyError, ValueError):
+            self._sel.unregister(client.sock)
+        with contextlib.suppress(OSError):
+            client.sock.close()
+        summary = ""
+        if client.rejected:
+            summary = f"; dropped {sum(client.rejected.values())} bad frame(s): " + ", ".join(
+                f"{n} x {r}" for r, n in client.rejected.items()
+            )
+        if reason is None:
+            log.info("%s left after %d frames%s", client.name, client.accepted, summary)
+        else:
+            log.warning("%s dropped: %s%s", client.name, reason, summary)
+
+    def close(self) -> None:
+        for client in list(self._clients.values()):
+            self._drop(client, None)
+        with contextlib.suppress(KeyError, ValueError):
+            self._sel.unregister(self._listener)
+        self._listener.close()
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
+        self._sel.close()
+
+
+_FLAGS = tuple(tuple(bool(f & bit) for bit in (1, 2, 4, 8, 16, 32)) for f in range(64))
+
+
+def _frame_problem(buf: bytearray, start: int, end: int) -> str | None:
+    arb, flags, dlc, ts = _RID.unpack_from(buf, start + wire.HEAD_SIZE)
+    if flags >= 64:
+        return f"unknown flags {flags:#x}"
+    data = bytes(buf[start + wire.HEAD_SIZE + wire.FRAME_HEAD : end])
+    return fields_problem(arb, _FLAGS[flags], dlc, data, ts)
+
+
+class BrokerProcess(ChildProcess):
+    """A ``python -m bus.transports.broker`` child on ``path`` (it dies with this process)."""
+
+    name = "broker"
+
+    def __init__(self, path: Path, *, options: Sequence[str] = (), **kwargs: object) -> None:
+        super().__init__(
+            [sys.executable, "-m", "bus.transports.broker", "--socket", str(path), *options],
+            ready=lambda: listening(path),
+            **kwargs,  # type: ignore[arg-type]
+        )
+        self.path = path
+
+    def start(self) -> BrokerProcess:
+        if self.running():
+            return self
+        if listening(self.path):
+            raise BrokerError(f"a broker already serves {self.path}")
+        self.spawn()
+        try:
+            self.wait_ready()
+        except ChildError as exc:
+            raise BrokerError(str(exc)) from None
+        return self
+
+    def describe(self) -> str:
+        return f"broker on {self.path} (pid {self.pid})"
+
+    def __enter__(self) -> BrokerProcess:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m bus.transports.broker",
+        description="The loaderbus bus broker: every frame to every other client, in one "
+        "order, checked, never blocking.",
+    )
+    p.add_argument(
+        "--socket",
+        default=None,
+        help=f"the socket (default: {DEFAULT_NAME!r} in the user's runtime directory)",
+    )
+    p.add_argument("--max-clients", type=int, default=MAX_CLIENTS)
+    p.add_argument("--max-backlog", type=int, default=MAX_BACKLOG, help="bytes")
+    p.add_argument("--stall-time", type=float, default=STALL_TIME_S, metavar="S")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    return p.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    die_with_parent()
+    args = parse_args(argv)
+    logging.basicConfig(
+        level=["WARNING", "INFO", "DEBUG"][min(args.verbose, 2)],
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s broker: %(message)s",
+    )
+    try:
+        path = socket_path(args.socket)
+        broker = Broker(
+            path,
+            max_clients=args.max_clients,
+            max_backlog=args.max_backlog,
+            stall_time_s=args.stall_time,
+        )
+    except (BrokerError, ValueError, OSError) as exc:
+        print(f"broker: {exc}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    for s in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(s, lambda *_: stop.set())
+    log.info("serving %s", path)
+    broker.serve(stop)
+    if broker.rejected:
+        log.warning("dropped %d bad frame(s) in all", broker.rejected)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,234 @@
+"""The ``loaderbus`` python-can interface: a client of the broker (:mod:`bus.transports.broker`).
+
+Registered as a python-can plug-in (entry point ``can.interface``), so every python-can
+tool connects by name: ``can.Bus(interface="loaderbus", channel="default")``, ``python -m
+can.logger -i loaderbus -c default``. The channel names a bus (``default``, a socket in the
+user's runtime directory) or gives a socket's path.
+
+A lost broker is not the end: with ``reconnect=True`` (the default) the bus keeps trying,
+with backoff, while ``recv`` returns nothing and ``send`` drops frames (counted in
+:attr:`LoaderbusBus.dropped`), so an ECU keeps its safe state and a logger keeps its file
+until the broker is back. :attr:`LoaderbusBus.link_events` records every change
+(``("lost", t)``, ``("restored", t)``, wall-clock seconds) for a logger to keep; with
+``reconnect=False`` a lost broker raises :class:`can.CanOperationError`.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import logging
+import os
+import select
+import socket
+import time
+from typing import Any
+
+import can
+
+from bus.frames import frame_problem
+from bus.transports import wire
+from bus.transports.broker import READ_SIZE, socket_path
+
+log = logging.getLogger(__name__)
+
+#: Seconds between reconnection attempts: from the first to the most.
+BACKOFF_FIRST_S = 0.05
+BACKOFF_MAX_S = 1.0
+#: Seconds to wait for the broker's WELCOME.
+WELCOME_TIMEOUT_S = 5.0
+
+
+class LoaderbusBus(can.BusABC):
+    """A client of the loaderbus broker; see the module docstring."""
+
+    def __init__(
+        self,
+        channel: str | int | None = None,
+        *,
+        receive_own_messages: bool = False,
+        preserve_timestamps: bool = False,
+        reconnect: bool = True,
+        name: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        self.path = socket_path(channel)
+        self.channel_info = f"loaderbus {self.path}"
+        self.receive_own_messages = receive_own_messages
+        self.preserve_timestamps = preserve_timestamps
+        self.reconnect = reconnect
+        self.client_name = name or f"pid {os.getpid()}"
+        self.dropped = 0  # frames sent while the broker was gone
+        self.link_events: list[tuple[str, float]] = []
+        self._pending: collections.deque[can.Message] = collections.deque()
+        self._buf = bytearray()
+        self._rx = bytearray(READ_SIZE)
+        self._rxview = memoryview(self._rx)
+        self._sock: socket.socket | None = None
+        self._retry_at = 0.0
+        self._backoff = BACKOFF_FIRST_S
+        try:
+            self._connect()
+        except OSError as exc:
+            raise can.CanInitializationError(
+                f"no loaderbus broker on {self.path}: {exc.strerror or exc}"
+            ) from exc
+        super().__init__(channel=str(self.path), **kwargs)
+
+    @property
+    def connected(self) -> bool:
+        return self._sock is not None
+
+    # ---------------------------------------------------------------- connection
+    def _connect(self) -> None:
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            sock.settimeout(WELCOME_TIMEOUT_S)
+            sock.connect(str(self.path))
+            sock.sendall(wire.hello(self.client_name))
+            self._buf.clear()
+            while True:
+                chunk = sock.recv(READ_SIZE)
+                if not chunk:
+                    raise ConnectionResetError("the broker closed the connection")
+                self._buf += chunk
+                if any(kind == wire.WELCOME for kind, _, _ in wire.split(self._buf)):
+                    break
+        except BaseException:
+            sock.close()
+            raise
+        sock.settimeout(None)  # blocking sends; receives poll with MSG_DONTWAIT
+        self._sock = sock
+        used = 0
+        for kind, start, end in wire.split(self._buf):
+            used = end
+            if kind == wire.FRAME:
+                self._take(self._buf, start, end)
+        del self._buf[:used]
+        self._backoff = BACKOFF_FIRST_S
+
+    def _lost(self, exc: BaseException) -> None:
+        if self._sock is None:
+            return
+        with contextlib.suppress(OSError):
+            self._sock.close()
+        self._sock = None
+        self._buf.clear()
+        self.link_events.append(("lost", time.time()))
+        if not self.reconnect:
+            raise can.CanOperationError(f"loaderbus broker on {self.path} gone: {exc}") from exc
+        log.warning("loaderbus broker on %s gone (%s): reconnecting", self.path, exc)
+        self._retry_at = time.monotonic()
+
+    def _try_reconnect(self) -> bool:
+        now = time.monotonic()
+        if now < self._retry_at:
+            return False
+        try:
+            self._connect()
+        except OSError:
+            self._retry_at = now + self._backoff
+            self._backoff = min(self._backoff * 2.0, BACKOFF_MAX_S)
+            return False
+        self.link_events.append(("restored", time.time()))
+        log.warning("loaderbus broker on %s is back", self.path)
+        return True
+
+    # ---------------------------------------------------------------- receiving
+    def _take(self, buf: bytearray, start: int, end: int) -> None:
+        msg, problem = wire.checked(buf, start, end)
+        if problem is not None:  # the broker checks every frame; this one is damaged
+            log.warning("dropped a frame from the broker: %s", problem)
+            return
+        if not self.preserve_timestamps:
+            msg.timestamp = time.time()
+        msg.channel = self.channel_info
+        msg.is_rx = True
+        self._pending.append(msg)
+
+    def _read(self) -> None:
+        assert self._sock is not None
+        try:
+            n = self._sock.recv_into(self._rx, READ_SIZE, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self._lost(exc)
+            return
+        if not n:
+            self._lost(ConnectionResetError("closed by the broker"))
+            return
+        buf = self._buf
+        buf += self._rxview[:n]
+        used = 0
+        try:
+            for kind, start, end in wire.split(buf):
+                used = end
+                if kind == wire.FRAME:
+                    self._take(buf, start, end)
+        except wire.ProtocolError as exc:
+            self._lost(exc)
+            return
+        del buf[:used]
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._pending:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if self._sock is not None:
+                if select.select([self._sock], [], [], left)[0]:
+                    self._read()
+                    continue
+                return None, False  # the timeout passed
+            if self._try_reconnect():
+                continue
+            wait = max(0.0, self._retry_at - time.monotonic())
+            if left is not None and left <= wait:
+                time.sleep(left)
+                return None, False
+            time.sleep(wait)
+        return self._pending.popleft(), False
+
+    # ---------------------------------------------------------------- sending
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        problem = frame_problem(msg)
+        if problem is not None:
+            raise ValueError(f"not a CAN frame: {problem}")
+        if self._sock is None and not self._try_reconnect():
+            self.dropped += 1
+            return
+        assert self._sock is not None
+        record = wire.encode_frame(msg)
+        try:
+            self._sock.sendall(record)  # the broker always reads: this never waits long
+        except OSError as exc:
+            self.dropped += 1
+            self._lost(exc)
+            return
+        if self.receive_own_messages:
+            own = can.Message(
+                timestamp=time.time(),
+                arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id,
+                is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame,
+                is_fd=msg.is_fd,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator,
+                dlc=msg.dlc,
+                data=bytes(msg.data),
+                channel=self.channel_info,
+                is_rx=False,
+                check=False,
+            )
+            self._pending.append(own)
+
+    def fileno(self) -> int:
+        return -1 if self._sock is None else self._sock.fileno()
+
+    def shutdown(self) -> None:
+        if self._sock is not None:
+            with contextlib.suppress(OSError):
+                self._sock.close()
+            self._sock = None
+        super().shutdown()
