@@ -71,6 +71,8 @@ Value = float | int | str
 #: Signal values per message name, as an application returns them.
 FrameValues = Mapping[str, Mapping[str, Value]]
 
+#: Wall-clock time a lock-step master waits for an ACK before it repeats SIM_TICK.
+RESEND_AFTER_NS = 1_000_000_000
 #: SIM_TICK / SIM_TICK_ACK carry the tick number in 24 bits.
 TICK_MODULO = 1 << 24
 
@@ -347,7 +349,9 @@ class LockstepMaster(Cadence):
     warning and keeps ticking at real-time pace without it (``degraded``), so that the
     plant's watchdog can act; it waits again as soon as an ACK returns. Before the very
     first ACK it waits up to ``startup_timeout`` instead, repeating SIM_TICK every
-    ``resend`` for a follower that connects late.
+    ``resend`` for a follower that connects late; later, after :data:`RESEND_AFTER_NS`
+    without an ACK, it repeats SIM_TICK every ``resend`` too (a frame lost while the bus
+    reconnected), which the follower answers without running the tick twice.
     """
 
     def __init__(self, runner: EcuRunner, **timeouts: int) -> None:
@@ -390,6 +394,12 @@ class LockstepMaster(Cadence):
                 self.next_resend_ns = now + self.resend_ns
             return False
         limit = self.r.period_ns if self.degraded else self.lockstep_timeout_ns
+        if not self.degraded and waited >= RESEND_AFTER_NS and now >= self.next_resend_ns:
+            # SIM_TICK or its ACK may have been lost (a bus that reconnected): ask again;
+            # the follower answers a repeated tick without running it twice
+            self.r.send_sim_tick(self.awaiting)
+            self.r.stats.sim_tick_resends += 1
+            self.next_resend_ns = now + self.resend_ns
         if waited >= limit:
             if not self.degraded:
                 log.warning(
@@ -412,7 +422,10 @@ class LockstepMaster(Cadence):
         if not self.ever_acked and not self.degraded:
             return min(self.next_resend_ns, self.await_since_ns + self.startup_timeout_ns)
         limit = self.r.period_ns if self.degraded else self.lockstep_timeout_ns
-        return self.await_since_ns + limit
+        if self.degraded:
+            return self.await_since_ns + limit
+        resend = max(self.next_resend_ns, self.await_since_ns + RESEND_AFTER_NS)
+        return min(self.await_since_ns + limit, resend)
 
     def after_tick(self, k: int, t_s: float) -> None:
         self.r.send_sim_tick(k)

@@ -30,6 +30,7 @@ from pathlib import Path
 from types import ModuleType
 
 import loaderbus.commands
+from bus.lifecycle import die_with_parent
 from loaderbus.command import run_command
 
 PACKAGE = loaderbus.commands.__name__
@@ -82,6 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    die_with_parent()  # started by loaderbus run (or another loaderbus process): die with it
     argv = list(sys.argv[1:] if argv is None else argv)
     top, rest = build_parser().parse_known_args(argv)
     level = [logging.WARNING, logging.INFO, logging.DEBUG][min(top.verbose, 2)]

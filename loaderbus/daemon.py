@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterable, Sequence
 import can
 
 from bus.ecu import EcuRunner, Mode, serve
-from bus.transports import BusSpec
+from bus.transports import BusSpec, add_interlock_argument, check_interlock
 from dbc.errors import LinkError
 from loaderbus.command import error_line, stop_on_signals
 
@@ -49,6 +49,7 @@ def split_sets(
 
 def add_runtime_arguments(parser: argparse.ArgumentParser, default_schedule: str) -> None:
     """The daemon options both ECU command lines share (besides the bus flags)."""
+    add_interlock_argument(parser)
     g = parser.add_argument_group("run")
     g.add_argument(
         "--schedule",
@@ -125,6 +126,7 @@ def run_daemon(
     spec: BusSpec,
     make_runner: Callable[[can.BusABC], EcuRunner],
     *,
+    sends: str,
     max_ticks: int | None = None,
 ) -> int:
     """The ECU command lines' serve-and-report part: :func:`bus.ecu.serve` until a signal.
@@ -134,6 +136,7 @@ def run_daemon(
     1 when the bus could not be opened or was lost, with one line on stderr
     (``PROG: bus lost: hub at ws://... closed the connection``), never a traceback.
     """
+    check_interlock(spec, args.physical_bus, sends)
     with stop_on_signals() as stop:
         try:
             serve(

@@ -36,11 +36,12 @@ import can
 
 from bus import transports
 from bus.codec import Parser
+from bus.lifecycle import child_env
 from bus.mcaplog.reader import DecodedLog, load_log
 from bus.ticks import unanswered_ticks
 from bus.transports import Server, start_server
 from dbc import contract
-from dbc.errors import BadInput
+from dbc.errors import BadInput, LinkError
 from loaderbus import scenario
 from loaderbus.command import stop_on_signals
 from loaderbus.summary import SessionSummary, format_summary, summarize
@@ -106,6 +107,7 @@ class RunResult:
     children: list[ChildResult]
     summary: SessionSummary | None
     interrupted: bool = False
+    signum: int | None = None  # the signal that stopped the session, if any
     errors: list[str] = field(default_factory=list)
 
     @property
@@ -130,6 +132,7 @@ class _Child:
             stdin=subprocess.DEVNULL,
             stdout=self._log,
             stderr=subprocess.STDOUT,
+            env=child_env(),  # it dies with us, however we die (bus.lifecycle)
             start_new_session=True,  # Ctrl-C reaches us; we stop the children in order
         )
 
@@ -146,6 +149,15 @@ class _Child:
                     f"{self.name} not ready after {timeout:.0f} s; see {self.log_path}"
                 )
             time.sleep(0.02)
+
+    def last_line(self) -> str:
+        """The last line the child wrote to its log."""
+        try:
+            self._log.flush()
+            lines = self.log_path.read_text(errors="replace").strip().splitlines()
+        except (OSError, ValueError):
+            return ""
+        return lines[-1].strip() if lines else ""
 
     def stop(self, timeout: float = STOP_TIMEOUT_S) -> int | None:
         if self.proc.poll() is None:
@@ -236,7 +248,7 @@ def run(options: RunOptions) -> RunResult:
             f"only {summary.totals.cycles_completed} of {cycles} cycles completed"
         )
     children = [c.result() for c in session.children]
-    return RunResult(out_dir, children, summary, stop.is_set(), session.errors)
+    return RunResult(out_dir, children, summary, stop.is_set(), stop.signum, session.errors)
 
 
 def _check(options: RunOptions) -> None:
@@ -278,17 +290,35 @@ class _Processes:
         t_wall0 = time.monotonic()
         try:
             spec = self._bus()
-            operator, plant = self._start(spec)
-            while not stop.is_set():
-                if operator.proc.poll() is not None or plant.proc.poll() is not None:
-                    break
+            self._start(spec)
+            while not stop.is_set() and self._supervise():
                 _report(self.options, self.monitor, self.cycles, t_wall0)
                 stop.wait(0.25)
             _report(self.options, self.monitor, self.cycles, t_wall0, final=True)
-        except RuntimeError as e:
+        except (RuntimeError, LinkError) as e:
             self.errors.append(str(e))
         finally:
             self._stop()
+
+    def _supervise(self) -> bool:
+        """True while the session runs. An ECU that exits 0 ends it (the operator's cycles
+        are done, the plant's time is up); any other exit, the logger's or the bus's,
+        ends it with an error naming the child and its last words."""
+        for child in self.children:
+            code = child.proc.poll()
+            if code is None:
+                continue
+            if code == 0 and child.name in ("operator-ecu", "plant-ecu"):
+                return False
+            self.errors.append(
+                f"{child.name} exited with code {code} during the session: "
+                f"{child.last_line() or 'no output'} (see {child.log_path})"
+            )
+            return False
+        if self.hub is not None and not self.hub.running():
+            self.errors.append(f"the bus ({self.hub.describe()}) stopped during the session")
+            return False
+        return True
 
     def _bus(self) -> transports.BusSpec:
         spec = self.options.bus
@@ -455,5 +485,9 @@ def print_result(result: RunResult, stream: IO[str] = sys.stdout) -> None:
     for e in result.errors:
         print(f"error: {e}", file=stream)
     if result.interrupted:
-        print("interrupted: every process was stopped; the log is finalised", file=stream)
+        print(
+            "interrupted: the ECUs, then the logger, then the bus were stopped; the log is "
+            "finalised",
+            file=stream,
+        )
     print(f"run folder: {result.out_dir}", file=stream)

@@ -18,6 +18,7 @@ from typing import Any
 import can
 
 from bus import ecu, transports
+from bus.lifecycle import die_with_parent
 from dbc.parameters import ConfigError
 from dbc.workplace import Workplace, load_values
 from loaderbus import daemon
@@ -64,6 +65,7 @@ def load_config(args: argparse.Namespace) -> tuple[dict[str, Any], Workplace]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    die_with_parent()  # started by loaderbus run: die with it
     args = build_parser().parse_args(argv)
     daemon.configure_logging(args)
     return run_command(PROG, run, args)
@@ -86,7 +88,9 @@ def run(args: argparse.Namespace) -> int:
         apps.append(app)
         return ecu.EcuRunner(bus, app, role=ecu.Role.FOLLOWER, mode=mode)
 
-    code = daemon.run_daemon(PROG, args, spec, make_runner, max_ticks=max_ticks)
+    code = daemon.run_daemon(
+        PROG, args, spec, make_runner, sends="machine controls", max_ticks=max_ticks
+    )
     if apps:
         st = apps[0].status
         log.info("operator status at exit: %s, %d cycles", st.phase, st.cycle_count)

@@ -23,6 +23,7 @@ from typing import Any
 import can
 
 from bus import ecu, transports
+from bus.lifecycle import die_with_parent
 from dbc import contract
 from dbc.parameters import ConfigError
 from dbc.workplace import Workplace, load_values
@@ -100,6 +101,7 @@ def run_bench(machine: dict[str, Any], workplace: Workplace, as_json: bool) -> i
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    die_with_parent()  # started by loaderbus run: die with it
     args = parse_args(argv)
     daemon.configure_logging(args)
     return run_command(PROG, run, args)
@@ -127,7 +129,9 @@ def run(args: argparse.Namespace) -> int:
             startup_timeout_s=args.peer_timeout,
         )
 
-    return daemon.run_daemon(PROG, args, spec, make_runner, max_ticks=max_ticks)
+    return daemon.run_daemon(
+        PROG, args, spec, make_runner, sends="the machine's frames", max_ticks=max_ticks
+    )
 
 
 if __name__ == "__main__":

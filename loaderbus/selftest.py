@@ -46,6 +46,7 @@ import can
 import numpy as np
 
 from bus.codec import Packer, Parser, Value, message_codecs
+from bus.lifecycle import child_env, die_with_parent
 from bus.transports import (
     BusError,
     BusSpec,
@@ -193,6 +194,7 @@ def run_echo(
 
 
 def _echo_main(args: argparse.Namespace) -> int:
+    die_with_parent()
     with stop_on_signals() as stop:
         return _echo(args, stop)
 
@@ -285,7 +287,8 @@ class _Echo:
             stdout=subprocess.PIPE,
             stderr=self._err,
             text=True,
-            env=env,
+            env=child_env(env),  # it dies with us (bus.lifecycle)
+            start_new_session=True,
         )
 
     def alive(self) -> bool:

@@ -107,11 +107,11 @@ def test_selftest_uses_a_running_hub_and_leaves_it_running(hub: Hub) -> None:
 
 
 def test_loaderbus_selftest_fails_clearly_when_the_bus_cannot_open() -> None:
-    done = run(
-        [sys.executable, "-m", "loaderbus.cli", "selftest", "-i", "socketcan", "-c", "nosuchcan9"],
-        timeout=60,
-        env=python_env(),
-    )
+    cmd = [sys.executable, "-m", "loaderbus.cli", "selftest", "-i", "socketcan", "-c", "nosuchcan9"]
+    refused = run(cmd, timeout=60, env=python_env())
+    assert refused.returncode == 2  # the interlock: it may be a real machine's bus
+    assert "--physical-bus nosuchcan9" in refused.stderr
+    done = run([*cmd, "--physical-bus", "nosuchcan9"], timeout=60, env=python_env())
     assert done.returncode == 1
     assert "FAILED" in done.stderr and "socketcan on nosuchcan9" in done.stderr
     assert "selftest OK" not in done.stdout

@@ -14,9 +14,11 @@ from pathlib import Path
 
 import can
 import pytest
+from can_remote.websocket import WebsocketClosed
 from helpers.peer import frame
 from helpers.processes import ROOT, python_env, running
 
+from bus import transports
 from bus.transports import (
     DEFAULT_CHANNEL,
     LINK_ERRORS,
@@ -30,7 +32,9 @@ from bus.transports import (
     resolve_bus_spec,
     spec_from_args,
 )
+from bus.transports.base import Provider
 from bus.transports.hub import Hub
+from bus.transports.remote import DEFAULT_CHANNEL as REMOTE_CHANNEL
 
 PEER = str(ROOT / "tests" / "helpers" / "peer.py")
 
@@ -56,10 +60,16 @@ def write_canrc(home: Path, text: str) -> None:
 # --- precedence ---------------------------------------------------------------------------
 
 
-def test_default_is_the_remote_hub_on_loopback(clean_config: Path) -> None:
+def test_default_is_the_loaderbus_broker(clean_config: Path) -> None:
     spec = resolve_bus_spec()
-    assert (spec.interface, spec.channel, spec.bitrate) == ("remote", DEFAULT_CHANNEL, None)
+    assert (spec.interface, spec.channel, spec.bitrate) == ("loaderbus", "default", None)
     assert spec.source == "default"
+    assert DEFAULT_CHANNEL == "default"
+
+
+def test_remote_defaults_to_the_hub_on_loopback(clean_config: Path) -> None:
+    spec = resolve_bus_spec("remote")
+    assert (spec.interface, spec.channel) == ("remote", REMOTE_CHANNEL)
     assert remote_address(spec) == ("127.0.0.1", 54701)
 
 
@@ -116,10 +126,10 @@ def test_flag_interface_alone_takes_the_default_hub_channel(
     clean_config: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("CAN_INTERFACE", "virtual")
-    assert resolve_bus_spec("remote").channel == DEFAULT_CHANNEL
+    assert resolve_bus_spec("remote").channel == REMOTE_CHANNEL
     monkeypatch.setenv("CAN_CHANNEL", "ws://127.0.0.1:4321/")
     # the environment names another interface, so its channel is not taken either
-    assert resolve_bus_spec("remote").channel == DEFAULT_CHANNEL
+    assert resolve_bus_spec("remote").channel == REMOTE_CHANNEL
 
 
 def test_can_config_json_passes_extra_arguments(
@@ -328,10 +338,9 @@ def test_two_processes_over_udp_multicast_inside_a_namespace() -> None:
 
 
 def test_providers_are_found_by_interface_name() -> None:
-    from bus import transports
-    from bus.transports.base import Provider
 
-    assert transports.provider_for("remote").default_channel() == DEFAULT_CHANNEL
+    assert transports.provider_for("remote").default_channel() == REMOTE_CHANNEL
+    assert transports.provider_for("loaderbus").default_channel() == DEFAULT_CHANNEL
     assert transports.provider_for("virtual").in_process
     generic = transports.provider_for("pcan")  # one loaderbus has no provider for
     assert type(generic) is Provider and generic.start_server(BusSpec("pcan")) is None
@@ -341,9 +350,6 @@ def test_providers_are_found_by_interface_name() -> None:
 
 
 def test_a_lost_link_is_said_by_its_provider() -> None:
-    from can_remote.websocket import WebsocketClosed
-
-    from bus import transports
 
     hub = BusSpec("remote", "ws://127.0.0.1:1234/")
     assert (

@@ -32,7 +32,7 @@ import json
 import logging
 import os
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
 
@@ -50,6 +50,7 @@ from bus.mcaplog.scan import READ_ERRORS, Contents, MessageBatch, ReadStatus, sc
 from bus.mcaplog.schema import (
     CONFIG_ATTACHMENT,
     DBC_ATTACHMENT,
+    EVENT_METADATA,
     RAW_TOPIC,
     frame_from_json,
     frame_from_record,
@@ -219,6 +220,34 @@ class MessageSeries:
         return len(self.t_s)
 
 
+@dataclass(frozen=True)
+class LinkEvent:
+    """An event on the logger's bus link: ``"lost"`` or ``"restored"`` at wall time."""
+
+    event: str
+    t_wall_s: float
+    detail: str = ""
+
+
+def stored_events(contents: Contents) -> list[LinkEvent]:
+    """The link events a logger wrote (:data:`bus.mcaplog.schema.EVENT_METADATA`), in order."""
+    out = []
+    for md in contents.metadata:
+        if md.name != EVENT_METADATA:
+            continue
+        try:
+            out.append(
+                LinkEvent(
+                    str(md.metadata["event"]),
+                    float(md.metadata["t_wall_s"]),
+                    str(md.metadata.get("detail", "")),
+                )
+            )
+        except (KeyError, ValueError):
+            log.warning("a link event record without event or time: %r", md.metadata)
+    return out
+
+
 @dataclass
 class DecodedLog:
     """A loaderbus log decoded with the DBC stored in it."""
@@ -228,6 +257,7 @@ class DecodedLog:
     frames: FrameTable
     messages: dict[str, MessageSeries]  # every DBC message (empty arrays when never seen)
     complete: bool = True  # False: a truncated file (read up to its last readable chunk)
+    events: list[LinkEvent] = field(default_factory=list)  # the bus link's gaps
 
 
 def _sim_times(
@@ -445,4 +475,5 @@ def load_log(path: str | os.PathLike[str]) -> DecodedLog:
         frames=table,
         messages=series,
         complete=contents.complete,
+        events=stored_events(contents),
     )

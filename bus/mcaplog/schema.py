@@ -44,6 +44,9 @@ CONFIG_ATTACHMENT = "config.json"
 CONFIG_MEDIA_TYPE = "application/json"
 #: Metadata record describing the file.
 METADATA_NAME = "loaderbus"
+#: Metadata records of events on the bus link (``{"event": "lost" | "restored",
+#: "t_wall_s": "...", "detail": "..."}``): written by the logger as they happen.
+EVENT_METADATA = "loaderbus.event"
 #: Version of this layout, stored in the metadata record.
 FORMAT = "loaderbus-can/1"
 #: MCAP header profile (empty: no ROS profile) and library string.

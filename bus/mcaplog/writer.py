@@ -43,6 +43,7 @@ from bus.mcaplog.schema import (
     CONFIG_MEDIA_TYPE,
     DBC_ATTACHMENT,
     DBC_MEDIA_TYPE,
+    EVENT_METADATA,
     FORMAT,
     LIBRARY,
     METADATA_NAME,
@@ -284,6 +285,16 @@ class McapLogWriter(can.Listener):
                 self._clock() - self._last_flush >= self._flush_interval
             ):
                 self._flush_locked()
+
+    def add_event(self, event: str, t_wall_s: float, detail: str = "") -> None:
+        """Note an event on the bus link (``"lost"``, ``"restored"``) at wall-clock time
+        ``t_wall_s``; on disk at once (readers: ``DecodedLog.events``)."""
+        with self._lock:
+            if self._closed:
+                return
+            record = {"event": str(event), "t_wall_s": repr(float(t_wall_s)), "detail": detail}
+            self._writer.add_metadata(EVENT_METADATA, record)
+            self._flush_locked()
 
     def _flush_locked(self) -> None:
         self._writer.flush()

@@ -8,8 +8,9 @@ Where the bus comes from, highest precedence first:
    and ``CAN_CONFIG`` (JSON with any further keyword arguments);
 3. python-can's configuration files (``~/can.conf``, ``/etc/can.conf``, ``~/.can``,
    ``~/.canrc``, section ``[default]``, read by :func:`can.util.load_file_config`);
-4. the loaderbus default: interface ``remote`` on ``ws://127.0.0.1:54701/``, a
-   python-can-remote hub hosting a ``virtual`` bus (``loaderbus hub``).
+4. the loaderbus default: interface ``loaderbus`` on the bus named ``default`` (a broker
+   on a Unix socket in the user's runtime directory: ``loaderbus hub``, or
+   ``--start-hub``).
 
 A layer only contributes a channel, bitrate or extra keyword arguments when it names no
 interface or the same interface as the one chosen, so ``-i virtual`` never inherits the
@@ -20,9 +21,13 @@ Transports are providers registered by interface name (:data:`PROVIDERS`; the ho
 on demand (``--start-hub``), what a lost link looks like, how to close. The ones with
 more than python-can's defaults (see ``docs/DESIGN.md`` and the README):
 
+- ``loaderbus`` (default between processes): a broker (:mod:`bus.transports.broker`) on a
+  Unix socket only the user can reach; one order of frames for every client, every frame
+  checked, no client able to stall the others; clients reconnect when it restarts.
 - ``virtual``: one process only (threads); frames are in order and never lost.
-- ``remote`` (default between processes): TCP to a hub on 127.0.0.1; in order, lossless,
-  a few hundred µs per round trip. If the hub dies, python-can-remote's ``shutdown()``
+- ``remote``: python-can-remote's WebSocket protocol to a hub on 127.0.0.1 (the hardened
+  :mod:`bus.transports.hub_server`, ``loaderbus hub --remote``); in order, lossless, a
+  few hundred µs per round trip. If the hub dies, python-can-remote's ``shutdown()``
   raises ``OSError`` 107; :func:`close_bus` absorbs that.
 - ``socketcan``: ``vcan0``/``can0`` on Linux machines with SocketCAN (not these ones).
 - ``udp_multicast``: lossy under bursts, sends on whatever network interface the kernel
@@ -47,8 +52,11 @@ import can
 import can.util
 
 from bus.transports.base import SOURCES, BusError, BusLost, BusSpec, Provider, Server, port_accepts
+from bus.transports.broker import DEFAULT_NAME
+from bus.transports.loaderbus_provider import LoaderbusProvider
 from bus.transports.local import MulticastProvider, SocketcanProvider, VirtualProvider
-from bus.transports.remote import DEFAULT_CHANNEL, RemoteProvider, remote_address
+from bus.transports.remote import RemoteProvider, remote_address
+from dbc.errors import BadInput
 
 __all__ = [
     "DEFAULT_CHANNEL",
@@ -59,9 +67,12 @@ __all__ = [
     "BusError",
     "BusLost",
     "BusSpec",
+    "PhysicalBusRefused",
     "Provider",
     "Server",
     "add_bus_arguments",
+    "add_interlock_argument",
+    "check_interlock",
     "close_bus",
     "link_lost_message",
     "open_bus",
@@ -80,10 +91,18 @@ log = logging.getLogger(__name__)
 #: Interface name -> what loaderbus knows about it.
 PROVIDERS: dict[str, Provider] = {
     p.interface: p
-    for p in (RemoteProvider(), VirtualProvider(), SocketcanProvider(), MulticastProvider())
+    for p in (
+        LoaderbusProvider(),
+        RemoteProvider(),
+        VirtualProvider(),
+        SocketcanProvider(),
+        MulticastProvider(),
+    )
 }
-#: The loaderbus default transport between processes on one machine.
-DEFAULT_INTERFACE = "remote"
+#: The loaderbus default transport between processes on one machine: the broker.
+DEFAULT_INTERFACE = "loaderbus"
+#: Its default channel: the bus named ``default`` in the user's runtime directory.
+DEFAULT_CHANNEL = DEFAULT_NAME
 
 _GENERIC = Provider()
 _open_buses: weakref.WeakSet[can.BusABC] = weakref.WeakSet()
@@ -117,6 +136,38 @@ def private_server() -> tuple[Server, BusSpec] | None:
     return provider_for(DEFAULT_INTERFACE).private_server()
 
 
+class PhysicalBusRefused(BadInput):
+    """A tool that moves a machine was pointed at what may be a physical bus."""
+
+
+def check_interlock(spec: BusSpec, allowed: str | None, sends: str) -> None:
+    """The interlock of tools that send machine controls or plant frames (``sends``
+    says which): refuse, with one line, a bus that may have a real machine on it (any
+    interface but the simulation-only ones, a ``vcan*`` channel or our own hub on this
+    machine) unless ``allowed`` (``--physical-bus CHANNEL``) names its channel again."""
+    if not provider_for(spec.interface).may_be_physical(spec):
+        return
+    channel = "" if spec.channel is None else str(spec.channel)
+    if allowed is not None and allowed == channel:
+        log.warning("--physical-bus %s: sending %s onto %s", channel, sends, spec.describe())
+        return
+    raise PhysicalBusRefused(
+        f"refusing to send {sends} onto {spec.describe()} (interface from {spec.source}): it "
+        f"may be a physical bus with a real machine on it; if a real machine may move, "
+        f"say so with --physical-bus {channel or 'CHANNEL'}"
+    )
+
+
+def add_interlock_argument(parser: argparse.ArgumentParser) -> None:
+    """``--physical-bus CHANNEL``: the only way past :func:`check_interlock`."""
+    parser.add_argument(
+        "--physical-bus",
+        metavar="CHANNEL",
+        help="allow sending onto a bus that may be physical (socketcan can0, a remote hub "
+        "elsewhere, any hardware interface): name its channel again; a real machine may move",
+    )
+
+
 def start_server(spec: BusSpec) -> Server | None:
     """Start what ``spec`` needs if it is not running (a hub on a loopback address for
     ``remote``); None when nothing was started. Stop what it returns when done."""
@@ -129,22 +180,22 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
         "CAN bus",
         "Which bus to use. Unset values come from CAN_INTERFACE / CAN_CHANNEL / "
         "CAN_BITRATE / CAN_CONFIG, then ~/.canrc or can.conf ([default] section), then "
-        f"the loaderbus default: interface {DEFAULT_INTERFACE!r} on {DEFAULT_CHANNEL} "
-        "(a hub started by `loaderbus hub`, or on demand).",
+        f"the loaderbus default: interface {DEFAULT_INTERFACE!r}, channel {DEFAULT_CHANNEL!r} "
+        "(a broker started by `loaderbus hub`, or on demand with --start-hub).",
     )
     group.add_argument(
         "-i",
         "--interface",
         choices=sorted(can.VALID_INTERFACES),
         metavar="INTERFACE",
-        help=f"python-can interface, e.g. remote, virtual, socketcan, udp_multicast "
+        help=f"python-can interface, e.g. loaderbus, remote, virtual, socketcan "
         f"(default: {DEFAULT_INTERFACE})",
     )
     group.add_argument(
         "-c",
         "--channel",
-        help=f"channel, e.g. ws://127.0.0.1:PORT/ for remote, vcan0 for socketcan "
-        f"(default for remote: {DEFAULT_CHANNEL})",
+        help="channel: a bus name or socket path for loaderbus (default: "
+        f"{DEFAULT_CHANNEL}), ws://127.0.0.1:PORT/ for remote, vcan0 for socketcan",
     )
     group.add_argument(
         "-b",
@@ -198,10 +249,11 @@ def resolve_bus_spec(
     *,
     context: str | None = None,
 ) -> BusSpec:
-    """Resolve the bus: flags > environment > config files > the default remote hub.
+    """Resolve the bus: flags > environment > config files > the default broker.
 
-    ``context`` selects a named section of the configuration files (python-can's
-    ``config_context``), tried before ``[default]``.
+    A channel that is a hub's URL (``ws://...``) given without an interface means the
+    ``remote`` interface. ``context`` selects a named section of the configuration files
+    (python-can's ``config_context``), tried before ``[default]``.
     """
     flags = {"interface": interface, "channel": channel, "bitrate": bitrate}
     layers = [
@@ -211,6 +263,10 @@ def resolve_bus_spec(
         ("default", {"interface": DEFAULT_INTERFACE, "channel": DEFAULT_CHANNEL}),
     ]
     chosen, source = next((lay["interface"], name) for name, lay in layers if "interface" in lay)
+    named = next((lay["channel"] for _, lay in layers[:3] if "channel" in lay), None)
+    if source == "default" and str(named).startswith(("ws://", "wss://")):
+        chosen = "remote"  # a hub's URL and no interface: python-can-remote is meant
+        layers[3] = ("default", {"interface": "remote"})
     if chosen not in can.VALID_INTERFACES:
         raise ValueError(
             f"unknown CAN interface {chosen!r} (from {source}); "
@@ -224,6 +280,8 @@ def resolve_bus_spec(
             merged.setdefault(key, value)
     merged.pop("interface")
     chan = merged.pop("channel", None)
+    if chan is None:
+        chan = provider_for(chosen).default_channel()
     rate = merged.pop("bitrate", None)
     if rate is not None:
         try:

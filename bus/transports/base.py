@@ -58,6 +58,8 @@ class Server(Protocol):
         """Where it serves, for messages (``hub on ws://127.0.0.1:54701/ (pid 4242)``)."""
         ...
 
+    def running(self) -> bool: ...
+
     def stop(self) -> int | None: ...
 
 
@@ -108,3 +110,8 @@ class Provider:
     def close(self, bus: can.BusABC) -> None:
         """Shut ``bus`` down (it may raise; :func:`bus.transports.close_bus` absorbs it)."""
         bus.shutdown()
+
+    def may_be_physical(self, spec: BusSpec) -> bool:
+        """Whether ``spec`` may be a bus with a real machine on it (the interlock asks):
+        True unless this interface is known to be simulation only."""
+        return True

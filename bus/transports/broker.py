@@ -52,6 +52,8 @@ MAX_CLIENTS = 64
 #: :data:`STALL_TIME_S` (about 50 000 frames).
 MAX_BACKLOG = 2 * 1024 * 1024
 STALL_TIME_S = 2.0
+#: Seconds a new connection has to say hello.
+HELLO_TIMEOUT_S = 5.0
 #: Bytes read from a socket at a time (into one buffer kept for it: a fresh large
 #: buffer per read would cost an mmap and its page faults every time).
 READ_SIZE = 64 * 1024
@@ -194,13 +196,11 @@ class Broker:
             sock, _ = self._listener.accept()
         except (BlockingIOError, InterruptedError):
             return
-        if len(self._clients) >= self.max_clients:
-            log.warning("refused a client: %d served already", self.max_clients)
+        if len(self._clients) >= 2 * self.max_clients:  # welcomed or still saying hello
+            log.warning("refused a connection: %d open already", len(self._clients))
             sock.close()
             return
         sock.setblocking(False)
-        with contextlib.suppress(OSError):
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1024 * 1024)
         self._numbers += 1
         client = _Client(sock, self._numbers)
         self._clients[sock] = client
@@ -241,6 +241,8 @@ class Broker:
                 else:
                     self._reject(client, problem)
             elif kind == wire.HELLO and not client.welcomed:
+                if sum(c.welcomed for c in self._clients.values()) >= self.max_clients:
+                    raise wire.ProtocolError(f"{self.max_clients} clients served already")
                 client.name = bytes(buf[start + 4 : end]).decode("utf-8", "replace")
                 client.name += f" (client {client.number})"
                 client.welcomed = True
@@ -280,6 +282,9 @@ class Broker:
 
     def _watch(self, now: float) -> None:
         for client in list(self._clients.values()):
+            if not client.welcomed and now - client.last_taken > HELLO_TIMEOUT_S:
+                self._drop(client, f"no hello within {HELLO_TIMEOUT_S:g} s")
+                continue
             backlog = len(client.outbuf)
             if backlog <= self.max_backlog:
                 client.last_taken = now if not backlog else client.last_taken

@@ -21,7 +21,9 @@ import logging
 import os
 import select
 import socket
+import ssl
 import time
+from pathlib import Path
 from typing import Any
 
 import can
@@ -50,10 +52,25 @@ class LoaderbusBus(can.BusABC):
         preserve_timestamps: bool = False,
         reconnect: bool = True,
         name: str | None = None,
+        token_file: str | None = None,
+        ca_file: str | None = None,
         **kwargs: Any,
     ) -> None:
-        self.path = socket_path(channel)
-        self.channel_info = f"loaderbus {self.path}"
+        text = "" if channel is None else str(channel)
+        self.tls: tuple[str, int] | None = None
+        if text.startswith("tls://"):
+            host, _, port = text.removeprefix("tls://").rstrip("/").rpartition(":")
+            if not host or not port.isdigit():
+                raise ValueError(f"channel {text!r}: expected tls://HOST:PORT")
+            if token_file is None:
+                raise ValueError(f"channel {text!r} needs token_file (the shared secret)")
+            self.tls = (host.strip("[]"), int(port))
+            self._token = Path(token_file).read_bytes().strip()
+            self._tls_context = ssl.create_default_context(cafile=ca_file)
+            self.path = Path(text)
+        else:
+            self.path = socket_path(channel)
+        self.channel_info = f"loaderbus {text if self.tls else self.path}"
         self.receive_own_messages = receive_own_messages
         self.preserve_timestamps = preserve_timestamps
         self.reconnect = reconnect
@@ -67,24 +84,42 @@ class LoaderbusBus(can.BusABC):
         self._sock: socket.socket | None = None
         self._retry_at = 0.0
         self._backoff = BACKOFF_FIRST_S
+        super().__init__(channel=str(self.path), **kwargs)
         try:
             self._connect()
         except OSError as exc:
+            super().shutdown()
             raise can.CanInitializationError(
                 f"no loaderbus broker on {self.path}: {exc.strerror or exc}"
             ) from exc
-        super().__init__(channel=str(self.path), **kwargs)
 
     @property
     def connected(self) -> bool:
         return self._sock is not None
 
     # ---------------------------------------------------------------- connection
-    def _connect(self) -> None:
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        try:
+    def _open(self) -> socket.socket:
+        if self.tls is None:
+            sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
             sock.settimeout(WELCOME_TIMEOUT_S)
-            sock.connect(str(self.path))
+            try:
+                sock.connect(str(self.path))
+            except BaseException:
+                sock.close()
+                raise
+            return sock
+        raw = socket.create_connection(self.tls, timeout=WELCOME_TIMEOUT_S)
+        try:
+            sock = self._tls_context.wrap_socket(raw, server_hostname=self.tls[0])
+            sock.sendall(wire.encode(wire.TOKEN, self._token))
+        except BaseException:
+            raw.close()
+            raise
+        return sock
+
+    def _connect(self) -> None:
+        sock = self._open()
+        try:
             sock.sendall(wire.hello(self.client_name))
             self._buf.clear()
             while True:
@@ -149,8 +184,11 @@ class LoaderbusBus(can.BusABC):
     def _read(self) -> None:
         assert self._sock is not None
         try:
-            n = self._sock.recv_into(self._rx, READ_SIZE, socket.MSG_DONTWAIT)
-        except (BlockingIOError, InterruptedError):
+            if self.tls is None:
+                n = self._sock.recv_into(self._rx, READ_SIZE, socket.MSG_DONTWAIT)
+            else:  # TLS: select said readable (or decrypted bytes wait in the SSL layer)
+                n = self._sock.recv_into(self._rx, READ_SIZE)
+        except (BlockingIOError, InterruptedError, ssl.SSLWantReadError):
             return
         except OSError as exc:
             self._lost(exc)
@@ -176,7 +214,8 @@ class LoaderbusBus(can.BusABC):
         while not self._pending:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
             if self._sock is not None:
-                if select.select([self._sock], [], [], left)[0]:
+                buffered = isinstance(self._sock, ssl.SSLSocket) and self._sock.pending()
+                if buffered or select.select([self._sock], [], [], left)[0]:
                     self._read()
                     continue
                 return None, False  # the timeout passed

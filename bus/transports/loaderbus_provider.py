@@ -48,5 +48,8 @@ class LoaderbusProvider(Provider):
         broker = BrokerProcess(path).start()
         return broker, BusSpec(interface="loaderbus", channel=str(path), source="flag")
 
+    def may_be_physical(self, spec: BusSpec) -> bool:
+        return False  # the broker connects simulations only
+
     def lost_message(self, spec: BusSpec, exc: BaseException) -> str:
         return f"bus lost: loaderbus broker on {self._path(spec)}: {exc}"

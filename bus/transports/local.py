@@ -12,11 +12,17 @@ class VirtualProvider(Provider):
     interface = "virtual"
     in_process = True
 
+    def may_be_physical(self, spec: BusSpec) -> bool:
+        return False
+
 
 class SocketcanProvider(Provider):
     """Linux SocketCAN: ``vcan0`` or a real ``can0`` (not on machines without the module)."""
 
     interface = "socketcan"
+
+    def may_be_physical(self, spec: BusSpec) -> bool:
+        return not str(spec.channel or "").startswith("vcan")  # vcan*: a virtual CAN device
 
     def open_hint(self, spec: BusSpec) -> str:
         return " (does the interface exist? `ip link show`; this kernel may lack SocketCAN)"

@@ -19,7 +19,7 @@ import can
 from can_remote.websocket import WebsocketClosed
 
 from bus.transports.base import BusError, BusSpec, Provider, Server, port_accepts
-from bus.transports.hub import DEFAULT_PORT, Hub, ensure_hub, remote_channel
+from bus.transports.hub import DEFAULT_PORT, Hub, ensure_hub, is_loopback, remote_channel
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +64,11 @@ class RemoteProvider(Provider):
     def start_server(self, spec: BusSpec) -> Server | None:
         address = remote_address(spec)
         return None if address is None else ensure_hub(*address)
+
+    def may_be_physical(self, spec: BusSpec) -> bool:
+        address = remote_address(spec)
+        # our own hub on this machine hosts a virtual bus; a hub elsewhere may bridge one
+        return address is None or not is_loopback(address[0])
 
     def private_server(self) -> tuple[Server, BusSpec]:
         hub = Hub(port=0).start()

@@ -1,62 +1,129 @@
-"""``loaderbus hub``: run the python-can-remote bus hub in the foreground."""
+"""``loaderbus hub``: run the bus in the foreground (the broker, or a python-can-remote hub)."""
 
 from __future__ import annotations
 
 import argparse
 import logging
 import sys
+from pathlib import Path
 
+from bus.lifecycle import ChildProcess
+from bus.transports.broker import DEFAULT_NAME, BrokerProcess, socket_path
+from bus.transports.gateway import MIN_TOKEN, GatewayProcess, parse_address, read_token
 from bus.transports.hub import DEFAULT_PORT, Hub, HubError
+from dbc.errors import BadInput
 from loaderbus.command import run_command, stop_on_signals
 
 log = logging.getLogger(__name__)
 
-
 #: One line for ``loaderbus --help``.
-HELP = "run the CAN bus hub (python-can-remote on a virtual bus) in the foreground"
+HELP = "run the bus (the loaderbus broker, or --remote a python-can-remote hub)"
 
 #: The command's ``--help`` text.
 DESCRIPTION = (
-    "Run the bus hub that ECUs and tools on this machine connect to with "
-    "`-i remote -c ws://HOST:PORT/` (the default). Stops on SIGTERM or Ctrl-C; the "
-    "hub's log goes to stderr."
+    "Run the bus that ECUs and tools on this machine connect to. By default the loaderbus "
+    "broker on a Unix socket only you can reach (`-i loaderbus -c NAME`, the default "
+    "interface); with --remote a python-can-remote hub on a TCP port (`-i remote -c "
+    "ws://127.0.0.1:PORT/`), hardened: no files served, frames checked, sizes and "
+    "connections bounded. Stops on SIGTERM or Ctrl-C; its log goes to stderr."
 )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
+        "--name",
+        default=DEFAULT_NAME,
+        help=f"the bus: a name in your runtime directory or a socket path "
+        f"(default: {DEFAULT_NAME})",
+    )
+    net = parser.add_argument_group(
+        "the network (opt-in)",
+        "The broker listens on a Unix socket only you can reach. To let other machines "
+        "on the bus, --listen with TLS and a shared token (all three or nothing); they "
+        'connect with `-i loaderbus -c tls://HOST:PORT` and CAN_CONFIG=\'{"token_file": '
+        '"...", "ca_file": "..."}\'.',
+    )
+    net.add_argument("--listen", metavar="HOST:PORT", help="also accept TLS clients here")
+    net.add_argument("--tls-cert", type=Path, metavar="PEM", help="server certificate")
+    net.add_argument("--tls-key", type=Path, metavar="PEM", help="its private key")
+    net.add_argument(
+        "--token-file",
+        type=Path,
+        metavar="FILE",
+        help=f"the shared secret (at least {MIN_TOKEN} bytes) clients must present",
+    )
+    remote = parser.add_argument_group("python-can-remote hub (--remote)")
+    remote.add_argument(
+        "--remote",
+        action="store_true",
+        help="run a python-can-remote hub instead (implied by --host or --port)",
+    )
+    remote.add_argument(
         "--host",
-        default="127.0.0.1",
+        default=None,
         help="address to listen on (default: 127.0.0.1; other addresses expose the bus "
         "to the network)",
     )
-    parser.add_argument(
-        "--port", type=int, default=DEFAULT_PORT, help=f"TCP port (default: {DEFAULT_PORT})"
+    remote.add_argument(
+        "--port", type=int, default=None, help=f"TCP port (default: {DEFAULT_PORT})"
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="loaderbus hub", description=__doc__)
-    add_arguments(parser)
-    return parser
-
-
 def run(args: argparse.Namespace) -> int:
-    """Start the hub, wait for SIGTERM/SIGINT or the hub's death; exit code."""
-    with stop_on_signals() as stop:
-        hub = Hub(args.host, args.port, stderr=sys.stderr.fileno())
+    """Start the bus, wait for SIGTERM/SIGINT or its death; exit code."""
+    server: ChildProcess
+    if args.remote or args.host is not None or args.port is not None:
+        hub = Hub(args.host or "127.0.0.1", args.port or DEFAULT_PORT, stderr=sys.stderr.fileno())
+        server, where = hub, f"{hub.channel} (-i remote -c {hub.channel})"
+    else:
         try:
-            hub.start()
-            print(f"loaderbus hub: listening on {hub.channel} (pid {hub.pid})", file=sys.stderr)
+            path = socket_path(args.name)
+        except ValueError as exc:
+            raise BadInput(f"--name: {exc}") from exc
+        server = BrokerProcess(path, output=sys.stderr.fileno(), options=["-v"])
+        where = f"{path} (-i loaderbus -c {args.name})"
+    gateway = _gateway(args, server)
+    with stop_on_signals() as stop:
+        try:
+            server.start()
+            if gateway is not None:
+                gateway.start()
+                where += f" and TLS clients on {args.listen} (-c tls://{args.listen})"
+            print(f"loaderbus hub: listening on {where}, pid {server.pid}", file=sys.stderr)
             sys.stderr.flush()
             while not stop.is_set():
-                code = hub.wait(0.2)
+                code = server.wait(0.2)
                 if code is not None:
-                    raise HubError(f"the hub exited on its own (code {code})")
-            log.info("signal %s: stopping the hub", stop.signum)
-            return 0
+                    raise HubError(f"the {server.name} exited on its own (code {code})")
+            log.info("signal %s: stopping the %s", stop.signum, server.name)
+            return 0  # a stop asked for is a clean stop
         finally:
-            hub.stop()
+            if gateway is not None:
+                gateway.stop()
+            server.stop()
+
+
+def _gateway(args: argparse.Namespace, server: ChildProcess) -> GatewayProcess | None:
+    """The TLS gateway when --listen asks for one (TLS and a token, or nothing)."""
+    given = [args.listen, args.tls_cert, args.tls_key, args.token_file]
+    if not any(given):
+        return None
+    if not all(given):
+        raise BadInput("--listen needs --tls-cert, --tls-key and --token-file (all four)")
+    if not isinstance(server, BrokerProcess):
+        raise BadInput("--listen serves the loaderbus broker, not a --remote hub")
+    read_token(args.token_file)  # refuse a short or missing token before anything starts
+    parse_address(args.listen)
+    return GatewayProcess(
+        args.listen, server.path, args.tls_cert, args.tls_key, args.token_file,
+        output=sys.stderr.fileno(),
+    )  # fmt: skip
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="loaderbus hub", description=DESCRIPTION)
+    add_arguments(parser)
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:

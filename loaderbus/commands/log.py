@@ -140,22 +140,34 @@ def run(args: argparse.Namespace) -> int:
         if args.ready_file is not None:
             args.ready_file.touch()
         try:
-            _pump(bus, listeners, stop, args.duration)
+            _pump(bus, listeners, stop, args.duration, writer)
         except LINK_ERRORS as exc:
             raise BusLost(link_lost_message(spec, exc)) from exc
     return 0
 
 
 def _pump(
-    bus: can.BusABC, listeners: list[can.Listener], stop: threading.Event, duration: float | None
+    bus: can.BusABC,
+    listeners: list[can.Listener],
+    stop: threading.Event,
+    duration: float | None,
+    writer: McapLogWriter,
 ) -> None:
-    """Hand every frame to the listeners until ``stop`` or ``duration``, then drain."""
+    """Hand every frame to the listeners until ``stop`` or ``duration``, then drain; a
+    bus that reconnects (``link_events``: the loaderbus bus) has its gaps logged."""
     deadline = None if duration is None else time.monotonic() + duration
+    events: list[tuple[str, float]] = getattr(bus, "link_events", [])
+    logged = len(events)
     while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
         msg = bus.recv(timeout=0.1)
         if msg is not None:
             for listener in listeners:
                 listener.on_message_received(msg)
+        while logged < len(events):
+            event, t_wall = events[logged]
+            writer.add_event(event, t_wall, str(bus.channel_info))
+            print(f"loaderbus log: bus {event} ({bus.channel_info})", file=sys.stderr)
+            logged += 1
     # frames already delivered to our side of the bus still belong to the log
     drain_until = time.monotonic() + DRAIN_S
     while time.monotonic() < drain_until and (msg := bus.recv(timeout=0.0)) is not None:

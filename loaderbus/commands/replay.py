@@ -28,6 +28,8 @@ from bus.transports import (
     BusError,
     Server,
     add_bus_arguments,
+    add_interlock_argument,
+    check_interlock,
     close_bus,
     link_lost_message,
     open_bus,
@@ -88,6 +90,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(stopped at exit)",
     )
     add_bus_arguments(parser)
+    add_interlock_argument(parser)
 
 
 def positive_float(text: str) -> float:
@@ -149,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _send(args: argparse.Namespace, frames: list[can.Message], stop: threading.Event) -> int:
     spec = spec_from_args(args)
+    check_interlock(spec, args.physical_bus, "logged machine controls and plant frames")
     hub: Server | None = None
     bus = None
     try:

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
 
 from bus import transports
 from dbc import parameters
+from dbc.errors import exit_code_for_signal
 from loaderbus import launcher
 
 #: One line for ``loaderbus --help``.
@@ -26,6 +28,7 @@ DESCRIPTION = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     transports.add_bus_arguments(p)
+    transports.add_interlock_argument(p)
     p.add_argument(
         "--cycles",
         type=int,
@@ -103,13 +106,16 @@ class _ProgressLine:
 
 def main(args: argparse.Namespace) -> int:
     progress = None if args.quiet else _ProgressLine()
+    bus = _bus_spec(args)
+    if bus is not None:
+        transports.check_interlock(bus, args.physical_bus, "machine controls and plant frames")
     options = launcher.RunOptions(
         out_dir=args.out,
         cycles=args.cycles,
         realtime=args.realtime,
         scenario_file=args.scenario,
         sets=args.sets,
-        bus=_bus_spec(args),
+        bus=bus,
         max_sim_time_s=args.max_time,
         rerun=args.rerun,
         report=not args.no_report,
@@ -124,5 +130,5 @@ def main(args: argparse.Namespace) -> int:
         sys.stderr.write("\n")
     launcher.print_result(result)
     if result.interrupted:
-        return 130
+        return exit_code_for_signal(result.signum or signal.SIGINT)
     return 0 if result.ok else 1

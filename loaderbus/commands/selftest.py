@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bus.transports import BusError, add_bus_arguments, spec_from_args
+from bus.transports import (
+    BusError,
+    add_bus_arguments,
+    add_interlock_argument,
+    check_interlock,
+    spec_from_args,
+)
 from loaderbus.selftest import (
     DEFAULT_PINGS,
     DEFAULT_ROUNDS,
@@ -28,6 +34,7 @@ DESCRIPTION = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
+    add_interlock_argument(parser)
     parser.add_argument(
         "-n",
         "--pings",
@@ -59,8 +66,9 @@ def run(args: argparse.Namespace) -> int:
     if args.pings < 1:
         print("loaderbus selftest: --pings must be >= 1", file=sys.stderr)
         return 2
+    spec = spec_from_args(args)
+    check_interlock(spec, args.physical_bus, "every message of the DBC")
     try:
-        spec = spec_from_args(args)
         print(f"bus: {spec.describe()} (interface from {spec.source})")
         result = run_selftest(
             spec,

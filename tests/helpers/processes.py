@@ -17,6 +17,8 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from bus.lifecycle import child_env
+
 PROC = Path("/proc")
 #: Repository root (tests/helpers/processes.py -> ../..).
 ROOT = Path(__file__).resolve().parents[2]
@@ -173,7 +175,8 @@ def running(
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=dict(env) if env is not None else python_env(),
+        # our entry points die with the test process however it ends (bus.lifecycle)
+        env=child_env(dict(env) if env is not None else python_env()),
         cwd=cwd,
         start_new_session=True,
     )

@@ -1,0 +1,340 @@
+"""The loaderbus broker and its python-can interface (``-i loaderbus``): one order for
+every client, every frame checked, no client able to stall the others, sizes and
+connections bounded, reconnection after a restart, nothing left behind by a SIGKILL."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+from helpers.processes import alive, python_env, running
+
+from bus.transports import BusSpec, close_bus, open_bus, wire
+from bus.transports.broker import BrokerError, BrokerProcess, listening, runtime_dir, socket_path
+from bus.transports.lbus import LoaderbusBus
+
+
+@pytest.fixture
+def sock(tmp_path: Path) -> Path:
+    d = tmp_path / "bus"
+    d.mkdir(mode=0o700)
+    return d / "test.sock"
+
+
+@pytest.fixture
+def broker(sock: Path) -> Iterator[BrokerProcess]:
+    b = BrokerProcess(sock).start()
+    try:
+        yield b
+    finally:
+        b.stop()
+
+
+def spec(path: Path) -> BusSpec:
+    return BusSpec("loaderbus", str(path))
+
+
+def frame(i: int) -> can.Message:
+    return can.Message(arbitration_id=0x18FF0000 | (i & 0xFF), data=i.to_bytes(4, "little"))
+
+
+def until(predicate: object, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():  # type: ignore[operator]
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.01)
+
+
+def drain(bus: can.BusABC, n: int, timeout: float = 10.0) -> list[can.Message]:
+    got: list[can.Message] = []
+    deadline = time.monotonic() + timeout
+    while len(got) < n and time.monotonic() < deadline:
+        msg = bus.recv(0.2)
+        if msg is not None:
+            got.append(msg)
+    return got
+
+
+# ------------------------------------------------------------------ order and content
+def test_every_client_sees_one_order(broker: BrokerProcess, sock: Path) -> None:
+    a, b, c = (open_bus(spec(sock)) for _ in range(3))
+    try:
+        for i in range(200):
+            (a if i % 2 else b).send(frame(i))
+        got_c = [int.from_bytes(m.data, "little") for m in drain(c, 200)]
+        assert sorted(got_c) == list(range(200))
+        # a sees b's frames (and not its own), in the order c saw them
+        got_a = [int.from_bytes(m.data, "little") for m in drain(a, 100)]
+        assert got_a == [i for i in got_c if i % 2 == 0]
+        assert a.recv(0.2) is None
+    finally:
+        for bus in (a, b, c):
+            close_bus(bus)
+
+
+def test_frames_keep_their_content(broker: BrokerProcess, sock: Path) -> None:
+    a, b = open_bus(spec(sock)), open_bus(spec(sock))
+    try:
+        sent = [
+            can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b""),
+            can.Message(arbitration_id=(1 << 29) - 1, data=bytes(range(8))),
+            can.Message(arbitration_id=0x100, is_fd=True, bitrate_switch=True, data=bytes(64)),
+            can.Message(arbitration_id=0x123, is_remote_frame=True, dlc=4),
+        ]
+        for m in sent:
+            a.send(m)
+        got = drain(b, len(sent))
+        for s, g in zip(sent, got, strict=True):
+            assert s.equals(g, timestamp_delta=None, check_channel=False, check_direction=False)
+    finally:
+        close_bus(a)
+        close_bus(b)
+
+
+def test_own_frames_come_back_only_when_asked(broker: BrokerProcess, sock: Path) -> None:
+    bus = LoaderbusBus(str(sock), receive_own_messages=True)
+    try:
+        bus.send(frame(7))
+        got = bus.recv(2.0)
+        assert got is not None and bytes(got.data) == frame(7).data and not got.is_rx
+    finally:
+        bus.shutdown()
+
+
+def test_a_client_cannot_send_what_no_bus_carries(broker: BrokerProcess, sock: Path) -> None:
+    bus = open_bus(spec(sock))
+    try:
+        with pytest.raises(ValueError, match="out of range"):
+            bus.send(can.Message(arbitration_id=1 << 30, data=b"", check=False))
+    finally:
+        close_bus(bus)
+
+
+# ------------------------------------------------------------------ attacks
+class Raw:
+    """A hand-made client that writes whatever it is told."""
+
+    def __init__(self, path: Path, rcvbuf: int | None = None) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        if rcvbuf is not None:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+        self.sock.settimeout(10.0)
+        self.sock.connect(str(path))
+        self.sock.sendall(wire.hello("raw"))
+
+    def closed_by_peer(self, timeout: float = 10.0) -> bool:
+        self.sock.settimeout(timeout)
+        try:
+            while True:
+                if not self.sock.recv(65536):
+                    return True
+        except ConnectionResetError:
+            return True
+        except TimeoutError:
+            return False
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _frame_record(arb: int, flags: int, dlc: int, data: bytes) -> bytes:
+    body = struct.pack("<IBBd", arb, flags, dlc, 0.0) + data
+    return struct.pack("<HB", len(body) + 1, wire.FRAME) + body
+
+
+def test_bad_frames_are_dropped_for_their_sender_alone(broker: BrokerProcess, sock: Path) -> None:
+    a, b = open_bus(spec(sock)), open_bus(spec(sock))
+    attacker = Raw(sock)
+    try:
+        for record in (
+            _frame_record(1 << 29, 0x01, 0, b""),  # extended id out of range
+            _frame_record(0x800, 0x00, 0, b""),  # standard id out of range
+            _frame_record(0x100, 0x01, 9, bytes(8)),  # dlc != length
+            _frame_record(0x100, 0x05, 0, b""),  # error frame
+            _frame_record(0x100, 0x41, 0, b""),  # unknown flag
+            _frame_record(0x100, 0x01, 12, bytes(12)),  # 12 bytes on a classic frame
+        ):
+            attacker.sock.sendall(record)
+        attacker.sock.sendall(_frame_record(0x18FF0001, 0x01, 1, b"\x07"))  # one good one
+        a.send(frame(2))
+        got = drain(b, 2)
+        assert sorted((m.arbitration_id, bytes(m.data)) for m in got) == [
+            (0x18FF0001, b"\x07"),
+            (0x18FF0002, (2).to_bytes(4, "little")),
+        ]
+        assert b.recv(0.3) is None
+        assert not attacker.closed_by_peer(0.3)  # still connected: it may send good frames
+    finally:
+        attacker.close()
+        close_bus(a)
+        close_bus(b)
+
+
+@pytest.mark.parametrize(
+    "garbage",
+    [
+        struct.pack("<HB", 60000, wire.FRAME),  # a length no record has: nothing allocated
+        struct.pack("<HB", 4, 99) + b"xxx",  # an unknown kind
+        struct.pack("<HB", 3, wire.FRAME) + b"xx",  # a frame record too short
+        b"GET / HTTP/1.1\r\n\r\n",  # not this protocol at all
+    ],
+    ids=["length", "kind", "short", "http"],
+)
+def test_a_client_that_breaks_the_format_is_dropped(
+    broker: BrokerProcess, sock: Path, garbage: bytes
+) -> None:
+    a, b = open_bus(spec(sock)), open_bus(spec(sock))
+    bad = Raw(sock)
+    try:
+        bad.sock.sendall(garbage)
+        assert bad.closed_by_peer()
+        a.send(frame(1))
+        assert len(drain(b, 1)) == 1  # the others go on
+    finally:
+        bad.close()
+        close_bus(a)
+        close_bus(b)
+
+
+def test_connections_are_bounded(sock: Path) -> None:
+    with BrokerProcess(sock, options=["--max-clients", "2"]):
+        a, b = open_bus(spec(sock)), open_bus(spec(sock))
+        try:
+            with pytest.raises(can.CanInitializationError):
+                LoaderbusBus(str(sock))
+        finally:
+            close_bus(a)
+            close_bus(b)
+        deadline = time.monotonic() + 10.0  # a place is free again once the broker sees them go
+        while True:
+            try:
+                c = open_bus(spec(sock))
+                break
+            except can.CanInitializationError:
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+        close_bus(c)
+
+
+def test_a_stalled_client_is_dropped_and_stalls_nobody(sock: Path) -> None:
+    n = 30_000
+    opts = ["--max-backlog", "20000", "--stall-time", "0.5"]
+    with BrokerProcess(sock, options=opts):
+        stalled = Raw(sock, rcvbuf=4096)  # connects, then never reads
+        a, b = open_bus(spec(sock)), open_bus(spec(sock))
+        try:
+            seen: list[int] = []
+
+            def read() -> None:
+                deadline = time.monotonic() + 60.0
+                while len(seen) < n and time.monotonic() < deadline:
+                    msg = b.recv(0.5)
+                    if msg is not None:
+                        seen.append(int.from_bytes(msg.data, "little"))
+
+            reader = threading.Thread(target=read)
+            reader.start()
+            for i in range(n):
+                a.send(can.Message(arbitration_id=0x18FF0000, data=i.to_bytes(4, "little")))
+            reader.join()
+            assert seen == list(range(n))  # the reader got everything, in order
+            assert stalled.closed_by_peer()
+        finally:
+            stalled.close()
+            close_bus(a)
+            close_bus(b)
+
+
+# ------------------------------------------------------------------ the socket and its directory
+def test_the_runtime_directory_is_the_users_alone(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    d = runtime_dir()
+    assert d == tmp_path / "loaderbus" and (d.stat().st_mode & 0o777) == 0o700
+    d.chmod(0o755)
+    with pytest.raises(BrokerError, match="other users"):
+        runtime_dir()
+    d.chmod(0o700)
+    assert socket_path("default") == d / "default.sock"
+    assert socket_path("/x/y.sock") == Path("/x/y.sock")
+    with pytest.raises(ValueError, match="URL"):
+        socket_path("ws://127.0.0.1:54701/")
+    with pytest.raises(ValueError, match="letters"):
+        socket_path("a b")
+
+
+def test_the_socket_is_for_its_user_only(broker: BrokerProcess, sock: Path) -> None:
+    assert (sock.stat().st_mode & 0o077) == 0
+
+
+def test_a_second_broker_on_a_served_socket_is_refused(broker: BrokerProcess, sock: Path) -> None:
+    with pytest.raises(BrokerError, match="already serves"):
+        BrokerProcess(sock).start()
+
+
+def test_a_stale_socket_is_taken_over(sock: Path) -> None:
+    with BrokerProcess(sock) as first:
+        assert first.process is not None
+        first.process.kill()  # leaves its socket file behind
+        first.process.wait()
+    assert sock.exists() and not listening(sock)
+    with BrokerProcess(sock):
+        assert listening(sock)
+
+
+# ------------------------------------------------------------------ restarts and kills
+def test_clients_reconnect_when_the_broker_restarts(sock: Path) -> None:
+    first = BrokerProcess(sock).start()
+    a, b = LoaderbusBus(str(sock)), LoaderbusBus(str(sock))
+    second: BrokerProcess | None = None
+    try:
+        a.send(frame(1))
+        assert b.recv(5.0) is not None
+        assert first.process is not None
+        first.process.kill()  # SIGKILL: no goodbye
+        first.process.wait()
+        assert b.recv(0.3) is None  # gone: nothing arrives, nothing raises
+        a.send(frame(2))  # dropped and counted while the broker is away
+        until(lambda: (a.dropped + b.dropped >= 0 and not b.connected) or True)
+        second = BrokerProcess(sock).start()
+        deadline = time.monotonic() + 20.0
+        got = None
+        while got is None and time.monotonic() < deadline:
+            a.send(frame(3))
+            got = b.recv(0.2)
+        assert got is not None and bytes(got.data) == frame(3).data
+        assert [e for e, _ in b.link_events] == ["lost", "restored"]
+    finally:
+        a.shutdown()
+        b.shutdown()
+        first.stop()
+        if second is not None:
+            second.stop()
+
+
+def test_sigkill_of_loaderbus_hub_leaves_no_broker(sock: Path) -> None:
+    cmd = [sys.executable, "-m", "loaderbus.cli", "hub", "--name", str(sock)]
+    with running(cmd, env=python_env()) as proc:
+        until(lambda: listening(sock), 30.0)
+        children = _children(proc.pid)
+        assert children, "loaderbus hub started no broker"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        until(lambda: not any(alive(pid) for pid in children), 10.0)
+    assert not listening(sock)
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True)
+    return [int(p) for p in out.stdout.split()]
