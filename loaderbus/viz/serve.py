@@ -92,4 +92,6 @@ def serve(
     """
     if not Path(rrd).is_file():
         raise FileNotFoundError(f"{rrd}: no such recording")
-    return WebViewer(rrd, bind=bind, grpc_port=grpc_port, web_port=web_port).start()
+    viewer = WebViewer(rrd, bind=bind, grpc_port=grpc_port, web_port=web_port)
+    viewer.start()
+    return viewer
