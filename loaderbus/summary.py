@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from loaderbus import analysis
+from loaderbus import analysis, gaps
 from loaderbus.analysis import DecodedLogLike, PhaseSpan
 
 #: A reverse motion counts when it was faster than this, m/s (the analysis' one threshold).
@@ -96,17 +96,23 @@ class Totals:
 class SessionSummary:
     cycles: list[CycleSummary]
     totals: Totals
+    link_gaps: list[gaps.LinkGap] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
-        """``summary.json``: ``cycles`` (see :meth:`CycleSummary.to_dict`) and ``totals``."""
-        return {"cycles": [c.to_dict() for c in self.cycles], "totals": asdict(self.totals)}
+        """``summary.json``: ``cycles`` (see :meth:`CycleSummary.to_dict`), ``totals`` and
+        ``link_gaps`` (the logger's lost bus link, :mod:`loaderbus.gaps`)."""
+        return {
+            "cycles": [c.to_dict() for c in self.cycles],
+            "totals": asdict(self.totals),
+            "link_gaps": [g.to_dict() for g in self.link_gaps],
+        }
 
 
 def summarize(log: DecodedLogLike) -> SessionSummary:
     """Per-cycle and total figures of a loading session's decoded log."""
     span = analysis.log_span(log)
     if span is None:
-        return SessionSummary([], Totals(0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        return SessionSummary([], Totals(0, 0.0, 0.0, 0.0, 0.0, 0.0), gaps.link_gaps(log))
     t_start, t_end = span
     spans = analysis.log_phase_spans(log, end_s=t_end)
     count = analysis.sampled(log, "cycle_count")
@@ -174,7 +180,7 @@ def summarize(log: DecodedLogLike) -> SessionSummary:
         tonnes_per_hour=tonnes / (duration / 3600.0) if duration > 0 else 0.0,
         tonnes_per_litre=tonnes / fuel if fuel > 0 else 0.0,
     )
-    return SessionSummary(cycles, totals)
+    return SessionSummary(cycles, totals, gaps.link_gaps(log))
 
 
 def _fmt(v: float | None, spec: str) -> str:
@@ -208,4 +214,6 @@ def format_summary(summary: SessionSummary) -> str:
         f"{t.tonnes_per_hour:.1f} t/h, {t.tonnes_per_litre:.2f} t/L "
         f"({t.cycles_completed} {'cycle' if t.cycles_completed == 1 else 'cycles'} completed)"
     )
+    if summary.link_gaps:
+        lines.append(gaps.describe(summary.link_gaps))
     return "\n".join(lines)

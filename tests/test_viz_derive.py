@@ -337,10 +337,11 @@ def _fill(message: Any, given: dict[str, float]) -> dict[str, float | int]:
     return out
 
 
-def write_synthetic_mcap(path: Any, log: Log | None = None) -> Log:
+def write_synthetic_mcap(path: Any, log: Log | None = None, gap_at_tick: int | None = None) -> Log:
     """Pack ``log`` (default :func:`synthetic_log`) into real frames in lock-step bus order
     (machine frames of tick k, SIM_TICK(k), operator frames, SIM_TICK_ACK(k)) and log them
-    with the project's MCAP writer. Returns the synthetic log."""
+    with the project's MCAP writer; ``gap_at_tick``: the logger lost the bus for 0.5 s of
+    wall time before that tick. Returns the synthetic log."""
     from bus.codec import Packer
     from bus.mcaplog.writer import McapLogWriter
     from bus.schedule import Schedule
@@ -372,6 +373,10 @@ def write_synthetic_mcap(path: Any, log: Log | None = None) -> Log:
 
     try:
         for k, t_s in enumerate(t_pose):
+            if k == gap_at_tick:
+                writer.add_event("lost", stamp + 1e-5, "synthetic")
+                stamp += 0.5
+                writer.add_event("restored", stamp, "synthetic")
             for name in machine.due(k):
                 send(plant.pack(name, values(name, float(t_s))))
             send(plant.pack(contract.SIM_TICK, {"TickNumber": k, "SimTime": float(t_s)}))

@@ -54,7 +54,7 @@ def documented_paths() -> list[str]:
 def converted(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Path, Path]]:
     tmp = tmp_path_factory.mktemp("view")
     mcap = tmp / "cycle.mcap"
-    write_synthetic_mcap(mcap)
+    write_synthetic_mcap(mcap, gap_at_tick=100)  # with a gap in the bus link
     rrd = tmp / "cycle.rrd"
     assert cli.main(["view", str(mcap), "--rrd", str(rrd)]) == 0
     yield mcap, rrd, tmp
@@ -99,6 +99,9 @@ def test_rrd_holds_the_documented_paths_with_every_sample(
 
     assert entries("/log/phase") == 8
     assert entries("/log/dm1/DM1_ENGINE") == 2
+    # the gap the logger recorded, placed at the last frame before it
+    assert [e.event for e in decoded.events] == ["lost", "restored"]
+    assert entries("/log/bus_link") == 1
 
 
 #: Windows of the screenshot tests: the README's, and a narrow, tall one (the diagram

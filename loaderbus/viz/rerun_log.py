@@ -47,6 +47,9 @@ Derived views, named after the paper
     ``/log/phase``                        TextLog, one entry per phase change, in the
                                           phase's colour (the colour legend of the views)
     ``/log/reversing``                    TextLog, one entry per reversing point
+    ``/log/bus_link``                     TextLog, one entry per gap in the logger's bus
+                                          link (:mod:`loaderbus.gaps`), at the last frame
+                                          before it
     ``/log/dm1/<MESSAGE>``                TextLog, one entry per change of a DM1 message's
                                           first DTC or lamps
 
@@ -73,6 +76,7 @@ import numpy as np
 import rerun as rr
 from cantools.database.can import Database
 
+from loaderbus import gaps
 from loaderbus.viz import blueprint, derive, layout
 from loaderbus.viz.derive import CycleSeries, LogLike
 
@@ -704,4 +708,14 @@ def _log_derived(
             counts[f"/log/dm1/{name}"] = _log_text(
                 times, texts, levels, f"/log/dm1/{name}", rec, since_s
             )
+    link = [g for g in gaps.link_gaps(decoded) if g.at_s is not None]
+    if link:
+        counts["/log/bus_link"] = _log_text(
+            np.asarray([g.at_s for g in link], dtype=float),
+            [gaps.describe([g]) for g in link],
+            ["WARN"] * len(link),
+            "/log/bus_link",
+            rec,
+            since_s,
+        )
     return counts
