@@ -54,6 +54,8 @@ MAX_BACKLOG = 2 * 1024 * 1024
 STALL_TIME_S = 2.0
 #: Seconds a new connection has to say hello.
 HELLO_TIMEOUT_S = 5.0
+#: How often the broker looks for stalled and silent clients, s.
+WATCH_INTERVAL_S = 0.1
 #: Bytes read from a socket at a time (into one buffer kept for it: a fresh large
 #: buffer per read would cost an mmap and its page faults every time).
 READ_SIZE = 64 * 1024
@@ -118,6 +120,7 @@ class _Client:
         "rejected",
         "sock",
         "welcomed",
+        "writing",
     )
 
     def __init__(self, sock: socket.socket, number: int) -> None:
@@ -128,6 +131,7 @@ class _Client:
         self.outbuf = bytearray()
         self.last_taken = time.monotonic()
         self.welcomed = False
+        self.writing = False  # registered for EVENT_WRITE (a backlog the socket refused)
         self.accepted = 0
         self.rejected: Counter[str] = Counter()
 
@@ -176,6 +180,7 @@ class Broker:
 
     # ------------------------------------------------------------------ the loop
     def serve(self, stop: threading.Event) -> None:
+        next_watch = 0.0
         try:
             while not stop.is_set():
                 for key, events in self._sel.select(timeout=0.2):
@@ -187,7 +192,10 @@ class Broker:
                         self._read(client)
                     if events & selectors.EVENT_WRITE and client.sock in self._clients:
                         self._write(client)
-                self._watch(time.monotonic())
+                now = time.monotonic()
+                if now >= next_watch:  # housekeeping a few times a second, not per frame
+                    self._watch(now)
+                    next_watch = now + WATCH_INTERVAL_S
         finally:
             self.close()
 
@@ -276,9 +284,12 @@ class Broker:
         if sent:
             del client.outbuf[:sent]
             client.last_taken = time.monotonic()
-        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if client.outbuf else 0)
-        with contextlib.suppress(KeyError, ValueError):
-            self._sel.modify(client.sock, events, client)
+        writing = bool(client.outbuf)
+        if writing != client.writing:  # one epoll_ctl only when the interest changes
+            client.writing = writing
+            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if writing else 0)
+            with contextlib.suppress(KeyError, ValueError):
+                self._sel.modify(client.sock, events, client)
 
     def _watch(self, now: float) -> None:
         for client in list(self._clients.values()):
