@@ -1,0 +1,1 @@
+"""Studies: many variants of one session, their table and their figures (issue 11)."""
