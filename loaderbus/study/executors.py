@@ -17,9 +17,10 @@ the results, and so the table, do not depend on the executor.
 - :class:`DaskExecutor`: a ``distributed`` cluster (``--scheduler tcp://HOST:PORT``, or a
   ``LocalCluster`` given by a test). Variants are submitted as data to
   ``run_task`` (pickled by reference: the workers need loaderbus installed); a worker that
-  dies loses its running variant, which the scheduler runs once more
-  (``allowed_failures = 1``, set on the scheduler for this) before Dask reports
-  ``KilledWorker``, which becomes a failed row.
+  dies loses its running variant, which the scheduler runs once more before Dask reports
+  ``KilledWorker``, which becomes a failed row. For this the study sets, on the
+  scheduler, ``allowed_failures = 1`` and ``worker-saturation = 1.0`` (a worker holds
+  only the variants it runs, so none queued behind a dying one is blamed).
 """
 
 from __future__ import annotations
@@ -172,10 +173,14 @@ class PoolExecutor:
 # --- Dask -----------------------------------------------------------------------------------
 
 
-def _allow_one_retry(dask_scheduler: Any) -> int:
-    """On the scheduler: a task whose worker died is run once more, then KilledWorker."""
-    before = int(dask_scheduler.allowed_failures)
+def _one_retry_no_queue(dask_scheduler: Any) -> tuple[int, float]:
+    """On the scheduler: a task whose worker died is run once more, then KilledWorker;
+    and a worker holds no more tasks than it has threads (``worker-saturation`` 1.0), so
+    that a dying worker takes down only the variant it was running, none queued behind
+    it. Returns the values it replaced."""
+    before = (int(dask_scheduler.allowed_failures), float(dask_scheduler.WORKER_SATURATION))
     dask_scheduler.allowed_failures = ATTEMPTS - 1
+    dask_scheduler.WORKER_SATURATION = 1.0
     return before
 
 
@@ -201,7 +206,7 @@ class DaskExecutor:
             return
         client = self._client()
         try:
-            client.run_on_scheduler(_allow_one_retry)
+            client.run_on_scheduler(_one_retry_no_queue)
             self.workers = len(client.scheduler_info().get("workers", {}))
             futures = {
                 client.submit(
@@ -209,14 +214,13 @@ class DaskExecutor:
                 ): t
                 for t in tasks
             }
-            pending = set(futures)
-            while pending and not stop.is_set():
-                try:
-                    done, pending = distributed.wait(
-                        pending, timeout=POLL_S, return_when="FIRST_COMPLETED"
-                    )
-                except TimeoutError:
+            pending = list(futures)
+            while pending and not stop.wait(POLL_S):
+                done = [f for f in pending if f.done()]
+                if not done:
                     continue
+                taken = {id(f) for f in done}
+                pending = [f for f in pending if id(f) not in taken]
                 for f in sorted(done, key=lambda f: futures[f]["index"]):
                     on_result(_dask_result(f, futures[f]))
             if pending:

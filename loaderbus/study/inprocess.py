@@ -58,13 +58,15 @@ def _run(task: Mapping[str, Any], over_bus: bool) -> tuple[DecodedLog, dict[str,
     )
     if task.get("log"):
         write_log(result, cfg, Path(task["log"]))
+    log = decoded(result, cfg)
+    ends = [float(m.t_s[-1]) for m in log.messages.values() if len(m.t_s)]
     session = {
-        "sim_time_s": result.sim_time_s,
+        "sim_time_s": max(ends, default=0.0),  # as for a log read back
         "cycles_completed": float(result.status.cycle_count),
         "ticks": float(result.ticks),
         "frames": float(len(result.frames)),
     }
-    return decoded(result, cfg), session
+    return log, session
 
 
 def run_cosim_task(task: Mapping[str, Any]) -> tuple[DecodedLog, dict[str, float]]:

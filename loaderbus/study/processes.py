@@ -1,5 +1,11 @@
 """A variant's session as separate processes (``--processes``): hub, logger, operator-ecu
-and plant-ecu started by :func:`loaderbus.launcher.run`, its MCAP log read back."""
+and plant-ecu started by :func:`loaderbus.launcher.run`, its MCAP log read back.
+
+The launcher stops the processes when it sees the operator done, some ticks after the
+fact (it looks every 0.25 s of wall time), so the log is cut after the tick in which the
+operator first reported its cycles complete (OPERATOR_STATUS goes out every tick): where
+the in-process runners stop. Then the three runners judge the same frames.
+"""
 
 from __future__ import annotations
 
@@ -10,12 +16,29 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import tomli_w
 
-from bus.mcaplog.reader import DecodedLog, load_log
+from bus.mcaplog.reader import DecodedLog, decode_frames, load_log
 from dbc import contract
 from dbc.errors import RunError
-from loaderbus import launcher
+from loaderbus import analysis, launcher
+
+
+def trimmed(log: DecodedLog, cycles: int) -> DecodedLog:
+    """``log`` up to the end of the tick in which OPERATOR_STATUS first counted
+    ``cycles`` (unchanged if it never did), decoded anew."""
+    count = analysis.sampled(log, "cycle_count")
+    reached = np.flatnonzero(count.v >= cycles)
+    if reached.size == 0:
+        return log
+    t_done = float(count.t[reached[0]])
+    keep = np.flatnonzero(log.frames.t_s <= t_done + 1e-9)
+    if keep.size == len(log.frames):
+        return log
+    frames = [log.frames.frame(int(i)) for i in keep]
+    table, series = decode_frames(frames, analysis.database_from_text(log.dbc_text))
+    return DecodedLog(log.dbc_text, log.config, table, series, log.complete)
 
 
 def run_processes_task(task: Mapping[str, Any]) -> tuple[DecodedLog, dict[str, float]]:
@@ -39,7 +62,7 @@ def run_processes_task(task: Mapping[str, Any]) -> tuple[DecodedLog, dict[str, f
         log_path = out / "bus.mcap"
         if not log_path.exists():
             raise RunError("; ".join(result.errors) or "the processes wrote no log")
-        log = load_log(log_path)
+        log = trimmed(load_log(log_path), int(task["cycles"]))
         if task.get("log"):
             Path(task["log"]).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(log_path, task["log"])
@@ -50,10 +73,10 @@ def run_processes_task(task: Mapping[str, Any]) -> tuple[DecodedLog, dict[str, f
         raise RunError("; ".join(problems))
     ticks = log.messages.get(contract.SIM_TICK)
     ends = [float(m.t_s[-1]) for m in log.messages.values() if len(m.t_s)]
-    summary = result.summary
+    count = analysis.sampled(log, "cycle_count")
     session = {
         "sim_time_s": max(ends, default=0.0),
-        "cycles_completed": float(summary.totals.cycles_completed) if summary else math.nan,
+        "cycles_completed": float(count.v.max()) if len(count) else math.nan,
         "ticks": float(len(ticks.t_s)) if ticks is not None else math.nan,
         "frames": float(len(log.frames)),
     }
