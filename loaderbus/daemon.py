@@ -112,6 +112,29 @@ def add_runtime_arguments(parser: argparse.ArgumentParser, default_schedule: str
     )
 
 
+def add_fmu_arguments(parser: argparse.ArgumentParser, role: str) -> None:
+    """``--fmu`` and ``--map``: an FMU instead of loaderbus's own model (loaderbus.fmu)."""
+    g = parser.add_argument_group("FMU")
+    g.add_argument(
+        "--fmu",
+        metavar="FILE.fmu",
+        help=f"run an FMI 2.0 co-simulation {role} FMU instead of loaderbus's model; it and "
+        "its mapping are checked before the run",
+    )
+    g.add_argument(
+        "--map",
+        metavar="MAPPING.toml",
+        help="with --fmu: which FMU variable carries which DBC signal, with units (default: "
+        "variables named as the DBC's signals, as in loaderbus's own FMUs)",
+    )
+
+
+def check_fmu_arguments(args: argparse.Namespace) -> None:
+    """``--map`` needs ``--fmu``."""
+    if getattr(args, "map", None) and not getattr(args, "fmu", None):
+        raise ValueError("--map needs --fmu")
+
+
 def configure_logging(args: argparse.Namespace) -> None:
     level = args.log_level or ["WARNING", "INFO", "DEBUG"][min(args.verbose, 2)]
     logging.basicConfig(

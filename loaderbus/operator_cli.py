@@ -22,6 +22,7 @@ from dbc.parameters import ConfigError
 from dbc.workplace import Workplace, load_values
 from loaderbus import daemon
 from loaderbus.command import run_command
+from loaderbus.fmu import apps as fmu_apps
 from operator_ecu.ecu import OperatorApplication
 from operator_ecu.params import load_operator
 
@@ -37,7 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="examples:\n"
         "  operator-ecu --start-hub                          real time on the default hub\n"
         "  operator-ecu --schedule lockstep --cycles 4       four loading cycles, then exit\n"
-        "  operator-ecu --set layout.b=12 --operator my_operator.toml",
+        "  operator-ecu --set layout.b=12 --operator my_operator.toml\n"
+        "  operator-ecu --fmu operator.fmu                    an operator FMU instead",
     )
     transports.add_bus_arguments(parser)
     parser.add_argument(
@@ -52,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
         "0 = run until stopped (default)",
     )
     daemon.add_runtime_arguments(parser, default_schedule=ecu.Mode.REALTIME.value)
+    daemon.add_fmu_arguments(parser, "operator")
     return parser
 
 
@@ -74,19 +77,28 @@ def run(args: argparse.Namespace) -> int:
         params, workplace = load_config(args)
         if args.cycles < 0:
             raise ConfigError(f"--cycles {args.cycles}: must be >= 0")
+        daemon.check_fmu_arguments(args)
         spec = transports.spec_from_args(args)
         max_ticks = ecu.max_ticks_for(args.duration)
     except ValueError as e:
         raise e if isinstance(e, ConfigError) else ConfigError(str(e)) from e
     mode = ecu.Mode(args.schedule)
-    apps: list[OperatorApplication] = []
+    apps: list[OperatorApplication | fmu_apps.FmuOperator] = []
+    # an FMU (and its mapping) is checked, and started, before any bus is opened
+    fmu_app = None
+    if args.fmu:
+        fmu_app = fmu_apps.operator_from_files(args.fmu, args.map, cycles=args.cycles or None)
 
     def make_runner(bus: can.BusABC) -> ecu.EcuRunner:
-        app = OperatorApplication(params, workplace, cycles=args.cycles or None)
+        app = fmu_app or OperatorApplication(params, workplace, cycles=args.cycles or None)
         apps.append(app)
         return ecu.EcuRunner(bus, app, role=ecu.Role.FOLLOWER, mode=mode)
 
-    code = daemon.run_daemon(PROG, args, spec, make_runner, max_ticks=max_ticks)
+    try:
+        code = daemon.run_daemon(PROG, args, spec, make_runner, max_ticks=max_ticks)
+    finally:
+        if fmu_app is not None:
+            fmu_app.close()
     if apps:
         st = apps[0].status
         log.info("operator status at exit: %s, %d cycles", st.phase, st.cycle_count)

@@ -28,6 +28,7 @@ from dbc.parameters import ConfigError
 from dbc.workplace import Workplace, load_values
 from loaderbus import daemon
 from loaderbus.command import run_command
+from loaderbus.fmu import apps as fmu_apps
 from plant_ecu import bench
 from plant_ecu.ecu import PlantApplication
 from plant_ecu.params import load_machine
@@ -45,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
         "  plant-ecu --start-hub                       real time on the default hub\n"
         "  plant-ecu --schedule lockstep -i virtual    lock-step (with operator-ecu)\n"
         "  plant-ecu --set lift_control.scale=0.5 --set layout.b=12\n"
+        "  plant-ecu --fmu wheel_loader.fmu --map wheel_loader.toml   a plant FMU instead\n"
         "  plant-ecu bench --json",
     )
     transports.add_bus_arguments(parser)
@@ -52,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--machine", metavar="FILE", help="machine file (default: the packaged machine.toml)"
     )
     daemon.add_runtime_arguments(parser, default_schedule=ecu.Mode.REALTIME.value)
+    daemon.add_fmu_arguments(parser, "plant")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     bench = sub.add_parser(
         "bench",
@@ -110,14 +113,19 @@ def run(args: argparse.Namespace) -> int:
         machine, workplace = load_config(args)
         if args.command == "bench":
             return run_bench(machine, workplace, args.json)
+        daemon.check_fmu_arguments(args)
         spec = transports.spec_from_args(args)
         max_ticks = ecu.max_ticks_for(args.duration)
     except ValueError as e:
         raise e if isinstance(e, ConfigError) else ConfigError(str(e)) from e
     mode = ecu.Mode(args.schedule)
+    # an FMU and its mapping are checked, and the FMU started, before any bus is opened
+    fmu_app = fmu_apps.plant_from_files(args.fmu, args.map, machine) if args.fmu else None
 
     def make_runner(bus: can.BusABC) -> ecu.EcuRunner:
-        app = PlantApplication(machine, workplace, tick_period_s=contract.tick_period_s())
+        app = fmu_app or PlantApplication(
+            machine, workplace, tick_period_s=contract.tick_period_s()
+        )
         return ecu.EcuRunner(
             bus,
             app,
@@ -127,7 +135,11 @@ def run(args: argparse.Namespace) -> int:
             startup_timeout_s=args.peer_timeout,
         )
 
-    return daemon.run_daemon(PROG, args, spec, make_runner, max_ticks=max_ticks)
+    try:
+        return daemon.run_daemon(PROG, args, spec, make_runner, max_ticks=max_ticks)
+    finally:
+        if fmu_app is not None:
+            fmu_app.close()
 
 
 if __name__ == "__main__":

@@ -46,7 +46,7 @@ from plant_ecu.loader import WheelLoader
 from plant_ecu.params import machine_document, machine_params
 
 #: The module name the slave has inside the FMU (``resources/slavemodule.txt``).
-SLAVE_MODULE = "loaderbus_slave"
+SLAVE_MODULE = slave.SLAVE
 #: pythonfmu's binaries that the FMU carries.
 PLATFORMS = ("linux64", "win64")
 #: The importer's Python.
@@ -188,7 +188,10 @@ def _spec(
         "parameters": [{k: v for k, v in e.items() if k != "start"} for e in parameters],
         "config": json.loads(json.dumps(config)),
         "unit_definitions": {u: units.base_unit(u) for u in sorted(used)},
-        "bundle": {name: tree_digest(path) for name, path in _packages().items()},
+        "bundle": {
+            slave.SLAVE: tree_digest(Path(slave.__file__)),
+            **{name: tree_digest(path) for name, path in _packages().items()},
+        },
     }
 
 

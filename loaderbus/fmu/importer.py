@@ -19,6 +19,7 @@ from ctypes import byref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree
 
 import fmpy
 from fmpy import fmi2
@@ -55,6 +56,18 @@ def _unit_of(v: ScalarVariable) -> str:
     return str(getattr(declared, "unit", "") or "") if declared is not None else ""
 
 
+def _fmi_version(path: Path) -> str:
+    """The ``fmiVersion`` of the FMU's model description (FmuError when there is none)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            root = ElementTree.fromstring(z.read("modelDescription.xml"))
+    except KeyError:
+        raise FmuError(f"{path}: not an FMU (no modelDescription.xml)") from None
+    except ElementTree.ParseError as e:
+        raise FmuError(f"{path}: not a readable FMU: modelDescription.xml: {e}") from None
+    return str(root.get("fmiVersion", "?"))
+
+
 def read_description(path: str | Path) -> ModelDescription:
     """The FMU's model description, checked: FMI 2.0 with co-simulation, a binary for this
     platform. :class:`FmuError` (one line) otherwise."""
@@ -63,6 +76,9 @@ def read_description(path: str | Path) -> ModelDescription:
         raise FmuError(f"{path}: no such file")
     if not zipfile.is_zipfile(path):
         raise FmuError(f"{path}: not an FMU (not a zip archive)")
+    version = _fmi_version(path)
+    if version != "2.0":
+        raise FmuError(f"{path}: FMI {version}; only FMI 2.0 co-simulation FMUs are supported")
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as e:  # fmpy raises plain exceptions for a bad archive or XML

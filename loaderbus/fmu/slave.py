@@ -71,8 +71,12 @@ STATE_VALID = "machine_state_valid"
 
 
 def tree_digest(root: Path) -> str:
-    """SHA-256 over a package's sources (relative path and bytes, sorted by path)."""
+    """SHA-256 over a package's sources (relative path and bytes, sorted by path), or
+    over one module's file."""
     h = hashlib.sha256()
+    if root.is_file():
+        h.update(root.read_bytes())
+        return h.hexdigest()
     files = sorted(
         p
         for p in root.rglob("*")
@@ -86,20 +90,40 @@ def tree_digest(root: Path) -> str:
     return h.hexdigest()
 
 
+#: The digest of this module's own source (what ``interface.json`` names ``SLAVE``).
+SLAVE = "loaderbus_slave"
+OWN_DIGEST = tree_digest(Path(__file__))
+#: The attribute a checked module is stamped with (its directory may be gone later: the
+#: FMU that brought it was freed, its files removed).
+STAMP = "_loaderbus_fmu_digest"
+
+
 def bundle_problem(resources: Path, digests: Mapping[str, str]) -> str | None:
-    """Why the packages this process imported are not the bundled ones, or None."""
+    """Why the modules this process runs are not the ones the FMU bundles, or None (then
+    they are stamped as checked)."""
+    checked = []
     for name, digest in digests.items():
+        if name == SLAVE:
+            if digest != OWN_DIGEST:
+                return (
+                    "this process already runs another version of loaderbus's FMU slave (from "
+                    "another loaderbus FMU): run this FMU in a process of its own"
+                )
+            continue
         module = sys.modules.get(name)
         if module is None or module.__file__ is None:
-            continue  # not imported yet: the bundled copy will be (resources lead sys.path)
+            continue  # not imported: the bundled copy will be (resources lead sys.path)
+        stamped = getattr(module, STAMP, None)
         where = Path(module.__file__).resolve().parent
-        if where == (resources / name).resolve():
-            continue
-        if tree_digest(where) != digest:
+        found = stamped or (tree_digest(where) if where.is_dir() else None)
+        if found != digest:
             return (
                 f"this process already imported another version of {name!r} (from {where}); "
                 "the FMU bundles its own: run it in a process without that version"
             )
+        checked.append(module)
+    for module in checked:
+        setattr(module, STAMP, digests[module.__name__])
     return None
 
 

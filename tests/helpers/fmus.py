@@ -43,16 +43,26 @@ def build_with_pythonfmu(source: Path, directory: Path) -> Path:
     return fmu
 
 
-def rewrite(src: Path, dst: Path, member: str, old: str, new: str) -> Path:
-    """A copy of the FMU ``src`` with ``old`` replaced by ``new`` in ``member``."""
+def rewrite(
+    src: Path,
+    dst: Path,
+    member: str,
+    old: str,
+    new: str,
+    renames: dict[str, str] | None = None,
+) -> Path:
+    """A copy of the FMU ``src`` with ``old`` replaced by ``new`` in ``member`` (and
+    members renamed by ``renames``; ``old`` is replaced in those too)."""
+    renames = renames or {}
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item.filename)
-            if item.filename == member:
+            if item.filename == member or item.filename in renames:
                 text = data.decode("utf-8")
-                assert old in text, f"{old!r} not in {member}"
+                if item.filename == member:
+                    assert old in text, f"{old!r} not in {member}"
                 data = text.replace(old, new).encode("utf-8")
-            zout.writestr(item, data)
+            zout.writestr(renames.get(item.filename, item.filename), data)
     return dst
 
 
