@@ -42,6 +42,16 @@ def child_env(env: dict[str, str] | None = None) -> dict[str, str]:
     return out
 
 
+def module_argv(module: str, *args: str) -> list[str]:
+    """The command line running ``module``'s ``main()`` in a fresh interpreter.
+
+    Not ``python -m``: runpy would run a module its own package has already imported
+    (``bus.transports`` imports the broker) a second time, with a warning each start.
+    """
+    code = f"import sys; from {module} import main; sys.exit(main(sys.argv[1:]))"
+    return [sys.executable, "-c", code, *args]
+
+
 def die_with_parent(signum: int = signal.SIGTERM) -> bool:
     """In a child started by loaderbus: get ``signum`` when the parent dies.
 

@@ -40,7 +40,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bus.frames import fields_problem
-from bus.lifecycle import ChildError, ChildProcess, die_with_parent
+from bus.lifecycle import ChildError, ChildProcess, die_with_parent, module_argv
 from bus.transports import wire
 from dbc.errors import LinkError
 
@@ -315,7 +315,9 @@ class Broker:
             summary = f"; dropped {sum(client.rejected.values())} bad frame(s): " + ", ".join(
                 f"{n} x {r}" for r, n in client.rejected.items()
             )
-        if reason is None:
+        if reason is None and not client.welcomed:  # a probe (``listening``): no client
+            log.debug("%s closed before its hello", client.name)
+        elif reason is None:
             log.info("%s left after %d frames%s", client.name, client.accepted, summary)
         else:
             log.warning("%s dropped: %s%s", client.name, reason, summary)
@@ -349,7 +351,7 @@ class BrokerProcess(ChildProcess):
 
     def __init__(self, path: Path, *, options: Sequence[str] = (), **kwargs: object) -> None:
         super().__init__(
-            [sys.executable, "-m", "bus.transports.broker", "--socket", str(path), *options],
+            module_argv("bus.transports.broker", "--socket", str(path), *options),
             ready=lambda: listening(path),
             **kwargs,  # type: ignore[arg-type]
         )

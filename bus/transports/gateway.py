@@ -28,7 +28,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
-from bus.lifecycle import ChildError, ChildProcess, die_with_parent
+from bus.lifecycle import ChildError, ChildProcess, die_with_parent, module_argv
 from bus.transports import wire
 from bus.transports.base import port_accepts
 from dbc.errors import BadInput, LinkError
@@ -192,7 +192,7 @@ class GatewayProcess(ChildProcess):
         self, listen: str, socket_path: Path, cert: Path, key: Path, token_file: Path, **kw: object
     ) -> None:
         host, port = parse_address(listen)
-        argv = [sys.executable, "-m", "bus.transports.gateway", "--listen", listen]
+        argv = module_argv("bus.transports.gateway", "--listen", listen)
         argv += ["--socket", str(socket_path), "--tls-cert", str(cert), "--tls-key", str(key)]
         argv += ["--token-file", str(token_file)]
         super().__init__(argv, ready=lambda: port_accepts(host, port, 0.2), **kw)  # type: ignore[arg-type]

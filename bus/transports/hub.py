@@ -18,12 +18,11 @@ from __future__ import annotations
 import ipaddress
 import logging
 import socket
-import sys
 from collections.abc import Sequence
 from types import TracebackType
 from typing import IO
 
-from bus.lifecycle import ChildError, ChildProcess
+from bus.lifecycle import ChildError, ChildProcess, module_argv
 from bus.transports.base import BusSpec, port_accepts
 from dbc.errors import LinkError
 
@@ -124,16 +123,9 @@ class Hub(ChildProcess):
         return BusSpec(interface="remote", channel=self.channel, source="flag")
 
     def command(self) -> list[str]:
-        return [
-            sys.executable,
-            "-m",
-            "bus.transports.hub_server",
-            "-H",
-            self.host,
-            "-p",
-            str(self.port),
-            *self.options,
-        ]
+        return module_argv(
+            "bus.transports.hub_server", "-H", self.host, "-p", str(self.port), *self.options
+        )
 
     def start(self) -> Hub:
         """Start the child and wait until the port accepts connections."""
