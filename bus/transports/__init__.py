@@ -53,6 +53,7 @@ import can.util
 
 from bus.transports.base import SOURCES, BusError, BusLost, BusSpec, Provider, Server, port_accepts
 from bus.transports.broker import DEFAULT_NAME
+from bus.transports.faults import FaultyProvider
 from bus.transports.loaderbus_provider import LoaderbusProvider
 from bus.transports.local import MulticastProvider, SocketcanProvider, VirtualProvider
 from bus.transports.remote import RemoteProvider, remote_address
@@ -113,6 +114,10 @@ _providers: dict[int, Provider] = {}
 def provider_for(interface: str) -> Provider:
     """The provider of ``interface`` (python-can's defaults when loaderbus has none)."""
     return PROVIDERS.get(interface, _GENERIC)
+
+
+#: ``faulty`` wraps any other interface: it asks the others' providers.
+PROVIDERS["faulty"] = FaultyProvider(provider_for)
 
 
 #: What ``recv``/``send`` raise when the link is gone, over every provider:
