@@ -98,7 +98,8 @@ def add_runtime_arguments(parser: argparse.ArgumentParser, default_schedule: str
     g.add_argument(
         "--start-hub",
         action="store_true",
-        help="start a python-can-remote hub on the loopback channel if none listens",
+        help="start the bus's server if none serves it (the loaderbus broker, or a hub on a "
+        "loopback address for -i remote)",
     )
     g.add_argument(
         "--ready-file",

@@ -75,8 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--start-hub",
         action="store_true",
-        help="start a python-can-remote hub on the loopback channel if none listens "
-        "(stopped at exit)",
+        help="start the bus's server if none serves it (the loaderbus broker, or a hub on a "
+        "loopback address for -i remote; stopped at exit)",
     )
     add_bus_arguments(parser)
 

@@ -20,7 +20,7 @@ HELP = "run a loading session: hub, plant-ecu, operator-ecu and logger as proces
 DESCRIPTION = (
     "Run a loading session as separate processes over the bus (lock-step by "
     "default), log every frame to MCAP and print a summary. Without bus flags a private "
-    "python-can-remote hub on a free 127.0.0.1 port is started and stopped. The run folder "
+    "loaderbus broker (a Unix socket only you can reach) is started and stopped. The run folder "
     "gets bus.mcap, summary.json, the effective configuration, the figures and each "
     "process's log."
 )
