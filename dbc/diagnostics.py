@@ -97,6 +97,15 @@ class Dtc(IntEnum):
         "engine stalled: restart with neutral, brake, throttle released, levers centred",
     )
 
+    #: Operator side: the machine it drives was restarted (its simulated time ran back) or
+    #: jumped (a pose further than it can move in the time passed); the operator held
+    #: neutral and the brakes and starts its cycle again from what it sees.
+    MACHINE_RESTARTED = (
+        520200,
+        "ERRATIC",
+        "machine restarted or its pose jumped: operator stopped, starts its cycle again",
+    )
+
     @property
     def fmi(self) -> int:
         """The FMI number (from the DBC's ``DTC1_FMI`` value table)."""

@@ -11,11 +11,21 @@ MACHINE_CONTROLS, BJM1, OPERATOR_STATUS and DM1_OPERATOR (the runner adds SIM_TI
 With ``cycles`` set (it then also sets the model's ``session.cycles``) the application is
 done at the tick whose OPERATOR_STATUS first reports that many completed cycles (that
 status frame is still sent); without it, when the model has finished.
+
+A machine that was restarted (simulated time running back, as a plant restarted in
+lock-step does) or whose pose jumps further than it can move (``supervision.max_speed``
+x the time passed + ``position_margin``: a plant restarted in real time is back at its
+start pose) is never driven on in the interrupted phase: the operator holds neutral and
+the brakes for ``supervision.restart_hold``, reports ``Dtc.MACHINE_RESTARTED`` meanwhile,
+then starts its cycle again with a fresh model from what it sees. Completed cycles are
+kept across restarts.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -31,9 +41,17 @@ from dbc.signals import (
     state_from_values,
     status_to_messages,
 )
-from dbc.vectors import Controls, OperatorStatus
+from dbc.vectors import Controls, MachineState, OperatorStatus
 from dbc.workplace import Workplace
 from operator_ecu.model import OperatorModel
+from operator_ecu.params import operator_params
+
+
+def hold() -> Controls:
+    """What the operator commands while it holds after a machine restart: neutral, no
+    throttle, full brake, levers centred."""
+    return Controls(direction=0, throttle=0.0, brake=1.0)
+
 
 log = logging.getLogger(__name__)
 
@@ -68,25 +86,64 @@ class OperatorApplication:
             # the model's own session length follows the requested cycles
             params = {**params, "session": {**params["session"], "cycles": cycles}}
         self.model = model if model is not None else OperatorModel(params, workplace)
+        self._params, self._workplace = params, workplace
+        self.supervision = operator_params(params).supervision
         self.cycles = cycles
         self.receives = machine_state_messages(db)
         self.state_lost = False
         self.lost_occurrences = 0
         self.controls = Controls()
         self._done = False
+        #: Machine restarts (or pose jumps) seen, and cycles completed before the last one.
+        self.restarts = 0
+        self._cycles_before = 0
+        self._hold_until: float | None = None
+        self._last: tuple[float, float, float] | None = None  # t, x, z of the last state
 
     @property
     def status(self) -> OperatorStatus:
-        return self.model.status
+        st = self.model.status
+        if not self._cycles_before:
+            return st
+        return dataclasses.replace(st, cycle_count=st.cycle_count + self._cycles_before)
+
+    def _restarted(self, t_s: float, state: MachineState) -> str | None:
+        """Why the machine is not the one of the last tick, or None."""
+        last, self._last = self._last, (t_s, state.x_m, state.z_m)
+        if last is None:
+            return None
+        t0, x0, z0 = last
+        if t_s < t0 - 1e-9:
+            return f"its time ran back from {t0:.2f} s to {t_s:.2f} s"
+        moved = math.hypot(state.x_m - x0, state.z_m - z0)
+        limit = self.supervision.max_speed * (t_s - t0) + self.supervision.position_margin
+        if moved > limit:
+            return f"its pose jumped {moved:.1f} m in {t_s - t0:.2f} s"
+        return None
+
+    def _start_again(self, t_s: float, why: str) -> None:
+        self.restarts += 1
+        self._cycles_before = self.status.cycle_count
+        log.warning(
+            "the machine was restarted (%s) at t = %.2f s: holding, then starting the cycle "
+            "again from what is seen",
+            why,
+            t_s,
+        )
+        self.model = OperatorModel(self._params, self._workplace)
+        self._hold_until = t_s + self.supervision.restart_hold
 
     @property
     def done(self) -> bool:
         return self._done
 
     def faults(self) -> list[Fault]:
-        if not self.state_lost:
-            return []
-        return [Dtc.MACHINE_STATE_LOST.fault(occurrences=min(self.lost_occurrences, 126))]
+        out = []
+        if self._hold_until is not None:
+            out.append(Dtc.MACHINE_RESTARTED.fault(occurrences=min(self.restarts, 126)))
+        if self.state_lost:
+            out.append(Dtc.MACHINE_STATE_LOST.fault(occurrences=min(self.lost_occurrences, 126)))
+        return out
 
     def tick(self, inp: TickInput) -> FrameValues:
         valid = inp.rx.all_valid(inp.now_ns, self.receives)
@@ -94,7 +151,15 @@ class OperatorApplication:
             if self.state_lost:
                 log.warning("machine state valid again at t = %.2f s", inp.t_s)
             self.state_lost = False
-            self.controls = self.model.step(inp.t_s, state_from_values(inp.rx.values))
+            state = state_from_values(inp.rx.values)
+            why = self._restarted(inp.t_s, state)
+            if why is not None:
+                self._start_again(inp.t_s, why)
+            if self._hold_until is not None and inp.t_s < self._hold_until:
+                self.controls = hold()
+            else:
+                self._hold_until = None
+                self.controls = self.model.step(inp.t_s, state)
         else:
             if not self.state_lost:
                 self.lost_occurrences += 1
@@ -102,7 +167,7 @@ class OperatorApplication:
                     log.warning("machine state missing or invalid at t = %.2f s", inp.t_s)
             self.state_lost = True
             self.controls = self.model.step(inp.t_s, None)
-        status = self.model.status
+        status = self.status
         reached = self.cycles is not None and status.cycle_count >= self.cycles
         if reached or self.model.finished:
             self._done = True

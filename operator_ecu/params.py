@@ -208,6 +208,17 @@ class PathControlParams(Section):
 
 
 @dataclass(frozen=True)
+class SupervisionParams(Section):
+    """What the operator ECU believes of its peer: the machine cannot move faster than
+    ``max_speed``; a pose that jumps further (plus ``position_margin``), or simulated time
+    that runs back, is a machine that was restarted (or is not the one it was)."""
+
+    max_speed: float = param("m/s")
+    position_margin: float = param("m")
+    restart_hold: float = param("s")
+
+
+@dataclass(frozen=True)
 class OperatorParams(Section):
     """Every table of ``operator.toml``, typed (build with :func:`operator_params`)."""
 
@@ -227,6 +238,7 @@ class OperatorParams(Section):
     emptying: EmptyingParams
     return_: ReturnParams
     path_control: PathControlParams
+    supervision: SupervisionParams
 
 
 def default_document() -> dict[str, Any]:

@@ -1,0 +1,120 @@
+"""A machine restarted under the operator is never driven on in the interrupted phase.
+
+Issue 13's runaway: a plant restarted mid-session in lock-step starts its ticks at 0
+again, the operator's clock ran back, its levers froze and the machine reversed at full
+throttle past x = 500 m. Judged from the bus frames: the operator holds neutral and the
+brakes, reports MACHINE_RESTARTED in DM1, then completes a cycle on the new machine.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import can
+
+from bus.codec import Parser
+from bus.ecu import EcuRunner, Mode, Role
+from dbc import contract, workplace
+from dbc.diagnostics import Dtc
+from dbc.signals import signal_of
+from dbc.vectors import MachineState
+from dbc.workplace import Workplace
+from operator_ecu.ecu import OperatorApplication
+from operator_ecu.params import load_operator
+from plant_ecu.ecu import PlantApplication
+from plant_ecu.params import load_machine
+
+DB = contract.load_database()
+_channels = itertools.count()
+
+
+def _plant(bus: can.BusABC, site: Workplace) -> EcuRunner:
+    app = PlantApplication(load_machine(), site, tick_period_s=contract.tick_period_s(DB))
+    return EcuRunner(bus, app, role=Role.MASTER, mode=Mode.LOCKSTEP, clock=lambda: 0, db=DB)
+
+
+def test_a_plant_restarted_in_lockstep_does_not_run_the_machine_away() -> None:
+    site = Workplace.from_values(workplace.load_values())
+    channel = f"restart-{next(_channels)}"
+    plant_bus = can.Bus(interface="virtual", channel=channel)
+    operator_bus = can.Bus(interface="virtual", channel=channel)
+    observer = can.Bus(interface="virtual", channel=channel)
+    second_bus = None
+    x_msg, x_sig = signal_of("x_m")
+    parser = Parser(DB, [x_msg, "MACHINE_CONTROLS", "DM1_OPERATOR", "OPERATOR_STATUS"])
+    seen: list[tuple[int, float, float, float, int, int]] = []  # n, x, throttle, brake, spn, cyc
+    try:
+        plant = _plant(plant_bus, site)
+        app = OperatorApplication(load_operator(), site, cycles=1, db=DB)
+        operator = EcuRunner(
+            operator_bus, app, role=Role.FOLLOWER, mode=Mode.LOCKSTEP, clock=lambda: 0, db=DB
+        )
+        n = 0  # frames observed, as the observer's own clock
+
+        def observe() -> None:
+            nonlocal n
+            while (msg := observer.recv(0.0)) is not None:
+                n += 1
+                parser.update(n * 1_000_000, msg)  # 1 ms per frame: nothing goes stale
+                v = parser.values
+                dm1 = v("DM1_OPERATOR")
+                spn = int(dm1["DTC1_SPN_Low"]) | (int(dm1["DTC1_SPN_High"]) << 16)
+                mc = v("MACHINE_CONTROLS")
+                seen.append(
+                    (
+                        n,
+                        float(v(x_msg)[x_sig]),
+                        float(mc["ThrottleRequest"]),
+                        float(mc["ServiceBrake"]),
+                        spn,
+                        int(v("OPERATOR_STATUS")["CycleCount"]),
+                    )
+                )
+
+        def run(runner: EcuRunner, ticks: int) -> None:
+            for _ in range(ticks):
+                progressed = runner.step()
+                progressed = operator.step() or progressed
+                observe()
+                assert progressed, "lock-step stalled"
+                if app.done:
+                    return
+
+        run(plant, 700)  # 14 s in: on the way to the receiver
+        assert app.status.cycle_count == 0 and app.restarts == 0
+        restart_at = len(seen)
+        plant_bus.shutdown()
+        second_bus = can.Bus(interface="virtual", channel=channel)
+        run(_plant(second_bus, site), 6000)  # a fresh plant: ticks from 0, at the start pose
+        assert app.restarts == 1
+        after = seen[restart_at:]
+        held = [s for s in after if s[4] == int(Dtc.MACHINE_RESTARTED)]
+        assert held, "MACHINE_RESTARTED never reported in DM1_OPERATOR"
+        # while it is reported the operator holds: no throttle, full brake
+        hold = [s for s in after[: after.index(held[0]) + 30] if s[4] == int(Dtc.MACHINE_RESTARTED)]
+        assert all(s[2] == 0.0 and s[3] == 100.0 for s in hold[5:]), hold[:10]
+        assert after[-1][4] != int(Dtc.MACHINE_RESTARTED)  # and it clears
+        # the machine stays on the site (the runaway passed x = 500 m) and a cycle is done
+        assert max(abs(s[1]) for s in after) < 40.0
+        assert app.done and after[-1][5] >= 1
+    finally:
+        for b in (plant_bus, operator_bus, observer, second_bus):
+            if b is not None:
+                b.shutdown()
+
+
+def test_a_pose_that_jumps_further_than_the_machine_can_move_is_a_restart() -> None:
+    site = Workplace.from_values(workplace.load_values())
+    app = OperatorApplication(load_operator(), site, db=DB)
+    sup = app.supervision
+    assert app._restarted(0.00, MachineState(x_m=10.0, z_m=2.0)) is None
+    # 40 km/h for one tick is nothing unusual
+    assert app._restarted(0.02, MachineState(x_m=10.22, z_m=2.0)) is None
+    # 8 m in one tick (a real-time plant back at its start pose) is not this machine
+    why = app._restarted(0.04, MachineState(x_m=2.22, z_m=2.0))
+    assert why is not None and "jumped 8.0 m" in why
+    # after a long gap the allowance grows with the time passed
+    far = sup.max_speed * 10.0 + sup.position_margin - 1.0
+    assert app._restarted(10.04, MachineState(x_m=2.22 + far, z_m=2.0)) is None
+    # time running back is a restart whatever the pose
+    assert "ran back" in (app._restarted(5.0, MachineState(x_m=2.22 + far, z_m=2.0)) or "")
