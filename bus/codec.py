@@ -151,6 +151,32 @@ class SignalCodec:
             raw_by_name=raw_by_name,
         )
 
+    @property
+    def na_raw(self) -> int | None:
+        """J1939's "not available" raw value (all ones) when the DBC's range leaves it
+        free (an unsigned signal whose maximum is below it), else None."""
+        if self.signed:
+            return None
+        ones = self.mask
+        return ones if ones > self.raw_hi else None
+
+    def unavailable_kind(self, raw: int) -> str:
+        """What a raw value outside [raw_lo, raw_hi] says, in J1939's terms (SAE J1939-71
+        5.1.4): ``"not available"`` (all ones; for whole bytes, the top byte 0xFF),
+        ``"error"`` (the one below; the top byte 0xFE), else ``"out of range"``."""
+        if not self.signed:
+            if self.length % 8 == 0 and self.length > 8:
+                top = raw >> (self.length - 8)
+                if top == 0xFF:
+                    return "not available"
+                if top == 0xFE:
+                    return "error"
+            elif raw == self.mask:
+                return "not available"
+            elif raw == self.mask - 1:
+                return "error"
+        return "out of range"
+
     def raw_of(self, le: Any, be: Any) -> Any:
         """The one bit rule: this signal's raw value in a frame read as one little-endian
         (``le``) and one big-endian (``be``) word. For Python ints (a frame) and numpy
@@ -317,7 +343,8 @@ class Packer:
         Every data signal must be given (Checksum/Counter are written here and ignored if
         given). Enums take a VAL name or the raw int. A value beyond [min, max] (by more
         than half a step) is clipped, counted (``stats``) and logged once; NaN packs as
-        physical 0 (limited to [min, max]). Unknown message or signal names, unknown VAL
+        J1939's "not available" (all ones) where the DBC's range leaves it free, else as
+        physical 0 (limited to [min, max]), counted. Unknown message or signal names, unknown VAL
         names and missing signals raise ``ValueError`` (programming errors).
         """
         codec = self._codecs.get(name)
@@ -362,7 +389,9 @@ class Packer:
         if lo <= x <= hi:
             return round(x)
         # Beyond the raw bounds: within half a step it is rounding, not out of range.
-        if x != x:  # NaN
+        if x != x:  # NaN: not available (J1939) where the DBC leaves that value free
+            if sc.na_raw is not None:
+                return sc.na_raw
             self._out_of_range(codec, sc, value)
             return sc.raw_zero
         if x > hi:
@@ -410,6 +439,7 @@ class _MessageState:
         "raws",
         "stale_noted",
         "stale_ns",
+        "unavailable",
     )
 
     def __init__(self, codec: MessageCodec, stale_factor: float) -> None:
@@ -421,6 +451,7 @@ class _MessageState:
         self.raws: list[int] | None = None
         self.cache: dict[str, Value] | None = None
         self.stale_noted = False
+        self.unavailable: set[str] = set()  # signals the last frame gave no value
         self.counts = dict.fromkeys(PARSER_KINDS, 0)
 
 
@@ -430,7 +461,9 @@ class Parser:
     ``messages`` selects the DBC messages to track (default: all); frames of other DBC
     messages are counted as ``ignored``. ``stale_factor`` x cycle time is the staleness
     limit; ``max_counter_faults`` the CRC/counter fault level at which a message turns
-    invalid.
+    invalid. A value outside the DBC's range (J1939's "not available" and "error" raw
+    values among them) makes that parameter unavailable, never the frame: the others
+    are taken, it keeps its last good value (:meth:`available` says which).
     """
 
     def __init__(
@@ -498,27 +531,43 @@ class Parser:
         if codec.data_id is not None and not self._check_e2e(st, data):
             return None
         raws = codec.decode_raw(data)
-        for sc, raw in zip(codec.signals, raws, strict=True):
+        for i, (sc, raw) in enumerate(zip(codec.signals, raws, strict=True)):
             if raw < sc.raw_lo or raw > sc.raw_hi:
-                st.counts["out_of_range"] += 1
-                self._once(
-                    codec.name,
-                    "out_of_range",
-                    "%s.%s: raw %d (%r) outside [%s, %s]; frame ignored",
-                    codec.name,
-                    sc.name,
-                    raw,
-                    raw * sc.scale + sc.offset,
-                    sc.minimum,
-                    sc.maximum,
-                )
-                return None
+                self._unavailable(st, i, sc, raw)
+                raws[i] = st.raws[i] if st.raws is not None else sc.raw_zero
+            elif st.unavailable:
+                st.unavailable.discard(sc.name)
         st.raws = raws
         st.cache = None
         st.last_ns = t_ns
         st.stale_noted = False
         st.counts["accepted"] += 1
         return codec.name
+
+    def _unavailable(self, st: _MessageState, i: int, sc: SignalCodec, raw: int) -> None:
+        """One parameter the frame does not give (J1939: a value is unavailable, never
+        the frame): its last good value is kept and it is marked unavailable."""
+        st.counts["out_of_range"] += 1
+        st.unavailable.add(sc.name)
+        kind = sc.unavailable_kind(raw)
+        self._once(
+            st.codec.name,
+            f"unavailable:{sc.name}",
+            "%s.%s: raw %d (%s; %r outside [%s, %s]): last good value kept",
+            st.codec.name,
+            sc.name,
+            raw,
+            kind,
+            raw * sc.scale + sc.offset,
+            sc.minimum,
+            sc.maximum,
+        )
+
+    def available(self, name: str, signal: str) -> bool:
+        """Whether the last frame of ``name`` gave ``signal`` a value (not J1939's "not
+        available" or "error", nor outside the DBC's range); when not, :meth:`values`
+        holds its last good value."""
+        return signal not in self._state(name).unavailable
 
     def _check_e2e(self, st: _MessageState, data: bytes | bytearray) -> bool:
         """CRC then counter, with fault hysteresis. True when the values may be taken."""

@@ -316,18 +316,65 @@ def test_standard_id_with_same_number_is_unknown() -> None:
     assert parser.stats.total["unknown_id"] == 1
 
 
-def test_out_of_range_frame_is_ignored() -> None:
+def test_a_value_out_of_range_is_unavailable_not_the_frame() -> None:
+    """J1939: a parameter at "not available" (or "error", or beyond the DBC's range) makes
+    that value unavailable; the frame's other values are taken."""
     parser = Parser(DB)
-    good = frames("BJM1", 1, Y_AxisPosition=40.0)[0]
-    parser.update(0, good)
-    data = bytearray(good.data)
+    good = frames("BJM1", 1, Y_AxisPosition=40.0, X_AxisPosition=10.0)[0]
+    assert parser.update(0, good) == "BJM1"
+    data = bytearray(frames("BJM1", 1, Y_AxisPosition=40.0, X_AxisPosition=20.0)[0].data)
     data[3] = 0xFF  # Y position raw 1023: "not available", beyond 100 %
     data[2] |= 0xC0
-    assert (
-        parser.update(20 * MS, can.Message(arbitration_id=good.arbitration_id, data=data)) is None
-    )
+    msg = can.Message(arbitration_id=good.arbitration_id, data=data)
+    assert parser.update(20 * MS, msg) == "BJM1"
     assert parser.stats.messages["BJM1"]["out_of_range"] == 1
-    assert parser.values("BJM1")["Y_AxisPosition"] == pytest.approx(40.0)
+    assert parser.values("BJM1")["Y_AxisPosition"] == pytest.approx(40.0)  # last good kept
+    assert parser.values("BJM1")["X_AxisPosition"] == pytest.approx(20.0)  # taken
+    assert not parser.available("BJM1", "Y_AxisPosition")
+    assert parser.available("BJM1", "X_AxisPosition")
+    assert parser.valid("BJM1", 20 * MS)  # the message stays valid
+    assert parser.update(40 * MS, good) == "BJM1"
+    assert parser.available("BJM1", "Y_AxisPosition")  # a value again
+
+
+def test_an_eec1_with_na_torque_still_gives_its_engine_speed() -> None:
+    parser = Parser(DB)
+    eec1 = frames("EEC1", 1, EngineSpeed=1500.0, ActualEnginePercentTorque=30.0)[0]
+    data = bytearray(eec1.data)
+    data[2] = 0xFF  # actual torque: not available
+    data[1] = 0xFE  # driver's demand torque: error
+    assert parser.update(0, can.Message(arbitration_id=eec1.arbitration_id, data=data)) == "EEC1"
+    assert parser.values("EEC1")["EngineSpeed"] == pytest.approx(1500.0)
+    assert not parser.available("EEC1", "ActualEnginePercentTorque")
+    assert not parser.available("EEC1", "DriversDemandEnginePercentTorque")
+    codec = Packer(DB).codec("EEC1")
+    speed = codec.signals[codec.index["EngineSpeed"]]
+    assert speed.unavailable_kind(0xFF12) == "not available"
+    assert speed.unavailable_kind(0xFE00) == "error"
+    torque = codec.signals[codec.index["ActualEnginePercentTorque"]]
+    assert torque.unavailable_kind(0xFF) == "not available"
+    assert torque.unavailable_kind(0xFE) == "error"
+    assert torque.unavailable_kind(0xFB) == "out of range"
+
+
+def test_a_park_gear_in_etc2_keeps_the_gear_ratio() -> None:
+    parser = Parser(DB)
+    etc2 = frames("ETC2", 1, TransmissionActualGearRatio=4.5)[0]
+    data = bytearray(etc2.data)
+    data[0] = 0xFB  # selected gear 251: "park" in J1939, beyond the DBC's -125..125
+    assert parser.update(0, can.Message(arbitration_id=etc2.arbitration_id, data=data)) == "ETC2"
+    assert parser.values("ETC2")["TransmissionActualGearRatio"] == pytest.approx(4.5)
+    assert not parser.available("ETC2", "TransmissionSelectedGear")
+
+
+def test_nan_packs_as_not_available() -> None:
+    packer = Packer(DB)
+    msg = packer.pack("EEC1", dict(example_values("EEC1"), EngineSpeed=float("nan")))
+    assert bytes(msg.data)[3:5] == b"\xff\xff"  # EngineSpeed 24|16: all ones
+    parser = Parser(DB)
+    assert parser.update(0, msg) == "EEC1"
+    assert not parser.available("EEC1", "EngineSpeed")
+    assert packer.stats.total["out_of_range"] == 0  # NA is a value, not a clip
 
 
 def test_untracked_message_is_ignored() -> None:

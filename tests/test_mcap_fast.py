@@ -321,18 +321,29 @@ def test_bit_extraction_equals_cantools_for_any_layout() -> None:
         length = np.full(n, msg.length, dtype=np.int64)
         got = columns.decode_message(db, msg, data, length.astype(np.uint8), length, 5)
         want = [msg.decode(bytes(row[: msg.length]), decode_choices=False) for row in data]
-        in_range: list[bool] = []
-        for values in want:
-            ok = True
-            for sig in msg.signals:
-                v: Any = values[sig.name]
-                ok &= sig.minimum - 1e-9 <= v <= sig.maximum + 1e-9
-            in_range.append(ok)
-        assert got.accepted.tolist() == in_range  # out-of-range frames refused
-        assert 0 < sum(in_range) < n
-        kept = [w for w, ok in zip(want, in_range, strict=True) if ok]
+        assert got.accepted.all()  # a value out of range never refuses the frame
+        some_out = False
         for sig in msg.signals:
-            assert got.signals[sig.name].tolist() == [w[sig.name] for w in kept], sig.name
+            expected: list[Any] = []
+            last: Any = None
+            for values in want:
+                v: Any = values[sig.name]
+                if sig.minimum - 1e-9 <= v <= sig.maximum + 1e-9:
+                    last = v
+                else:  # unavailable: the last good value holds (physical 0 before one)
+                    some_out = True
+                    v = last if last is not None else got.signals[sig.name][0]
+                expected.append(v)
+            if last is not None and expected[0] == want[0][sig.name]:
+                assert got.signals[sig.name].tolist() == expected, sig.name
+            else:  # the first frame's value was out of range: compare from the first good
+                first = next(
+                    i
+                    for i, w in enumerate(want)
+                    if sig.minimum - 1e-9 <= w[sig.name] <= sig.maximum + 1e-9
+                )
+                assert got.signals[sig.name].tolist()[first:] == expected[first:], sig.name
+        assert some_out  # the layouts do produce out-of-range values
 
 
 def test_frames_of_the_wrong_length_are_refused_before_decoding() -> None:

@@ -393,8 +393,9 @@ def decode_message(
     ``data`` (n, >= 8) are the payloads, ``dlc`` and ``length`` the frames' DLC and byte
     count. A frame is accepted when DLC and byte count are the message's length, for a
     protected message its CRC and counter are good (with the codec's fault hysteresis:
-    at ``max_counter_faults`` outstanding faults nothing is taken), and every data
-    signal's raw value is within its DBC [min, max].
+    at ``max_counter_faults`` outstanding faults nothing is taken). A signal whose raw
+    value is outside its DBC [min, max] (J1939's "not available", "error") keeps its last
+    good value, as the codec's Parser does: the frame is still accepted.
     """
     codec: MessageCodec = message_codecs(db)[msg.name]
     n = len(data)
@@ -415,18 +416,26 @@ def decode_message(
         jumped[1:] = counter[seen[1:]] != expected
         steps[seen] = np.where(jumped, 1, -1)
         take = counted & (fault_levels(steps, max_counter_faults) < max_counter_faults)
-    for sc in codec.signals:
-        raw = raw_values(sc, le, be)
-        take &= (raw >= sc.raw_lo) & (raw <= sc.raw_hi)
     accepted = np.zeros(n, dtype=bool)
     accepted[rows[take]] = True
     le, be = le[take], be[take]
     signals = {
-        sig.name: physical_values(sig, sc, raw_values(sc, le, be))
+        sig.name: physical_values(sig, sc, _last_good(sc, raw_values(sc, le, be)))
         for sig in msg.signals
         for sc in (SignalCodec.from_signal(sig, size),)
     }
     return MessageFrames(accepted=accepted, signals=signals)
+
+
+def _last_good(sc: SignalCodec, raw: np.ndarray) -> np.ndarray:
+    """``raw`` with every value outside [raw_lo, raw_hi] replaced by the last one inside
+    (``raw_zero`` before the first): the Parser's per-parameter rule on a column."""
+    bad = (raw < sc.raw_lo) | (raw > sc.raw_hi)
+    if not bad.any():
+        return raw
+    index = np.where(bad, -1, np.arange(len(raw)))
+    index = np.maximum.accumulate(index)
+    return np.where(index >= 0, raw[np.maximum(index, 0)], sc.raw_zero)
 
 
 def max_counter_faults(db: Database) -> int:

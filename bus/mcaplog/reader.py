@@ -286,7 +286,8 @@ def decode_frames(
     """Decode raw frames with ``db``: the frame table and the per-message series.
 
     A frame is decoded when the codec (:class:`bus.codec.Parser`, fed with the log time)
-    accepts it: known id, right length, CRC and counter good.
+    accepts it: known id, right length, CRC and counter good; a value the codec calls
+    unavailable (outside the DBC's range) holds its last good one.
     """
     n = len(frames)
     times = (
@@ -334,8 +335,13 @@ def decode_frames(
             continue
         accepted[i] = True
         values = cast(
-            dict[str, Any], db.get_message_by_name(name).decode(payload, decode_choices=False)
+            dict[str, Any],
+            db.get_message_by_name(name).decode(payload, decode_choices=False, scaling=True),
         )
+        missing = [k for k in values if not parser.available(name, k)]
+        if missing:  # J1939: those values are unavailable; their last good ones hold
+            before = decoded[name][1][-1] if decoded[name][1] else parser.numbers(name)
+            values = {**values, **{k: type(values[k])(before[k]) for k in missing}}
         decoded[name][0].append(i)
         decoded[name][1].append(values)
         if name == SIM_TICK and tick_ns:
