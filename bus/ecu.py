@@ -139,6 +139,7 @@ class RunnerStats:
     frames_received: int = 0
     ack_timeouts: int = 0  # lock-step master: ticks run without the peer's ACK
     sim_tick_resends: int = 0  # lock-step master: SIM_TICK repeated while waiting at start
+    ticks_refused: int = 0  # lock-step follower: SIM_TICKs that jumped ahead (forged)
     overruns: int = 0  # real time: ticks started more than one period late
     max_lateness_ns: int = 0  # real time: worst start delay after a deadline
 
@@ -437,11 +438,16 @@ class LockstepMaster(Cadence):
 class LockstepFollower(Cadence):
     """The operator in lock-step: on SIM_TICK(k) (every frame of tick k arrived before
     it, the bus keeps one sender's order) it parses the buffered frames stamped with k,
-    runs tick k, and answers SIM_TICK_ACK(k). A repeated SIM_TICK(k) is answered again."""
+    runs tick k, and answers SIM_TICK_ACK(k). A repeated SIM_TICK(k) is answered again;
+    one that jumps ahead of k + 1 is refused unless the next one goes on from it (a master
+    that ticked on without us), so that one forged tick cannot throw the follower's clock
+    far ahead; one that goes back is taken (a restarted master: the application sees its
+    time run back)."""
 
     def __init__(self, runner: EcuRunner, **timeouts: int) -> None:
         super().__init__(runner, **timeouts)
         self.pending: int | None = None  # SIM_TICK received, tick not run yet
+        self.jump: int | None = None  # a SIM_TICK ahead of the next, refused until confirmed
         self.buffer: list[can.Message] = []
         self._peer_codec = runner.packer.codec(runner.peer_name)
 
@@ -466,8 +472,26 @@ class LockstepFollower(Cadence):
         if number == r.last_run:
             r.send_values(r.own_name, {"TickNumber": number}, t_ns / 1e9)
             return
-        if r.last_run is not None and number != r.last_run + 1:
-            log.info("SIM_TICK jumped from %d to %d", r.last_run, number)
+        if r.last_run is not None:
+            ahead = (number - r.last_run) % TICK_MODULO
+            confirmed = self.jump is not None and number == (self.jump + 1) % TICK_MODULO
+            if 1 < ahead < TICK_MODULO // 2 and not confirmed:
+                # lock-step ticks advance by one: a jump is taken only when the next tick
+                # goes on from it (a master that ticked on without us), never on one frame
+                self.jump = number
+                r.stats.ticks_refused += 1
+                if r.stats.ticks_refused in (1, 10, 100) or r.stats.ticks_refused % 1000 == 0:
+                    log.warning(
+                        "SIM_TICK %d after %d refused: lock-step ticks advance by one "
+                        "(%d refused so far)",
+                        number,
+                        r.last_run,
+                        r.stats.ticks_refused,
+                    )
+                return
+            if ahead != 1:  # back (a restarted master: the application decides) or on
+                log.info("SIM_TICK moved from %d to %d", r.last_run, number)
+        self.jump = None
         self.pending = number
 
     def ready(self) -> bool:

@@ -300,17 +300,21 @@ def test_lost_acks_time_out_warn_and_resume(
         clock.advance(0.02)
         assert master.step()
     assert master.ticks_run == 17
-    # the follower comes back: it answers the latest tick, the master waits again
+    # the follower comes back: it follows the master's ticks again, the master waits again
     drain(buses[1])
     follower.cadence.buffer.clear()  # type: ignore[attr-defined]
     clock.advance(0.02)
     master.step()  # tick 17
+    follower.step()  # 17 after 9: refused until the next tick goes on from it
+    assert follower.last_tick == 9 and follower.stats.ticks_refused == 1
+    clock.advance(0.02)
+    master.step()  # tick 18, still without ACKs
     assert follower.step()
-    assert follower.last_tick == 17
-    assert master.step()  # ACK(17) arrived: tick 18
+    assert follower.last_tick == 18
+    assert master.step()  # ACK(18) arrived: tick 19
     assert not master.degraded
     clock.advance(1.0)
-    assert not master.step()  # waiting for ACK(18) again, no real-time ticking
+    assert not master.step()  # waiting for ACK(19) again, no real-time ticking
 
 
 def test_missing_values_for_a_due_message_is_an_error(buses: list[can.BusABC]) -> None:

@@ -12,7 +12,7 @@ import itertools
 
 import can
 
-from bus.codec import Parser
+from bus.codec import Packer, Parser
 from bus.ecu import EcuRunner, Mode, Role
 from dbc import contract, workplace
 from dbc.diagnostics import Dtc
@@ -118,3 +118,37 @@ def test_a_pose_that_jumps_further_than_the_machine_can_move_is_a_restart() -> N
     assert app._restarted(10.04, MachineState(x_m=2.22 + far, z_m=2.0)) is None
     # time running back is a restart whatever the pose
     assert "ran back" in (app._restarted(5.0, MachineState(x_m=2.22 + far, z_m=2.0)) or "")
+
+
+def test_a_forged_sim_tick_ahead_is_refused_and_lockstep_goes_on() -> None:
+    """Issue 13: one forged SIM_TICK with a future tick number froze the operator for up
+    to 93 h of simulated time. Lock-step ticks advance by one; the forged one is refused."""
+    site = Workplace.from_values(workplace.load_values())
+    channel = f"forged-{next(_channels)}"
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    plant_bus, operator_bus, impostor = buses
+    try:
+        plant = _plant(plant_bus, site)
+        app = OperatorApplication(load_operator(), site, db=DB)
+        operator = EcuRunner(
+            operator_bus, app, role=Role.FOLLOWER, mode=Mode.LOCKSTEP, clock=lambda: 0, db=DB
+        )
+        forger = Packer(DB)
+
+        def run(ticks: int) -> None:
+            for _ in range(ticks):
+                progressed = plant.step()
+                assert operator.step() or progressed, "lock-step stalled"
+
+        run(100)
+        k = operator.last_tick
+        assert k is not None
+        forged = forger.pack(contract.SIM_TICK, {"TickNumber": k + 1000, "SimTime": 0.0})
+        impostor.send(forged)
+        run(100)
+        assert operator.stats.ticks_refused == 1
+        assert operator.last_tick == plant.last_tick  # still in step, one tick at a time
+        assert app.restarts == 0 and app.status.phase != "WAITING_FOR_MACHINE"
+    finally:
+        for b in buses:
+            b.shutdown()
