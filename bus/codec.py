@@ -435,8 +435,11 @@ class _MessageState:
         "counter",
         "counts",
         "faults",
+        "last_data",
         "last_ns",
         "raws",
+        "second_sender_ns",
+        "second_senders",
         "stale_noted",
         "stale_ns",
         "unavailable",
@@ -452,6 +455,9 @@ class _MessageState:
         self.cache: dict[str, Value] | None = None
         self.stale_noted = False
         self.unavailable: set[str] = set()  # signals the last frame gave no value
+        self.last_data: bytes | None = None  # the last frame whose CRC was good
+        self.second_sender_ns: int | None = None  # when two senders were last seen
+        self.second_senders = 0
         self.counts = dict.fromkeys(PARSER_KINDS, 0)
 
 
@@ -490,6 +496,7 @@ class Parser:
         self._known_ids = {(c.frame_id, c.is_extended) for c in codecs.values()}
         self._unknown_ids: dict[int, int] = {}
         self._other = dict.fromkeys(("unknown_id", "ignored"), 0)
+        self._now_ns = 0
         self._once = _OnceLog()
 
     @property
@@ -528,6 +535,7 @@ class Parser:
             )
             return None
         self._note_stale(st, t_ns)
+        self._now_ns = t_ns
         if codec.data_id is not None and not self._check_e2e(st, data):
             return None
         raws = codec.decode_raw(data)
@@ -579,6 +587,19 @@ class Parser:
             self._once(codec.name, "bad_crc", "%s: CRC mismatch; last good values kept", codec.name)
             return False
         counter = data[1] & 0x0F
+        frame = bytes(data)
+        if counter == st.counter and frame != st.last_data:
+            # one counter value, two payloads: a second sender of this message
+            st.second_sender_ns = self._now_ns
+            st.second_senders += 1
+            self._once(
+                codec.name,
+                "second_sender",
+                "%s: counter %d twice with different data: a second sender",
+                codec.name,
+                counter,
+            )
+        st.last_data = frame
         if counter == e2e.COUNTER_INVALID:
             st.counts["bad_counter"] += 1
             st.faults = min(st.faults + 1, self.max_counter_faults)
@@ -680,6 +701,11 @@ class Parser:
     def last_seen_ns(self, name: str) -> int | None:
         """Simulated time of the last good frame of ``name``, None before the first."""
         return self._state(name).last_ns
+
+    def second_sender_ns(self, name: str) -> int | None:
+        """When ``name`` last arrived twice with one alive counter and different data
+        (two senders of it: an impostor, a second controller), None if never."""
+        return self._state(name).second_sender_ns
 
     def counter_faults(self, name: str) -> int:
         """The outstanding CRC/counter fault level of ``name`` (0..max_counter_faults)."""

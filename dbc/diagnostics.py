@@ -106,6 +106,14 @@ class Dtc(IntEnum):
         "machine restarted or its pose jumped: operator stopped, starts its cycle again",
     )
 
+    #: Plant watchdog: MACHINE_CONTROLS arrives from two senders (one alive counter, two
+    #: payloads): the plant obeys neither, safe state, until one watchdog timeout after.
+    SECOND_CONTROLLER = (
+        520201,
+        "RECEIVED_NETWORK_DATA_IN_ERROR",
+        "two senders of machine controls: safe state, neither obeyed",
+    )
+
     @property
     def fmi(self) -> int:
         """The FMI number (from the DBC's ``DTC1_FMI`` value table)."""

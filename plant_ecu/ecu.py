@@ -16,6 +16,11 @@ controls: ``ecu.fresh_frames`` new MACHINE_CONTROLS frames accepted with a good 
 an advancing alive counter (no outstanding counter fault in the parser) while both
 messages stay valid. Before the first controls ever arrive the machine holds the same
 safe controls without a fault, and takes the first good controls at once.
+
+One controller: when MACHINE_CONTROLS arrives twice with one alive counter and different
+data (a second sender following the counter: an impostor, a second operator), no
+controls are good for one ``ecu.watchdog_timeout`` after it, so the machine goes to its
+safe state, and ``Dtc.SECOND_CONTROLLER`` is reported meanwhile.
 """
 
 from __future__ import annotations
@@ -142,6 +147,10 @@ class PlantApplication:
         self.safe = safe_controls(ecu.safe_brake)
         self.controls = self.safe
         self._last_tick: int | None = None
+        self._hold_ns = round(ecu.watchdog_timeout * 1e9)
+        self._second_until: int | None = None  # no controls are good before this
+        self._second_seen: int | None = None
+        self.second_controllers = 0
 
     @property
     def done(self) -> bool:
@@ -150,6 +159,18 @@ class PlantApplication:
     def take_controls(self, inp: TickInput) -> Controls:
         """The controls to apply from this tick on (the watchdog decides)."""
         valid = inp.rx.all_valid(inp.now_ns, CONTROL_MESSAGES)
+        seen = inp.rx.second_sender_ns("MACHINE_CONTROLS")
+        if seen is not None and seen != self._second_seen:  # two senders, seen anew
+            if self._second_until is None:
+                self.second_controllers += 1
+                log.warning("two senders of MACHINE_CONTROLS: obeying neither (safe state)")
+            self._second_seen = seen
+            self._second_until = seen + self._hold_ns
+        if self._second_until is not None:
+            if inp.now_ns < self._second_until:
+                valid = False
+            else:
+                self._second_until = None
         new = int(inp.received.get("MACHINE_CONTROLS", 0))
         clean = inp.rx.counter_faults("MACHINE_CONTROLS") == 0
         if self.watchdog.update(inp.now_ns, valid, new, clean):
@@ -169,9 +190,13 @@ class PlantApplication:
     def report(self) -> MachineState:
         """The model's state with the watchdog's fault added to DM1_VEHICLE."""
         state = self.loader.state()
-        if not self.watchdog.fault_active:
+        ours = []
+        if self._second_until is not None:
+            ours.append(Dtc.SECOND_CONTROLLER.fault(occurrences=min(self.second_controllers, 126)))
+        if self.watchdog.fault_active:
+            ours.append(Dtc.CONTROLS_LOST.fault(occurrences=min(self.watchdog.occurrences, 126)))
+        if not ours:
             return state
         faults: dict[str, list[Fault]] = {k: list(v) for k, v in state.faults.items()}
-        lost = Dtc.CONTROLS_LOST.fault(occurrences=min(self.watchdog.occurrences, 126))
-        faults[WATCHDOG_NODE] = [lost, *faults.get(WATCHDOG_NODE, [])]
+        faults[WATCHDOG_NODE] = [*ours, *faults.get(WATCHDOG_NODE, [])]
         return dataclasses.replace(state, faults=faults)

@@ -12,6 +12,7 @@ import itertools
 
 import can
 
+from bus import e2e
 from bus.codec import Packer, Parser
 from bus.ecu import EcuRunner, Mode, Role
 from dbc import contract, workplace
@@ -149,6 +150,65 @@ def test_a_forged_sim_tick_ahead_is_refused_and_lockstep_goes_on() -> None:
         assert operator.stats.ticks_refused == 1
         assert operator.last_tick == plant.last_tick  # still in step, one tick at a time
         assert app.restarts == 0 and app.status.phase != "WAITING_FOR_MACHINE"
+    finally:
+        for b in buses:
+            b.shutdown()
+
+
+def test_a_second_controller_following_the_counter_is_obeyed_by_neither() -> None:
+    """Issue 13: an impostor MACHINE_CONTROLS sender that follows the alive counter was
+    obeyed. One counter value with two payloads is two senders: the plant obeys neither
+    (safe state) and reports SECOND_CONTROLLER, judged from the bus."""
+    site = Workplace.from_values(workplace.load_values())
+    channel = f"impostor-{next(_channels)}"
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(4)]
+    plant_bus, operator_bus, impostor, observer = buses
+    mc = DB.get_message_by_name("MACHINE_CONTROLS")
+    data_id = contract.e2e_data_id(mc)
+    assert data_id is not None
+    speed_msg, speed_sig = signal_of("speed_mps")
+    parser = Parser(DB, [speed_msg, "DM1_VEHICLE"])
+    forged = Packer(DB).pack(
+        "MACHINE_CONTROLS",
+        {"Direction": "FORWARD", "KickDown": "OFF", "ThrottleRequest": 100.0,
+         "ServiceBrake": 0.0, "SteeringLever": 0.0, "GearRequest": "GEAR_2"},
+    )  # fmt: skip
+    try:
+        plant = _plant(plant_bus, site)
+        app = OperatorApplication(load_operator(), site, db=DB)
+        operator = EcuRunner(
+            operator_bus, app, role=Role.FOLLOWER, mode=Mode.LOCKSTEP, clock=lambda: 0, db=DB
+        )
+        trace: list[tuple[int, float, int]] = []  # tick, speed, DM1_VEHICLE SPN
+
+        def run(ticks: int, forge: bool) -> None:
+            for _ in range(ticks):
+                plant.step()
+                operator.step()
+                forged_now = False
+                while (msg := observer.recv(0.0)) is not None:
+                    k = plant.ticks_run
+                    parser.update(k * 20_000_000, msg)
+                    if forge and not forged_now and msg.arbitration_id == mc.frame_id:
+                        forged_now = True  # once a tick, after the operator's frame
+                        # the operator's next counter, sent before the operator sends it
+                        data = bytearray(forged.data)
+                        e2e.protect(data_id, data, e2e.next_counter(e2e.read_counter(msg.data)))
+                        impostor.send(can.Message(arbitration_id=mc.frame_id, data=data))
+                dm1 = parser.values("DM1_VEHICLE")
+                spn = int(dm1["DTC1_SPN_Low"]) | (int(dm1["DTC1_SPN_High"]) << 16)
+                trace.append((plant.ticks_run, float(parser.values(speed_msg)[speed_sig]), spn))
+
+        run(400, forge=False)  # 8 s: digging, then leaving the bank
+        start = len(trace)
+        run(300, forge=True)  # 6 s of an impostor demanding full throttle forward
+        forged_part = trace[start:]
+        assert any(spn == int(Dtc.SECOND_CONTROLLER) for _, _, spn in forged_part)
+        # the machine is in its safe state, not driven forward at full throttle
+        assert max(v for _, v, _ in forged_part[150:]) < 0.3
+        run(500, forge=False)  # the impostor is gone: the operator's controls again
+        assert trace[-1][2] != int(Dtc.SECOND_CONTROLLER)
+        assert plant.app.second_controllers == 1  # type: ignore[attr-defined]
     finally:
         for b in buses:
             b.shutdown()
