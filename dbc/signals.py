@@ -281,6 +281,7 @@ STATE: tuple[Carrier, ...] = (
 STATUS: tuple[Carrier, ...] = (
     Carrier("phase", "OPERATOR_STATUS", "Phase", "name"),
     Carrier("cycle_count", "OPERATOR_STATUS", "CycleCount", "integer"),
+    Carrier("aim_x_m", "OPERATOR_STATUS", "AimX"),
 )
 
 

@@ -67,3 +67,4 @@ class OperatorStatus:
 
     phase: str = "P0_INITIALISATION"
     cycle_count: int = 0
+    aim_x_m: float = 0.0  # the present pass's aim point b_k along the receiver

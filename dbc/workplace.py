@@ -23,7 +23,8 @@ class Workplace:
     b: float  # m, centre of the receiver along its side line; approach line x = b
     receiver_length: float  # m, extent along x, centred on b
     receiver_width: float  # m, extent into z < 0
-    receiver_height: float  # m, side board height
+    receiver_height: float  # m, side board height (top of the boards over ground)
+    receiver_floor: float  # m, the body's floor over ground
     receiver_capacity: float  # kg
     passes: int  # buckets per receiver
     pile_repose_angle: float  # deg
@@ -41,6 +42,16 @@ class Workplace:
     def receiver_x_max(self) -> float:
         return self.b + self.receiver_length / 2.0
 
+    def dump_position(self, cycle: int, bucket_width: float, passes: int) -> float:
+        """b_k, the aim point of pass ``cycle`` along the receiver (x of its approach
+        line): ``passes`` buckets of ``bucket_width`` spread evenly over the body's
+        length, ``b_k = x_min + w/2 + (k mod passes + 1/2) (length - w) / passes``. The
+        operator aims there; the analysis of a log measures the arrival against it."""
+        w = min(bucket_width, self.receiver_length)
+        n = max(1, passes)
+        span = self.receiver_length - w
+        return self.receiver_x_min + w / 2.0 + ((cycle % n) + 0.5) * span / n
+
     @classmethod
     def from_values(cls, v: Mapping[str, Any]) -> Workplace:
         """The workplace from plain values; :class:`~dbc.parameters.ConfigError` (one line
@@ -52,6 +63,7 @@ class Workplace:
                 receiver_length=float(v["receiver"]["length"]),
                 receiver_width=float(v["receiver"]["width"]),
                 receiver_height=float(v["receiver"]["height"]),
+                receiver_floor=float(v["receiver"]["floor_height"]),
                 receiver_capacity=float(v["receiver"]["capacity"]),
                 passes=int(v["receiver"]["passes"]),
                 pile_repose_angle=float(v["pile"]["repose_angle"]),
@@ -76,12 +88,18 @@ class Workplace:
             ("receiver.length", self.receiver_length),
             ("receiver.width", self.receiver_width),
             ("receiver.height", self.receiver_height),
+            ("receiver.floor_height", self.receiver_floor),
             ("receiver.capacity", self.receiver_capacity),
             ("pile.height", self.pile_height),
             ("pile.density", self.pile_density),
         ):
             if not (math.isfinite(value) and value > 0):
                 raise parameters.ConfigError(f"workplace: {name} = {value:g}: must be > 0")
+        if self.receiver_floor >= self.receiver_height:
+            raise parameters.ConfigError(
+                f"workplace: receiver.floor_height = {self.receiver_floor:g} m must be below "
+                f"the side boards (receiver.height = {self.receiver_height:g} m)"
+            )
         if self.passes < 1:
             raise parameters.ConfigError(
                 f"workplace: receiver.passes = {self.passes}: must be >= 1"

@@ -18,6 +18,7 @@ given with ``--ready-file`` once its bus is open.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import importlib.metadata
 import json
@@ -41,11 +42,14 @@ from bus.ticks import unanswered_ticks
 from bus.transports import Server, start_server
 from dbc import contract
 from dbc.errors import BadInput
+from dbc.workplace import Workplace
 from loaderbus import scenario
 from loaderbus.command import stop_on_signals
 from loaderbus.summary import SessionSummary, format_summary, summarize
 from loaderbus.viz.figures import write_report
 from loaderbus.viz.live import RerunLiveListener
+from plant_ecu.loader import check_site
+from plant_ecu.params import machine_params
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +61,10 @@ STOP_TIMEOUT_S = 10.0
 #: operator. The launcher watches the operator process itself, so waiting long is safe,
 #: and a busy machine must never turn a lock-step run into a free-running one.
 LOCKSTEP_TIMEOUT_S = 600.0
+#: The default time limit of a session: this much simulated time, plus per cycle (a steady
+#: short loading cycle takes 25-40 s; three times that is no longer making progress).
+TIME_LIMIT_BASE_S = 60.0
+TIME_LIMIT_PER_CYCLE_S = 120.0
 #: Interfaces that connect only buses inside one process.
 IN_PROCESS_INTERFACES = ("virtual",)
 
@@ -87,7 +95,7 @@ class RunOptions:
     scenario_file: Path | None = None
     sets: Sequence[str] = ()
     bus: transports.BusSpec | None = None  # None: a private hub on a free loopback port
-    max_sim_time_s: float = 1800.0
+    max_sim_time_s: float | None = None  # None: time_limit(cycles)
     rerun: bool = False
     report: bool = True
     on_progress: Callable[[Progress], None] | None = None
@@ -209,13 +217,21 @@ class _Monitor(can.Listener):
             self.sim_time_s = float(self.parser.values(name)["SimTime"])
 
 
+def time_limit(cycles: int) -> float:
+    """The default simulated-time limit of a session of ``cycles`` cycles, s."""
+    return TIME_LIMIT_BASE_S + TIME_LIMIT_PER_CYCLE_S * max(cycles, 1)
+
+
 def run(options: RunOptions) -> RunResult:
     """Run one loading session as separate processes and summarise its log."""
     _check(options)
     cfg = scenario.build(options.scenario_file, options.sets)
+    check_site(machine_params(cfg.plant), Workplace.from_values(cfg.workplace))
     cycles = (
         options.cycles if options.cycles is not None else int(cfg.workplace["receiver"]["passes"])
     )
+    if options.max_sim_time_s is None:
+        options = dataclasses.replace(options, max_sim_time_s=time_limit(cycles))
     out_dir = options.out_dir or default_out_dir()
     run_info = {
         "schedule": "realtime" if options.realtime else "lockstep",
@@ -231,10 +247,15 @@ def run(options: RunOptions) -> RunResult:
         session.run(stop)
     config_json.unlink(missing_ok=True)
     summary = _summarise(options, out_dir, session.errors)
-    if summary is not None and summary.totals.cycles_completed < cycles and not stop.is_set():
-        session.errors.append(
-            f"only {summary.totals.cycles_completed} of {cycles} cycles completed"
-        )
+    if summary is not None and not stop.is_set():
+        end = summary.end
+        if end.reason == "no progress":
+            session.errors.append(f"no progress: {end.detail}")
+        elif end.reason != "finished":
+            session.errors.append(
+                f"only {summary.totals.cycles_completed} of {cycles} cycles completed "
+                f"within {options.max_sim_time_s:g} s of simulated time"
+            )
     children = [c.result() for c in session.children]
     return RunResult(out_dir, children, summary, stop.is_set(), session.errors)
 
@@ -248,7 +269,7 @@ def _check(options: RunOptions) -> None:
         )
     if options.cycles is not None and options.cycles < 1:
         raise LaunchError(f"--cycles must be at least 1, got {options.cycles}")
-    if options.max_sim_time_s <= 0:
+    if options.max_sim_time_s is not None and options.max_sim_time_s <= 0:
         raise LaunchError(f"--max-time must be positive, got {options.max_sim_time_s}")
 
 

@@ -11,8 +11,12 @@ keeps in mind over the cycle.
   each takes ``(t_s, seen)``.
 
 **Dump position.** Cycle ``k`` dumps at ``b_k``, spread over the receiver length so that
-``passes`` buckets load it evenly: ``b_k = x_min + w/2 + (k mod passes + 1/2) (length -
-w)/passes`` with ``w`` the bucket width the operator knows.
+``passes`` buckets load it evenly (:meth:`dbc.workplace.Workplace.dump_position`, with
+the bucket width the operator knows; ``passes`` the session's cycles, or the receiver's).
+
+**Receiver capacity.** The operator knows the receiver's capacity and, from the weighing,
+what it has put in: the last bucket is filled only with what still fits, and the session
+ends when the receiver is full (``session.min_room`` of a rated bucket left).
 """
 
 from __future__ import annotations
@@ -57,7 +61,9 @@ class Context:
         # working memory
         self.cycle_count = 0
         self.travel = 0.0  # m, integrated |speed|
-        self.ratio = estimation.LiftDriveRatio(p.estimation.window, p.estimation.min_travel)
+        est = p.estimation
+        self.ratio = estimation.LiftDriveRatio(est.window, est.min_speed, est.min_lever)
+        self.leg_travel = 0.0  # m, travelled when the leg began
         self.last_estimate: estimation.LiftEstimate | None = None
         self.b_k = self.dump_position(0)
         self.leg = self.outbound_leg()
@@ -65,21 +71,33 @@ class Context:
 
     def dump_position(self, cycle: int) -> float:
         """b_k: where along the receiver cycle ``cycle`` empties its bucket."""
-        wp = self.workplace
-        w = min(self.p.knowledge.bucket_width, wp.receiver_length)
-        passes = max(1, wp.passes)
-        span = wp.receiver_length - w
-        return wp.receiver_x_min + w / 2.0 + ((cycle % passes) + 0.5) * span / passes
+        return self.workplace.dump_position(cycle, self.p.knowledge.bucket_width, self.passes)
+
+    @property
+    def passes(self) -> int:
+        """Passes the operator spreads over the receiver: the session's cycles when it has
+        a target, else the receiver's ``passes``."""
+        return self.cycles_target if self.cycles_target > 0 else self.workplace.passes
+
+    def room(self, seen: MachineState) -> float:
+        """What the receiver still takes (kg): its capacity less what the weighing says
+        is in it."""
+        return self.workplace.receiver_capacity - seen.receiver_payload_kg
 
     def outbound_leg(self) -> Leg:
-        stop = self.p.approach.stop_distance
-        return Leg.make(False, self.workplace.a, self.b_k, stop)
+        """Bank to receiver: the whole machine square with its hinge ``final_straight``
+        before the front axle's stop line (:meth:`Steering.machine_pose`)."""
+        ap = self.p.approach
+        stop = ap.stop_distance
+        line = stop + self.p.knowledge.hinge_to_front_axle + ap.final_straight
+        return Leg.make(False, self.workplace.a, self.b_k, stop, line, self.r_min)
 
     def return_leg(self) -> Leg:
+        """Receiver to bank (mirrored), square on the bank line where phase 10 begins."""
         k = self.p.knowledge
         r = self.p.return_
         stop = k.bucket_reach + r.retard_distance
-        return Leg.make(True, self.b_k, self.workplace.a, stop)
+        return Leg.make(True, self.b_k, self.workplace.a, stop, stop, self.r_min)
 
     def edge_height(self, s: MachineState, tilt_deg: float = 0.0) -> float:
         """Height of the bucket's cutting edge as the operator judges it from the bucket
@@ -107,6 +125,8 @@ class Context:
         """This cycle's dump position b_k and the leg from the bank to it."""
         self.b_k = self.dump_position(self.cycle_count)
         self.leg = self.outbound_leg()
+        self.leg_travel = self.travel
+        self.last_estimate = None
 
     def plan_return_leg(self, t_s: float, seen: MachineState) -> None:
         """The mirrored leg from the receiver back to the bank."""
@@ -119,4 +139,4 @@ class Context:
     def restart_lift_ratio(self, t_s: float, seen: MachineState) -> None:
         """The lift/drive ratio judged from here on."""
         self.ratio.clear()
-        self.ratio.update(t_s, seen.bucket_height_m, self.travel)
+        self.ratio.update(t_s, seen.bucket_height_m)

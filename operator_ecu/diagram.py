@@ -87,8 +87,9 @@ def mermaid(table: TransitionTable = TABLE) -> str:
             _arrow(ANY, waiting.value, [lost.event], lost),
             _arrow(waiting.value, ANY, [back.event], back, " (to the interrupted phase)"),
         ]
-    if not table.edges_from(Phase.FINISHED):
-        lines.append(f"    {Phase.FINISHED.value} --> [*]")
+    for end in (Phase.FINISHED, Phase.NO_PROGRESS):
+        if not table.edges_from(end):
+            lines.append(f"    {end.value} --> [*]")
     return "\n".join(lines) + "\n"
 
 

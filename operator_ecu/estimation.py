@@ -19,34 +19,57 @@ from operator_ecu import geometry
 
 
 class LiftDriveRatio:
-    """Bucket height gained per metre travelled, over the last ``window`` seconds.
+    """The lifting/driving ratio: bucket height gained per metre travelled at full lift
+    lever, judged from the lift's speed over the last ``window`` seconds of lifting and
+    the present driving speed.
 
-    Fed with samples ``(t, height, travelled)`` where ``travelled`` is the integrated
-    absolute speed; time is passed in.
+    Fed with samples ``(t, height, lever)``, ``lever`` the lift lever held since the
+    previous sample; time is passed in. Only intervals with ``|lever| >= min_lever``
+    count, each as ``dh / (dt |lever|)``: the lift's speed at full lever, which the
+    operator knows from the last strokes even while it holds the lever back (pacing the
+    lift, see :func:`operator_ecu.legs.outbound.lift_up`) or stands still. Without a
+    lever the samples count as full lever (the paper's always-lifting operator).
+    :meth:`ratio` divides it by the driving speed (at least ``min_speed``).
     """
 
-    def __init__(self, window: float, min_travel: float = 0.2) -> None:
+    def __init__(self, window: float, min_speed: float = 0.5, min_lever: float = 0.3) -> None:
         self.window = window
-        self.min_travel = min_travel
-        self._samples: deque[tuple[float, float, float]] = deque()
+        self.min_speed = min_speed
+        self.min_lever = min_lever
+        self._last: tuple[float, float] | None = None
+        self._steps: deque[tuple[float, float]] = deque()  # (dt * lever, dh)
+        self._time = 0.0
 
     def clear(self) -> None:
-        self._samples.clear()
+        self._last = None
+        self._steps.clear()
+        self._time = 0.0
 
-    def update(self, t: float, height: float, travelled: float) -> None:
-        self._samples.append((t, height, travelled))
-        while len(self._samples) > 2 and t - self._samples[1][0] >= self.window:
-            self._samples.popleft()
+    def update(self, t: float, height: float, lever: float = 1.0) -> None:
+        last = self._last
+        self._last = (t, height)
+        if last is None or abs(lever) < self.min_lever:
+            return
+        dt = t - last[0]
+        if dt <= 0.0:
+            return
+        self._steps.append((dt * abs(lever), height - last[1]))
+        self._time += dt * abs(lever)
+        while len(self._steps) > 1 and self._time - self._steps[0][0] >= self.window:
+            self._time -= self._steps.popleft()[0]
 
-    def ratio(self) -> float | None:
-        """dh/ds over the window, or None with too little travel to tell."""
-        if len(self._samples) < 2:
+    def rate(self) -> float | None:
+        """The lift's speed at full lever (m/s; < 0 lowering), None before a stroke."""
+        if self._time < 0.1 * self.window or not self._steps:
             return None
-        _, h0, s0 = self._samples[0]
-        _, h1, s1 = self._samples[-1]
-        if s1 - s0 < self.min_travel:
+        return sum(step[1] for step in self._steps) / self._time
+
+    def ratio(self, speed: float) -> float | None:
+        """dh/ds at full lever when driving at ``speed`` (m/s), None before a stroke."""
+        rate = self.rate()
+        if rate is None:
             return None
-        return (h1 - h0) / (s1 - s0)
+        return rate / max(abs(speed), self.min_speed)
 
 
 @dataclass(frozen=True)

@@ -63,6 +63,64 @@ def aim_at_origin(a: float, b: float) -> tuple[float, float, float]:
     return r_a, r_b, alpha
 
 
+def forward_limited(a: float, b: float, r_min: float) -> tuple[float, float, float]:
+    """``(r_a, r_b, alpha)`` of the Eq. 1-2 path whose forward arc is ``r_min``: the
+    drivable V when the Eq. 5-7 path is not (its forward arc tighter than the machine
+    turns, which happens for a bank close to the receiver line, small ``a``).
+
+    Eq. 2 solved for alpha: ``cos a / (1 - sin a) = tan(pi/4 + a/2) = (2 r_b - (a - b)) /
+    (a + b)``; then Eq. 1. ``a`` may be zero or slightly negative (a bank line that is
+    nearer the receiver than where the machine is to be square); ``a + b > 0``.
+    """
+    k = (2.0 * r_min - (a - b)) / (a + b)
+    alpha = 2.0 * (math.atan(k) - math.pi / 4.0)
+    alpha = min(max(alpha, 1e-3), HALF_PI - 1e-3)
+    r_a, r_b = arc_radii(a, b, alpha)
+    return r_a, r_b, alpha
+
+
+def plan_v(a: float, b: float, r_min: float) -> tuple[float, float, float, float, bool]:
+    """The V the operator plans from the bank line ``z = a`` to the square point on
+    ``x = b``: ``(r_a, r_b, alpha, aim_x, limited)``.
+
+    The paper's Eq. 5-7 path (aim at O while reversing) when its forward arc ``r_b`` is at
+    least ``r_min``; otherwise (``limited``) the Eq. 1-2 path with the forward arc at the
+    turning limit (:func:`forward_limited`), whose shared tangent no longer passes
+    through O: the operator then aims, while reversing, at the point ``(aim_x, 0)`` where
+    that tangent crosses the receiver line (for Eq. 5-7, ``aim_x = 0``: O itself).
+    """
+    limited = a <= 0.0
+    if not limited:
+        r_a, r_b, alpha = aim_at_origin(a, b)
+        limited = r_b < r_min
+    if not limited:
+        return r_a, r_b, alpha, 0.0, False
+    r_a, r_b, alpha = forward_limited(a, b, r_min)
+    cx, cz = cusp(a, b, r_a, alpha)
+    aim_x = cx - cz * math.cos(alpha) / math.sin(alpha)
+    return r_a, r_b, alpha, aim_x, True
+
+
+def reversing_radius_to_limit(x: float, z: float, theta: float, b: float, r_b: float) -> float:
+    """The reversing arc from ``(x, z, theta)`` that ends tangent to the forward arc of
+    radius ``r_b`` which arrives square on ``x = b`` at ``z = 0``: the Eq. 1-2 path at
+    the turning limit, planned again from wherever the machine is.
+
+    The forward arc's centre is ``(b + r_b, 0)``; a reversing arc (theta growing) of
+    radius r has its centre at ``(x - r sin theta, z + r cos theta)``; the two touch when
+    the centres are ``r + r_b`` apart, which is linear in r:
+    ``r = (u^2 + z^2 - r_b^2) / (2 (r_b + u sin theta - z cos theta))``, ``u = x - b - r_b``.
+    inf when no finite arc does it (drive straight back), negative when only an arc the
+    other way would (the caller clamps).
+    """
+    u = x - b - r_b
+    den = 2.0 * (r_b + u * math.sin(theta) - z * math.cos(theta))
+    num = u * u + z * z - r_b * r_b
+    if abs(den) < 1e-9:
+        return math.inf
+    return num / den
+
+
 def cusp(a: float, b: float, r_a: float, alpha: float) -> tuple[float, float]:
     """The reversing point: where arc a (radius ``r_a``) reaches the tangent angle alpha."""
     return (r_a * math.sin(alpha), a + r_a * (1.0 - math.cos(alpha)))

@@ -4,6 +4,16 @@ The outbound leg (phases 2-5, bank to receiver) and the return leg (phases 7-10,
 receiver to bank) are the same V-manoeuvre; the return leg is computed in a mirrored
 frame ``(x', z', theta') = (z, x, 90 deg - theta)`` where it becomes an outbound leg with
 ``a' = b_k``, ``b' = a`` (mirroring flips the steering sign).
+
+**Where the V ends.** The paper's path ends on the receiver line (z = 0). The machine
+stops short of it (the bucket reaches over the body; at the bank, the bucket's reach and
+the roll into the pile), and must be straight and square a little before that: on the
+line ``z' = line`` of the leg's frame. The V is therefore planned for the bank line at
+``a - line`` above that line (:func:`operator_ecu.geometry.plan_v`): the paper's Eq. 5-7
+path, aiming while reversing at O shifted onto that line, or, where that path's forward
+arc is tighter than the machine can turn (a bank close to the receiver, small ``a``), the
+Eq. 1-2 path with the forward arc at the turning limit, aiming at the point where its
+shared tangent crosses that line.
 """
 
 from __future__ import annotations
@@ -23,13 +33,30 @@ class Leg:
     a: float
     b: float
     stop: float  # z' of the line where the front axle stops
-    r_reverse: float  # Eq. 5 radius of the reversing arc
-    r_forward: float  # Eq. 6 radius of the forward arc
+    r_reverse: float  # radius of the reversing arc (Eq. 5, or Eq. 1 when limited)
+    r_forward: float  # radius of the forward arc (Eq. 6, or the turning limit)
+    line: float = 0.0  # z' of the line where the machine is to be square
+    alpha: float = math.pi / 4.0  # rad, the arcs' shared tangent (Eq. 7)
+    aim_x: float = 0.0  # x' of the point on z' = line aimed at while reversing
+    limited: bool = False  # the Eq. 5-7 path is not drivable: Eq. 1-2 at the limit
 
     @classmethod
-    def make(cls, mirrored: bool, a: float, b: float, stop: float) -> Leg:
-        r_a, r_b, _ = geometry.aim_at_origin(a, b)
-        return cls(mirrored, a, b, stop, r_a, r_b)
+    def make(
+        cls,
+        mirrored: bool,
+        a: float,
+        b: float,
+        stop: float,
+        line: float = 0.0,
+        r_min: float = 0.0,
+    ) -> Leg:
+        r_a, r_b, alpha, aim_x, limited = geometry.plan_v(a - line, b, r_min)
+        return cls(mirrored, a, b, stop, r_a, r_b, line, alpha, aim_x, limited)
+
+    @property
+    def planned_length(self) -> float:
+        """Length of the planned V from the bank line to the square point, m."""
+        return self.r_reverse * self.alpha + self.r_forward * (geometry.HALF_PI - self.alpha)
 
     def pose(self, s: MachineState) -> tuple[float, float, float]:
         """``(x', z', theta')`` in the leg's frame, theta' in radians."""
@@ -37,6 +64,10 @@ class Leg:
         if self.mirrored:
             return s.z_m, s.x_m, geometry.angle_difference(geometry.HALF_PI - theta, 0.0)
         return s.x_m, s.z_m, theta
+
+    def from_aim(self, x: float, z: float) -> tuple[float, float]:
+        """A leg-frame point relative to the aim point (where the bearing is judged)."""
+        return x - self.aim_x, z - self.line
 
     @property
     def steer_sign(self) -> float:

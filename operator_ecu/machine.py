@@ -128,6 +128,16 @@ class PhaseMachine:
         assert controls is not None
         return controls
 
+    @property
+    def entered_s(self) -> float:
+        """When the present phase was entered (0 before any change)."""
+        return self.transitions[-1].t_s if self.transitions else 0.0
+
+    def give_up(self, t_s: float, seen: MachineState, event: str) -> None:
+        """Take ``event``'s edge from the present phase now (no reaction time)."""
+        self._pending = None
+        self._enter(t_s, self.table.edge(self.phase, event), seen)
+
     def interrupt(self, t_s: float) -> None:
         """The machine's state is missing: wait for it (once; again while waiting is a
         no-op). A pending event is dropped."""

@@ -64,7 +64,7 @@ from operator_ecu.machine import MAX_CHAIN, PhaseMachine, Transition, UnitFactor
 from operator_ecu.params import OperatorParams, operator_params, plain_values
 from operator_ecu.phases import Phase
 from operator_ecu.skills import hold
-from operator_ecu.transitions import TABLE
+from operator_ecu.transitions import NO_PROGRESS, TABLE
 
 __all__ = ["HANDS", "MAX_CHAIN", "Leg", "OperatorModel", "Transition"]
 
@@ -110,11 +110,15 @@ class OperatorModel:
 
     @property
     def status(self) -> OperatorStatus:
-        return OperatorStatus(phase=self.phase.value, cycle_count=self.cycle_count)
+        return OperatorStatus(
+            phase=self.phase.value, cycle_count=self.cycle_count, aim_x_m=self.b_k
+        )
 
     @property
     def finished(self) -> bool:
-        return self.phase is Phase.FINISHED
+        """The session is over: the cycles done or the receiver full (FINISHED), or the
+        operator gave up (NO_PROGRESS)."""
+        return self.phase in (Phase.FINISHED, Phase.NO_PROGRESS)
 
     @property
     def cycle_count(self) -> int:
@@ -156,7 +160,7 @@ class OperatorModel:
         dt = 0.0 if self._t_last is None else max(0.0, t_s - self._t_last)
         self._t_last = t_s
         op, machine = self.context, self.machine
-        if machine.phase is Phase.FINISHED:
+        if self.finished:
             return op.hands.force(t_s, hold())
         if seen is None:
             machine.interrupt(t_s)
@@ -165,10 +169,13 @@ class OperatorModel:
             machine.resume(t_s, seen)
         else:
             op.travel += abs(seen.speed_mps) * dt
-        op.ratio.update(t_s, seen.bucket_height_m, op.travel)
+        op.ratio.update(t_s, seen.bucket_height_m, op.hands["lift"].position)
         if seen.engine_speed_rpm < self.p.perception.engine_stopped_speed:
             op.end_stops.reset()
             # the restart action; the phase carries on afterwards
+            return op.hands.force(t_s, hold())
+        if t_s - machine.entered_s > self.p.session.stall_time:
+            machine.give_up(t_s, seen, NO_PROGRESS)
             return op.hands.force(t_s, hold())
         controls = machine.decide(t_s, seen, dt)
         # in the pile a stalled function is the pile, not an end stop: pump the lever

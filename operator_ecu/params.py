@@ -35,6 +35,8 @@ KEYWORD_TABLES = {"return": "return_"}
 @dataclass(frozen=True)
 class SessionParams(Section):
     cycles: int = param("1", doc="completed cycles after which the operator stops; 0 = none")
+    stall_time: float = param("s", doc="no phase change for this long: the operator gives up")
+    min_room: float = param("1", doc="receiver full when less room than this share of rated")
 
 
 @dataclass(frozen=True)
@@ -145,7 +147,9 @@ class EstimationParams(Section):
     window: float = param("s")
     min_speed: float = param("m/s")
     min_travel: float = param("m")
+    min_lever: float = param("1")
     margin: float = param("1")
+    harmony_margin: float = param("1")
     pass_offset: float = param("m")
 
 

@@ -55,6 +55,7 @@ class Phase(StrEnum):
     P10_RETARDATION_AT_BANK = "P10_RETARDATION_AT_BANK"
     WAITING_FOR_MACHINE = "WAITING_FOR_MACHINE"
     FINISHED = "FINISHED"
+    NO_PROGRESS = "NO_PROGRESS"
 
 
 #: Phases of the paper's cycle proper (0-6 with the intermediate phases).

@@ -149,6 +149,23 @@ class Steering:
         err = plan.cross_track_error(x, z)
         return gamma_ff + k_heading * heading_error + course.pi.update(err, dt)
 
+    def articulation_for(self, radius: float) -> float:
+        """Articulation (rad) for a front-axle turning radius, within the believed limit."""
+        g = geometry.articulation_for_radius(radius, self.lf, self.lr)
+        lim = math.radians(self.gamma_max)
+        return max(-lim, min(lim, g))
+
+    def unwind_turn(self, seen: MachineState) -> float:
+        """How much (rad, signed like the heading change) the machine still turns while the
+        operator straightens out from the present articulation at the steering's speed:
+        about ``v g^2 / (2 w L)`` (see :meth:`square_up`); reversing with the front frame
+        articulated by ``g`` turns the heading by ``-g`` per ``L`` travelled."""
+        w = math.radians(self.p.knowledge.articulation_rate)
+        g = math.radians(seen.articulation_deg)
+        turn = abs(seen.speed_mps) * g * g / (2.0 * w * (self.lf + self.lr))
+        direction = 1.0 if seen.speed_mps >= 0.0 else -1.0
+        return math.copysign(turn, g) * direction
+
     def square_up(self, seen: MachineState, psi: float) -> float:
         """The terminal rule: the articulation (deg) from which straightening out at the
         steering's speed turns the whole machine just the remaining ``psi`` (rad).
@@ -195,8 +212,10 @@ def _cap(gamma: float, square: float) -> float:
 
 
 class ReversingSteer:
-    """Real articulation (deg) while reversing away (phases 2, 2a, 7): the Eq. 5 radius,
-    then the bearing line once the loader aims at O (and from then on, for this leg)."""
+    """Real articulation (deg) while reversing away (phases 2, 2a, 7): the planned
+    reversing radius (Eq. 5), then the bearing line once the loader aims at the leg's aim
+    point (O on the line where the V ends, :mod:`operator_ecu.leg`; from then on, for this
+    leg)."""
 
     __slots__ = ("on_bearing_line", "steering")
 
@@ -208,12 +227,24 @@ class ReversingSteer:
         st = self.steering
         pe = st.p.perception
         x, z, th = leg.pose(seen)
+        if not leg.mirrored:  # outbound, the V is planned for the hinge
+            x, z = x + st.lf * math.cos(th), z + st.lf * math.sin(th)
+        x, z = leg.from_aim(x, z)
         tol = math.radians(pe.aim_tolerance)
-        if not self.on_bearing_line and geometry.aims_at_origin(x, z, th, tol):
-            self.on_bearing_line = True
+        # the operator judges the heading the machine will have once straightened out
+        ahead = th + st.unwind_turn(seen) * leg.steer_sign
+        if not self.on_bearing_line and not leg.limited:
+            # limited: no aim through O; the reversing arc goes on until the forward arc
+            # is achievable (the estimation routine ends phase 2)
+            self.on_bearing_line = ahead >= geometry.bearing(x, z) - tol
         if self.on_bearing_line:
-            err = math.degrees(geometry.angle_difference(geometry.bearing(x, z), th))
+            line = geometry.bearing(x, z)
+            err = math.degrees(geometry.angle_difference(line, ahead))
             gamma = -pe.bearing_gain * err
+        elif leg.limited:
+            # the Eq. 1-2 path at the turning limit, planned again from here
+            r = geometry.reversing_radius_to_limit(x, z, th, leg.b - leg.aim_x, leg.r_forward)
+            gamma = 0.0 if r <= 0.0 else -math.degrees(st.articulation_for(r))
         else:
             gamma = -math.degrees(geometry.articulation_for_radius(leg.r_reverse, st.lf, st.lr))
         return leg.steer_sign * gamma

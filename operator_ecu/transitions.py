@@ -16,7 +16,10 @@ created (its unit's constructor). The actions are methods of
 The special edges: from every phase of the cycle to ``WAITING_FOR_MACHINE`` when the
 machine's state is missing (no actions run on entering it), and back to the phase that
 was interrupted when it returns (:data:`INTERRUPTIONS`); ``FINISHED`` after the last
-emptying, with no way out.
+emptying (the session's cycles done, or the receiver full), with no way out; and
+``NO_PROGRESS`` from every phase of the cycle when the engine sees no phase change for
+``session.stall_time`` (:data:`GIVING_UP`: the operator gives up and holds the machine,
+which ends the session with that reason).
 """
 
 from __future__ import annotations
@@ -129,6 +132,13 @@ CYCLE: tuple[Edge, ...] = (
         actions=("count_cycle",),
     ),
     Edge(
+        P.P6_BUCKET_EMPTYING,
+        P.FINISHED,
+        "receiver_full",
+        "the receiver is full",
+        actions=("count_cycle",),
+    ),
+    Edge(
         P.P7_LEAVING_RECEIVER,
         P.P8_RETARDATION_AND_REVERSING,
         "return_path_suffices_for_lowering",
@@ -144,9 +154,17 @@ CYCLE: tuple[Edge, ...] = (
     ),
 )
 
-#: The phases the machine's state can go missing in: all but the waiting and the end.
+#: Event of the engine: no phase change for ``session.stall_time`` (liveness).
+NO_PROGRESS = "no_progress"
+
+#: The phases the machine's state can go missing in: all but the waiting and the ends.
 INTERRUPTIBLE: tuple[Phase, ...] = tuple(
-    p for p in Phase if p not in (P.WAITING_FOR_MACHINE, P.FINISHED)
+    p for p in Phase if p not in (P.WAITING_FOR_MACHINE, P.FINISHED, P.NO_PROGRESS)
+)
+
+#: The operator gives up (holds the machine for good) when a phase makes no progress.
+GIVING_UP: tuple[Edge, ...] = tuple(
+    Edge(p, P.NO_PROGRESS, NO_PROGRESS, "no progress") for p in INTERRUPTIBLE
 )
 
 #: Waiting for the machine, and back to the phase that was interrupted (a shallow-history
@@ -169,7 +187,7 @@ INTERRUPTIONS: tuple[Edge, ...] = (
 )
 
 #: Every declared edge.
-TRANSITIONS: tuple[Edge, ...] = CYCLE + INTERRUPTIONS
+TRANSITIONS: tuple[Edge, ...] = CYCLE + INTERRUPTIONS + GIVING_UP
 
 #: Actions run on entering any phase (the end stops are judged anew in every phase).
 EVERY_ENTRY: tuple[str, ...] = ("rearm_end_stops",)

@@ -5,9 +5,11 @@ implement position against the ones at the step's start:
 
 1. Ground: while lowering or dumping, the bucket's cutting edge and heel must stay above
    the ground, else the implement's motion is undone (it stands on the ground).
-2. Collisions (:meth:`Contact.kind`): the bucket (cutting edge, heel and pin at both
-   bucket corners, below the side board height) and the body (the front tyres' fronts
-   and the rear corners) against the receiver, and the body against the pile. A step
+2. Collisions (:meth:`Contact.kind`): the body (the front tyres' fronts and the rear
+   corners) inside the receiver's footprint below its side boards; the bucket (its
+   outline pin - heel - cutting edge at both bucket corners) through a side or end board
+   below its top, or inside the body below its floor (a bucket may reach into the open
+   body over the boards); the body against the pile. A step
    that would enter is undone: (a) keep the implement's motion and undo the vehicle's
    (stopped), else (b) keep the vehicle's and undo the implement's, else (c) undo both
    (stopped). The machine is physically stopped, never passes through, and reports
@@ -192,6 +194,9 @@ class Contact:
         ct: float,
         st: float,
     ) -> bool:
+        """The body inside the receiver's footprint below its boards; the bucket (its
+        outline pin - heel - cutting edge at both corners) crossing a side board below
+        its top, or inside the body below its floor."""
         site = self._site
         h = site.receiver_height
         if self._body_y < h:
@@ -199,12 +204,41 @@ class Contact:
                 if site.over_receiver(px, pz):
                     return True
         bw = self._bucket_half_width
-        for bd, by in self._bucket_points:
-            d, y = arm.local(bd, by)
-            if y < h:
-                cx, cz = pose.x - d * ct, pose.z - d * st
-                if site.over_receiver(cx + bw * st, cz - bw * ct) or site.over_receiver(
-                    cx - bw * st, cz + bw * ct
-                ):
+        floor = site.receiver_floor
+        for side in (1.0, -1.0):
+            points = []
+            for bd, by in self._bucket_points:
+                d, y = arm.local(bd, by)
+                cx, cz = pose.x - d * ct + side * bw * st, pose.z - d * st - side * bw * ct
+                if y < floor and site.over_receiver(cx, cz):
+                    return True
+                points.append((cx, cz, y))
+            for i in range(len(points)):
+                if _crosses_board(site, points[i - 1], points[i], h):
                     return True
         return False
+
+
+def _crosses_board(
+    site: Site, p0: tuple[float, float, float], p1: tuple[float, float, float], h: float
+) -> bool:
+    """Whether the segment p0-p1 (x, z, height) passes through one of the receiver's
+    boards (the sides z = 0 and z = -width, the ends x = x_min and x = x_max) below its
+    top."""
+    (x0, z0, y0), (x1, z1, y1) = p0, p1
+    if min(y0, y1) >= h:
+        return False
+    for at, i, lo, hi in (
+        (0.0, 1, site.rx_min, site.rx_max),
+        (site.rz_min, 1, site.rx_min, site.rx_max),
+        (site.rx_min, 0, site.rz_min, 0.0),
+        (site.rx_max, 0, site.rz_min, 0.0),
+    ):
+        a0, a1 = (z0, z1) if i == 1 else (x0, x1)
+        if (a0 - at) * (a1 - at) >= 0.0:
+            continue  # both on one side (or touching)
+        u = (at - a0) / (a1 - a0)
+        other = (x0 + u * (x1 - x0)) if i == 1 else (z0 + u * (z1 - z0))
+        if lo <= other <= hi and y0 + u * (y1 - y0) < h:
+            return True
+    return False

@@ -9,8 +9,9 @@ Choices (numbers in ``machine.toml`` ``[engine]``):
   The delivered fuel fraction ``u`` follows ``u_cmd`` with a first-order lag
   (``torque_lag``: fuel/boost build-up).
 - Torque: ``T = u * (T_full(n) + T_fric(n)) - T_fric(n)``: ``u = 1`` gives the full-load
-  (net) curve, ``u = 0`` the motoring (friction and pumping) torque, which is the engine
-  braking when the drive train pushes the engine.
+  (net) curve (``torque_curve_nm`` times ``torque_scale``: a weaker engine), ``u = 0``
+  the motoring (friction and pumping) torque, which is the engine braking when the drive
+  train pushes the engine.
 - Fuel: zero-torque consumption ``f0(n)`` (idle consumption) and a BSFC map over speed
   and torque fraction: ``fuel = max(f0(n), bsfc(n, T/T_full) * P)`` for ``T >= 0``;
   below zero net torque the fuel falls linearly with ``u`` to zero (overrun fuel cut).
@@ -76,7 +77,8 @@ class Engine:
     )
 
     def __init__(self, p: EngineParams, speed_rpm: float) -> None:
-        self._full = Table1D(p.torque_curve_rpm, p.torque_curve_nm, name="torque curve")
+        scaled = tuple(p.torque_scale * t for t in p.torque_curve_nm)
+        self._full = Table1D(p.torque_curve_rpm, scaled, name="torque curve")
         self._fric = Table1D(p.friction_rpm, p.friction_nm, name="friction torque")
         self._bsfc = Table2D(p.bsfc_rpm, p.bsfc_torque_fraction, p.bsfc_g_per_kwh, name="BSFC map")
         self._f0 = Table1D(p.zero_torque_fuel_rpm, p.zero_torque_fuel_g_per_h, name="f0")

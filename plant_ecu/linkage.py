@@ -152,6 +152,15 @@ class Linkage:
         """Tilt angle that gives the bucket angle beta at arm angle phi (rad)."""
         return beta - (self.bucket_angle(phi, 0.0))
 
+    def dump_clearance(self, dump_angle_deg: float = -45.0) -> float:
+        """Height (m) of the cutting edge with the arms fully raised and the bucket floor at
+        ``dump_angle_deg`` to the ground: the spec sheet's "dump clearance at 45 deg"
+        (ISO 7131), the highest receiver side board this loader can dump over."""
+        _, pin_y = self.pin(self.phi_max)
+        beta = math.radians(dump_angle_deg)
+        _, y = self.rotate(self._edge_d, self._edge_y, math.cos(beta), math.sin(beta))
+        return pin_y + y
+
     def phi_for_pin_height(self, height: float) -> float:
         s = (height - self.pivot_y) / self.length
         s = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)

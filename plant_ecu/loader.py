@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 from dbc.diagnostics import Dtc, Fault
+from dbc.parameters import ConfigError
 from dbc.vectors import Controls, MachineState
 from dbc.workplace import Workplace
 from plant_ecu.axles import AxleLoads
@@ -46,6 +47,22 @@ COLLISION_NODE = "VEHICLE"
 ENGINE_NODE = "ENGINE"
 
 
+def check_site(params: MachineParams, workplace: Workplace) -> float:
+    """Refuse a receiver this machine cannot dump into, before anything runs: its side
+    boards must not be higher than the machine's dump clearance (cutting edge at full
+    lift and 45 deg dump, :meth:`Linkage.dump_clearance`). Returns that clearance (m);
+    :class:`~dbc.parameters.ConfigError` (one line) otherwise."""
+    clearance = Linkage(params.linkage, params.bucket).dump_clearance()
+    board = workplace.receiver_height
+    if board > clearance + 1e-9:
+        raise ConfigError(
+            f"workplace: receiver.height = {board:g} m: this loader cannot dump over side "
+            f"boards higher than its dump clearance, {clearance:.2f} m (cutting edge at "
+            "full lift and 45 deg dump); use a lower truck or a machine with more reach"
+        )
+    return clearance
+
+
 def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else (hi if x > hi else x)
 
@@ -56,6 +73,7 @@ class WheelLoader:
 
     def __init__(self, params: MachineParams, workplace: Workplace) -> None:
         p = params
+        check_site(p, workplace)
         self.params = p
         self.workplace = workplace
         self.dt = p.numerics.dt
@@ -69,7 +87,7 @@ class WheelLoader:
         self.hydraulics = WorkingHydraulics(p.working_hydraulics, p.lift_control.scale)
         self.linkage = lk = Linkage(p.linkage, p.bucket)
         self.implement = Implement(lk, self.hydraulics, p.working_hydraulics)
-        self.payload = Payload(p.emptying, p.bucket.heaped_capacity, site)
+        self.payload = Payload(p.emptying, p.bucket.heaped_capacity, site, p.bucket.width)
         self.digging = Digging(p.digging, p.bucket, site, self.implement.tilt_lever)
         self.axles = AxleLoads(p.chassis, p.driveline, lk)
         self.driveline = Driveline(
@@ -129,7 +147,7 @@ class WheelLoader:
         drive.accept(ok.vehicle_stopped, dt)
         # material: penetration and filling, emptying
         dig = self.digging.step(pose, arm, drive.v, self.implement.motion, self.payload, dt)
-        self.payload.step(arm.beta, dig.edge_x, dig.edge_z, dt)
+        self.payload.step(arm.beta, dig.edge_x, dig.edge_z, pose.theta, dt)
 
     # ------------------------------------------------------------------ public API
     @property

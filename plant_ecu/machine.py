@@ -28,6 +28,7 @@ class EngineParams(Section):
     torque_lag: float = param("s")
     torque_curve_rpm: tuple[float, ...] = param("rpm")
     torque_curve_nm: tuple[float, ...] = param("N*m")
+    torque_scale: float = param("1")
     friction_rpm: tuple[float, ...] = param("rpm")
     friction_nm: tuple[float, ...] = param("N*m")
     reference_torque: float = param("N*m")

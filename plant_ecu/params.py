@@ -269,6 +269,8 @@ def _check_geometry(values: Mapping[str, Any]) -> None:
     )
     if _number(values, "lift_control", "scale") < 0.0:
         raise ConfigError("machine: lift_control.scale must be >= 0")
+    if not 0.0 < _number(values, "engine", "torque_scale") <= 1.5:
+        raise ConfigError("machine: engine.torque_scale must be within 0..1.5")
     if not 0.0 < _number(values, "chassis", "articulation_max") < 60.0:
         raise ConfigError("machine: chassis.articulation_max must be within 0..60 deg")
     rest = (

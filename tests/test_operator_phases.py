@@ -138,10 +138,12 @@ def test_initialisation_holds_until_pose_and_engine_speed() -> None:
 
 
 def test_initialisation_with_empty_bucket_goes_filling() -> None:
+    """An empty bucket (a real session's start, facing the pile) is brought to the
+    digging pose, then the operator fills it."""
     sc = Script()
     sc.set(bucket_payload_kg=0.0)
-    p0 = sc.params["phase0"]
-    sc.set(bucket_height_m=p0["bucket_height"], bucket_angle_deg=p0["bucket_angle"])
+    r = sc.params["return"]
+    sc.set(bucket_height_m=r["dig_height"], bucket_angle_deg=r["dig_angle"])
     sc.set(engine_speed_rpm=1500.0)
     sc.step()
     assert sc.phase is Phase.P1_BUCKET_FILLING
@@ -151,9 +153,10 @@ def test_initialisation_with_empty_bucket_goes_filling() -> None:
 
 def test_filling_until_bucket_full_and_never_beyond_the_bucket() -> None:
     sc = Script()
-    sc.set(bucket_payload_kg=0.0, bucket_height_m=0.8, bucket_angle_deg=20.0)
+    r = sc.params["return"]
+    sc.set(bucket_payload_kg=0.0, bucket_height_m=r["dig_height"], bucket_angle_deg=20.0)
     sc.set(engine_speed_rpm=1500.0, bucket_angle_deg=5.0)
-    sc.set(bucket_angle_deg=20.0)
+    sc.set(bucket_angle_deg=r["dig_angle"])
     sc.step()
     assert sc.phase is Phase.P1_BUCKET_FILLING
     k = sc.params["knowledge"]
@@ -196,7 +199,10 @@ def test_leaving_bank_reverses_lifts_and_steers_to_the_eq5_radius() -> None:
     assert (c.direction, c.lift) == (-1, 1.0)
     assert c.throttle == 1.0  # rough style
     assert c.steering == -1.0  # reversing: negative articulation turns theta up
-    r_a = geometry.aim_at_origin(sc.wp.a, sc.model.b_k)[0]
+    r_a = sc.model.leg.r_reverse  # Eq. 5 for the bank line above where the V ends
+    assert r_a == pytest.approx(
+        geometry.aim_at_origin(sc.wp.a - sc.model.leg.line, sc.model.b_k)[0]
+    )
     k = sc.params["knowledge"]
     gamma_a = math.degrees(
         geometry.articulation_for_radius(r_a, k["hinge_to_front_axle"], k["hinge_to_rear_axle"])
@@ -404,10 +410,11 @@ def test_return_leg_phases_7_to_10_and_back_to_filling() -> None:
     # reverse outwards along the mirrored aim-at-origin line, bucket lowered: P8 fires once
     # past the bank line z = a with an achievable straight-first path to the bank, not before
     b, a = sc.model.b_k, sc.wp.a
-    r_a2, _, alpha2 = geometry.aim_at_origin(b, a)
     leg = sc.model.leg
+    r_a2, _, alpha2 = geometry.aim_at_origin(b - leg.line, a)  # the V ends on the bank line
     assert leg.mirrored and leg.r_reverse == pytest.approx(r_a2)
-    zc, xc = geometry.cusp(b, a, r_a2, alpha2)
+    zc, xc = geometry.cusp(b - leg.line, a, r_a2, alpha2)
+    xc += leg.line
     sc.set(bucket_height_m=sc.params["return"]["carry_height"])
     fired = False
     for i in range(400):

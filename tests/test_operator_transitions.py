@@ -54,7 +54,7 @@ def test_every_declared_edge_joins_two_phases_on_a_named_event() -> None:
 def test_every_phase_but_finished_has_an_exit_and_every_phase_is_reached() -> None:
     for phase in Phase:
         exits = TABLE.edges_from(phase)
-        assert bool(exits) is (phase is not P.FINISHED), phase
+        assert bool(exits) is (phase not in (P.FINISHED, P.NO_PROGRESS)), phase
     reached, todo = {P.P0_INITIALISATION}, deque([P.P0_INITIALISATION])
     while todo:
         for e in TABLE.edges_from(todo.popleft()):
@@ -65,12 +65,12 @@ def test_every_phase_but_finished_has_an_exit_and_every_phase_is_reached() -> No
 
 
 def test_the_special_edges_wait_from_every_phase_and_resume_to_it() -> None:
-    assert set(INTERRUPTIBLE) == set(Phase) - {P.WAITING_FOR_MACHINE, P.FINISHED}
+    assert set(INTERRUPTIBLE) == set(Phase) - {P.WAITING_FOR_MACHINE, P.FINISHED, P.NO_PROGRESS}
     for phase in INTERRUPTIBLE:
         assert TABLE.edge(phase, MACHINE_STATE_LOST).target is P.WAITING_FOR_MACHINE
         back = TABLE.edge(P.WAITING_FOR_MACHINE, MACHINE_STATE_RETURNED, phase)
         assert back.actions == ("forget_lift_ratio",)
-    assert [e.source for e in TABLE.edges if e.target is P.FINISHED] == [P.P6_BUCKET_EMPTYING]
+    assert {e.source for e in TABLE.edges if e.target is P.FINISHED} == {P.P6_BUCKET_EMPTYING}
     with pytest.raises(ValueError, match="name one"):
         TABLE.edge(P.WAITING_FOR_MACHINE, MACHINE_STATE_RETURNED)
 

@@ -126,14 +126,24 @@ def test_summary_dict_has_the_documented_keys_and_prints() -> None:
         "phases",
     ):
         assert key in cycle
-    assert set(cycle["arrival"]) == {"x_m", "z_m", "theta_deg", "bucket_height_m"}
+    assert set(cycle["arrival"]) == {
+        "x_m",
+        "z_m",
+        "theta_deg",
+        "bucket_height_m",
+        "articulation_deg",
+        "rear_theta_deg",
+        "speed_mps",
+        "aim_x_m",
+        "lateral_offset_m",
+    }
     assert set(cycle["reversing_point"]) == {"x_m", "z_m"}
     assert set(cycle["phases"][0]) == {"phase", "start_s", "end_s"}
     for key in ("tonnes", "fuel_l", "duration_s", "tonnes_per_hour", "tonnes_per_litre"):
         assert key in d["totals"]
     text = format_summary(s)
     assert (
-        "t/h" in text and len(text.splitlines()) == 2 + 2 + 2
+        "t/h" in text and len(text.splitlines()) == 2 + 2 + 2 + 1  # + how it ended
     )  # head, rule, 2 cycles, rule, total
 
 

@@ -62,9 +62,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--max-time",
         type=float,
-        default=1800.0,
+        default=None,
         metavar="S",
-        help="stop after this much simulated time (default: 1800 s)",
+        help="stop after this much simulated time (default: "
+        f"{launcher.TIME_LIMIT_BASE_S:g} s + {launcher.TIME_LIMIT_PER_CYCLE_S:g} s per cycle)",
     )
     p.add_argument("--rerun", action="store_true", help="stream the run live to a Rerun viewer")
     p.add_argument("--no-report", action="store_true", help="do not render the PNG figures")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from operator_ecu.legs.emptying import BucketEmptying, Finished
+from operator_ecu.legs.emptying import BucketEmptying, Finished, NoProgress
 from operator_ecu.legs.loading import BucketFilling, Initialisation, TiltBack
 from operator_ecu.legs.outbound import (
     LeavingBank,
@@ -47,6 +47,7 @@ UNITS: Mapping[Phase, type[PhaseUnit]] = {
         TowardsBank,
         RetardationAtBank,
         Finished,
+        NoProgress,
     )
 }
 

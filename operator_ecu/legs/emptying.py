@@ -47,8 +47,20 @@ class BucketEmptying(PhaseUnit):
         if s.bucket_payload_kg <= e.empty_fraction * op.rated:
             if op.cycles_target > 0 and op.cycle_count + 1 >= op.cycles_target:
                 return c, "cycles_done"
+            if op.room(s) < self.p.session.min_room * op.rated:
+                return c, "receiver_full"
             return c, "bucket_emptied"
         return c, None
+
+
+class NoProgress(PhaseUnit):
+    """NO_PROGRESS: the operator gave up (no phase change for ``session.stall_time``):
+    neutral, brakes on, no throttle, levers centred, for good."""
+
+    phase = Phase.NO_PROGRESS
+
+    def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
+        return hold(), None
 
 
 class Finished(PhaseUnit):

@@ -17,27 +17,35 @@ from operator_ecu.skills import StallDetector, clip
 
 
 class Initialisation(PhaseUnit):
-    """0: bucket to the start pose, engine speed; machine held."""
+    """0: bucket to the start pose, engine speed; machine held. With a full bucket (the
+    paper's start) the pose at the end of filling (``phase0``); with an empty one (a real
+    session's start, facing the pile) the digging pose (``return.dig_height``,
+    ``return.dig_angle``)."""
 
     phase = Phase.P0_INITIALISATION
 
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
         p0 = self.p.phase0
+        full = s.bucket_payload_kg >= self.p.filling.full_fraction * self.op.rated
+        height = p0.bucket_height if full else self.p.return_.dig_height
+        angle = p0.bucket_angle if full else self.p.return_.dig_angle
         c = Controls(
             throttle=p0.throttle,
             brake=1.0,
             direction=0,
-            lift=self.skills.lift_to(s, p0.bucket_height),
-            tilt=self.skills.tilt_to(s, p0.bucket_angle),
+            lift=self.skills.lift_to(s, height),
+            tilt=self.skills.tilt_to(s, angle),
         )
+        # the arms down on their end stop count as at a digging height below their reach
+        lowered = s.bucket_height_m > height and self.op.end_stops.lift.released
         ready = (
-            abs(s.bucket_height_m - p0.bucket_height) <= p0.height_tolerance
-            and abs(s.bucket_angle_deg - p0.bucket_angle) <= p0.angle_tolerance
+            (abs(s.bucket_height_m - height) <= p0.height_tolerance or lowered)
+            and abs(s.bucket_angle_deg - angle) <= p0.angle_tolerance
             and s.engine_speed_rpm >= p0.engine_speed
         )
         if not ready:
             return c, None
-        if s.bucket_payload_kg >= self.p.filling.full_fraction * self.op.rated:
+        if full:
             return c, "start_pose_bucket_full"
         return c, "start_pose_bucket_empty"
 
@@ -60,7 +68,8 @@ class BucketFilling(PhaseUnit):
         k = self.p.knowledge
         min_x = k.bucket_reach - f.penetration
         advancing = s.x_m > min_x
-        full = f.full_fraction * self.op.rated
+        # the last bucket only with what the receiver still takes
+        full = max(min(f.full_fraction * self.op.rated, self.op.room(s)), f.in_pile_payload)
         fill = clip(s.bucket_payload_kg / full, 0.0, 1.0)
         speed = abs(s.speed_mps)
         in_pile = s.bucket_payload_kg > f.in_pile_payload

@@ -19,11 +19,25 @@ from operator_ecu.phases import Phase
 from operator_ecu.skills import clip
 
 
-def lift_up(op: Context, s: MachineState) -> float:
-    """Lift towards dump height (full lever when rough), then hold."""
+def lift_up(op: Context, s: MachineState, remaining: float | None = None) -> float:
+    """Lift towards dump height (full lever when rough), then hold.
+
+    With ``remaining`` (the path still to drive to the stop line, m; phase 5) the lift is
+    paced (the harmony diagram's ideal, paper Fig. 4): the lever is held back while the
+    lift still needs less than the remaining path short of ``estimation.harmony_margin``
+    of the outbound path, at the lifting/driving ratio at full lever, so that the bucket
+    reaches dump height near the end of the path instead of being carried high all the
+    way. While reversing (phases 2-3) the paper's operator lifts all the time: the
+    estimation routine judges the reversing point on the height reached."""
     target = op.dump_height + op.p.approach.lift_overshoot
     if s.bucket_height_m >= target:
         return 0.0
+    ratio = op.ratio.ratio(s.speed_mps)
+    if remaining is not None and ratio is not None and ratio > 0.0:
+        travelled = op.travel - op.leg_travel
+        margin = op.p.estimation.harmony_margin * (travelled + max(remaining, 0.0))
+        if target - s.bucket_height_m < ratio * (remaining - margin):
+            return 0.0  # in time: not yet
     return 1.0 if op.skills.rough else op.skills.lift_to(s, target)
 
 
@@ -39,7 +53,9 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
         op.leg.b,
         straight_after=ap.final_straight,
         r_min=op.r_min,
-        ratio=op.ratio.ratio() if abs(s.speed_mps) >= op.p.estimation.min_speed else None,
+        ratio=op.ratio.ratio(s.speed_mps)
+        if abs(s.speed_mps) >= op.p.estimation.min_speed
+        else None,
         height=s.bucket_height_m,
         dump_height=op.dump_height,
         margin=op.p.estimation.margin,
@@ -150,12 +166,17 @@ class TowardsReceiver(PhaseUnit):
             self.lift_resumed = True
         throttle, brake = self.skills.drive(s.speed_mps, self.approach_speed(s))
         gamma = op.steering.approach_articulation(op.leg, self.course, s, dt)
+        lift = lift_up(op, s, self.remaining(s)) if self.lift_resumed else 0.0
+        if lift > 0.0 and throttle == 0.0:
+            # lifting needs engine speed: the operator keeps the throttle and brakes instead
+            throttle = self.skills.engine_throttle()
+            brake = max(brake, self.p.retardation.brake) if brake > 0.0 else 0.0
         c = Controls(
             throttle=throttle,
             brake=brake,
             direction=1,
             steering=self.skills.steer(s, op.leg.steer_sign * gamma),
-            lift=lift_up(op, s) if self.lift_resumed else 0.0,
+            lift=lift,
         )
         _x, z, _th = op.leg.pose(s)
         remaining = z - op.steering.stop_line(op.leg, s)
@@ -168,13 +189,27 @@ class TowardsReceiver(PhaseUnit):
             return c, "at_receiver_bucket_low"
         return c, None
 
+    def remaining(self, s: MachineState) -> float:
+        """The path still to drive to the stop line (Eq. 8-11 from here), m."""
+        length = estimate(self.op, s).path.length
+        if math.isfinite(length):
+            return length
+        return self.op.leg.planned_length
+
     def approach_speed(self, s: MachineState) -> float:
-        """Braking to the stop line at ``approach.decel``, within creep and travel speed."""
+        """Braking to the stop line at ``approach.decel``, within creep and travel speed;
+        and no faster than lets the steering take the present articulation out (at the
+        articulation rate the operator knows, after a reaction time) before the machine is
+        to be square: a tight turn is driven slowly."""
         op = self.op
         ap = self.p.approach
         _x, z, _th = op.leg.pose(s)
         remaining = max(0.0, z - op.steering.stop_line(op.leg, s))
         target = math.sqrt(2.0 * ap.decel * remaining)
+        _xh, s_left, _thm = op.steering.machine_pose(op.leg, s)
+        unwind = abs(s.articulation_deg) / self.p.knowledge.articulation_rate
+        unwind += self.p.style.reaction_time
+        target = min(target, (max(s_left, 0.0) + ap.final_straight) / max(unwind, 1e-3))
         return clip(target, ap.creep_speed, ap.max_speed)
 
 

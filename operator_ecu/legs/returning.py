@@ -54,7 +54,7 @@ class LeavingReceiver(PhaseUnit):
         if x <= op.leg.b + self.p.estimation.pass_offset:
             return c, None
         # the estimation routine, mirrored: the remaining path must suffice for lowering
-        ratio = op.ratio.ratio()
+        ratio = op.ratio.ratio(s.speed_mps)
         est = estimation.estimate(
             x,
             z - op.leg.stop,
