@@ -181,6 +181,7 @@ class ApproachParams(Section):
     arrival_tolerance: float = param("m")
     stop_speed: float = param("m/s")
     arrival_window: float = param("m")
+    arrival_speed: float = param("m/s")
     lift_overshoot: float = param("m")
 
 

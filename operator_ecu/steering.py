@@ -70,12 +70,26 @@ class Steering:
         machine is straight and square, the hinge is on the front axle's line x = b.
         """
         x, z, th_front = leg.pose(seen)
-        th = th_front - self.lr / (self.lf + self.lr) * math.radians(seen.articulation_deg)
+        art = leg.steer_sign * math.radians(seen.articulation_deg)  # leg frame
+        th = th_front - self.lr / (self.lf + self.lr) * art
         xh = x + self.lf * math.cos(th_front)
         zh = z + self.lf * math.sin(th_front)
         stop_z = self.stop_line(leg, seen) if stop is None else stop
-        line = stop_z + self.lf + self.p.approach.final_straight
+        # outbound: square a straight run before the stop line; the return leg: square
+        # with the front axle on the line where phase 10 begins (the V was planned so)
+        straight = 0.0 if leg.mirrored else self.p.approach.final_straight
+        line = stop_z + self.lf + straight
         return xh, zh - line, th
+
+    def unwind_speed(self, leg: Leg, seen: MachineState, extra: float = 0.0) -> float:
+        """The speed (m/s) at which the steering, at the articulation rate the operator
+        knows and after a reaction time, takes the present articulation out before the
+        machine is to be square (``extra`` metres after that point): a tight turn is
+        driven slowly."""
+        _xh, s_left, _th = self.machine_pose(leg, seen)
+        unwind = abs(seen.articulation_deg) / self.p.knowledge.articulation_rate
+        unwind += self.p.style.reaction_time
+        return (max(s_left, 0.0) + extra) / max(unwind, 1e-3)
 
     def plan_course(self, leg: Leg, seen: MachineState) -> Course:
         """The approach's path control from the pose on entry: the return leg from the

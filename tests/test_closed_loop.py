@@ -23,7 +23,13 @@ from helpers.closed_loop import BusRecordError, Run, bus_run, direct_run, record
 
 from bus.codec import Packer, Parser
 from dbc import contract
-from dbc.signals import CONTROL_MESSAGES, controls_from_values, controls_to_messages
+from dbc.signals import (
+    CONTROL_MESSAGES,
+    CONTROLS,
+    Carrier,
+    controls_from_values,
+    controls_to_messages,
+)
 from dbc.vectors import MachineState
 from dbc.workplace import load_workplace
 from operator_ecu.levers import quick_changes, reversals
@@ -116,8 +122,9 @@ def _assert_paper_cycle(r: Run) -> None:
     if not needed_5a:
         assert arrival.bucket_height_m >= r.plan.dump_height
     # the material went into the receiver, none spilled on the way
-    start_payload = r.states[0].bucket_payload_kg
-    assert r.states[-1].receiver_payload_kg >= 0.9 * start_payload
+    loaded = r.states[r.first(Phase.P2_LEAVING_BANK)].bucket_payload_kg
+    assert loaded > 0.0
+    assert r.states[-1].receiver_payload_kg >= 0.9 * loaded
     # reversed beyond the receiver (x > b), where the estimation routine runs
     assert reversing_point(r)[0] > b_k(r)
 
@@ -185,12 +192,13 @@ def test_full_cycles_load_the_receiver_evenly() -> None:
         for i in range(1, len(r.phases))
         if r.phases[i] is Phase.P2_LEAVING_BANK and r.phases[i - 1] is Phase.P1A_TILT_BACK
     ]
-    assert len(refills) == 3  # the start bucket and two from the pile
+    assert len(refills) == 3  # all from the pile: the session starts with an empty bucket
     assert all(kg >= full - REFILL_TOL_KG for kg in refills)
     # each dump delivered the bucket but what the operator leaves in an "empty" one
     left = params["emptying"]["empty_fraction"] * params["knowledge"]["rated_payload"]
     assert all(b - a >= full - left - REFILL_TOL_KG for a, b in itertools.pairwise(loads))
-    assert len(r.entries(Phase.P1_BUCKET_FILLING)) == 2  # two returns to the bank
+    # the session's first fill (facing the pile on the start pose) and two returns
+    assert len(r.entries(Phase.P1_BUCKET_FILLING)) == 3
 
 
 #: Largest heading error on arrival back at the bank (deg).
@@ -209,14 +217,16 @@ def _known_failure(value: int, reason: str) -> object:
 
 
 def _bank_arrival(r: Run, ret: int) -> MachineState:
-    """State on arriving back at the bank (entry of phase 1) on return ``ret``."""
-    return r.states[r.entries(Phase.P1_BUCKET_FILLING)[ret]]
+    """State on arriving back at the bank (entry of phase 1) on return ``ret`` (the first
+    entry is the session's first fill, from the start pose)."""
+    return r.states[r.entries(Phase.P1_BUCKET_FILLING)[ret + 1]]
 
 
 _RETURN_1_OVERSHOOT = (
-    "over the bus the first return overshoots the turn onto the bank line (on/off steering "
-    "at the articulation limit, theta -21 deg, 2.8 m from the face): reaches the bank at "
-    "theta -20.14 deg (tol 8), z 11.18 m (a = 10, tol 1); bus-less +2.2 deg, 9.48 m"
+    "the first return (dump position 9.2 m) plans its mirrored V for a' = 3.2 m, b' = 10 m: "
+    "reverses 21 m nearly straight (Eq. 5 arc 34.9 m), then a forward arc of 6.7 m, close "
+    "to the turning limit; the turn-in lags and the machine reaches the bank at z 8.16 m "
+    "(a = 10, tol 1), theta 5.8 deg, articulation -13.3 deg"
 )
 
 
@@ -228,14 +238,7 @@ def test_every_return_reaches_the_bank_on_its_line(ret: int) -> None:
 
 @pytest.mark.parametrize(
     "ret",
-    [
-        _known_failure(0, _RETURN_1_OVERSHOOT),
-        _known_failure(
-            1,
-            "over the bus the second return reaches the bank at theta -12.23 deg (tol 8); "
-            "bus-less -7.57 deg, already close to the tolerance",
-        ),
-    ],
+    [0, 1],
 )
 def test_every_return_arrives_at_the_bank_perpendicular(ret: int) -> None:
     arrival = _bank_arrival(run(cycles=3, max_time=150.0), ret)
@@ -266,12 +269,7 @@ def test_every_cycle_arrives_perpendicular_on_its_approach_line(cycle: int) -> N
     [
         0,
         1,
-        _known_failure(
-            2,
-            "over the bus the third arrival keeps -5.66 deg articulation (tol 3): phase 5 "
-            "starts at x 15.02, z 12.74, theta 27.3 deg, the on/off steering overshoots to "
-            "theta 95.4 deg and counter-steers too late; bus-less it is 0.12 deg",
-        ),
+        2,
     ],
 )
 def test_every_cycle_arrives_with_the_machine_straight(cycle: int) -> None:
@@ -294,9 +292,14 @@ def test_fig15_two_receiver_positions_two_successful_paths() -> None:
     assert reversing_point(far) != reversing_point(near)
 
 
+#: The paper's start (Fig. 14-17): where bucket filling ended, the bucket full and at the
+#: phase-0 pose; a session otherwise starts facing the pile with an empty bucket.
+PAPER_START = ("start.bucket_full=true", "start.x=2.6")
+
+
 def test_fig16_slower_lift_reverses_later_on_a_longer_path() -> None:
-    base = run()
-    slow = run(machine=("lift_control.scale=0.5",))
+    base = run(workplace=PAPER_START)
+    slow = run(machine=("lift_control.scale=0.5",), workplace=PAPER_START)
     assert slow.finished
     _assert_safe(slow)
     assert math.hypot(*reversing_point(slow)) > math.hypot(*reversing_point(base)) + 0.5
@@ -308,8 +311,12 @@ def test_fig16_slower_lift_reverses_later_on_a_longer_path() -> None:
 
 
 def test_fig17_higher_bucket_at_phase_2_gives_a_shorter_path() -> None:
-    low = run(machine=("lift_control.scale=0.5",))
-    high = run(machine=("lift_control.scale=0.5",), operator=("phase0.bucket_height=1.8",))
+    low = run(machine=("lift_control.scale=0.5",), workplace=PAPER_START)
+    high = run(
+        machine=("lift_control.scale=0.5",),
+        operator=("phase0.bucket_height=1.8",),
+        workplace=PAPER_START,
+    )
     assert high.finished
     _assert_safe(high)
     h2 = [r.states[r.first(Phase.P2_LEAVING_BANK)].bucket_height_m for r in (low, high)]
@@ -356,7 +363,20 @@ def test_levers_move_like_a_human_no_chatter_no_quick_reversal(style: str) -> No
             values = [getattr(c, lever) for c in r.controls]
             dt = r.t[1] - r.t[0]
             steps = [abs(b - a) for a, b in itertools.pairwise(values)]
-            assert max(steps) <= st["lever_rate"] * dt + 1e-9, lever
+            # on the bus each position is rounded to its signal's resolution
+            assert max(steps) <= st["lever_rate"] * dt + _lever_resolution(lever) + 1e-9, lever
+
+
+def _lever_resolution(lever: str) -> float:
+    """One step of the DBC signal that carries ``lever`` (in lever units, -1..1)."""
+    db = contract.load_database()
+    carrier = next(c for c in CONTROLS if c.field == lever)
+    if isinstance(carrier, Carrier):
+        name, per_unit = carrier.signal, carrier.scale
+    else:  # a BJM1 axis: its position in % of full stroke
+        name, per_unit = f"{carrier.prefix}Position", 100.0
+    step = db.get_message_by_name(carrier.message).get_signal_by_name(name).scale
+    return float(step) / per_unit
 
 
 def test_closed_loop_is_deterministic() -> None:
@@ -415,7 +435,7 @@ def test_later_buckets_are_filled_from_the_pile_to_a_realistic_fill_factor() -> 
         for i in range(1, len(r.phases))
         if r.phases[i] is Phase.P1_BUCKET_FILLING and r.phases[i - 1] is not Phase.P1_BUCKET_FILLING
     ]
-    assert len(starts) == 2
+    assert len(starts) == 3  # the session's first fill and two after returns
     for i in starts:
         j = r.first(Phase.P2_LEAVING_BANK, i)
         assert 0.9 * heaped_kg <= r.states[j].bucket_payload_kg <= 1.05 * heaped_kg

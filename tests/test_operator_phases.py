@@ -105,6 +105,10 @@ class Script:
         b = self.model.leg.b
         stop = self.params["approach"]["stop_distance"]
         self.set(x_m=b, z_m=stop + 0.05, theta_deg=90.0, speed_mps=0.3)
+        c = self.step()
+        # at the line still rolling faster than approach.arrival_speed: brake first
+        assert self.phase is Phase.P5_TOWARDS_RECEIVER and c.brake == 1.0
+        self.set(speed_mps=0.5 * self.params["approach"]["arrival_speed"])
         self.step()
         assert self.phase is Phase.P6_BUCKET_EMPTYING
 
@@ -360,6 +364,9 @@ def test_arrival_with_low_bucket_lifts_at_receiver_first() -> None:
     sc.stays(Phase.P5_TOWARDS_RECEIVER, n=5)
     # the bucket is low, so the operator stops at the safe line, not the dump line
     sc.set(z_m=ap["safe_distance"] + 0.05)
+    c = sc.step()
+    assert sc.phase is Phase.P5_TOWARDS_RECEIVER and c.brake == 1.0  # stops first
+    sc.set(speed_mps=0.5 * ap["arrival_speed"])
     sc.step()
     assert sc.phase is Phase.P5A_LIFT_AT_RECEIVER
     c = sc.step()

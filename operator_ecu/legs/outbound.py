@@ -180,9 +180,21 @@ class TowardsReceiver(PhaseUnit):
         )
         _x, z, _th = op.leg.pose(s)
         remaining = z - op.steering.stop_line(op.leg, s)
-        arrived = remaining <= ap.arrival_tolerance or (
-            abs(s.speed_mps) < ap.stop_speed and remaining <= ap.arrival_window
-        )
+        at_line = remaining <= ap.arrival_tolerance
+        if at_line and abs(s.speed_mps) >= ap.arrival_speed:
+            # at the line still rolling: the operator brakes to a stop first (arrives
+            # below approach.arrival_speed), lifting on if it was
+            brake = 1.0
+            throttle = self.skills.engine_throttle() if lift > 0.0 else 0.0
+            c = Controls(
+                throttle=throttle,
+                brake=brake,
+                direction=1,
+                steering=c.steering,
+                lift=lift,
+            )
+            return c, None
+        arrived = at_line or (abs(s.speed_mps) < ap.stop_speed and remaining <= ap.arrival_window)
         if arrived:
             if s.bucket_height_m >= op.dump_height:
                 return c, "at_receiver_bucket_high"
@@ -206,10 +218,7 @@ class TowardsReceiver(PhaseUnit):
         _x, z, _th = op.leg.pose(s)
         remaining = max(0.0, z - op.steering.stop_line(op.leg, s))
         target = math.sqrt(2.0 * ap.decel * remaining)
-        _xh, s_left, _thm = op.steering.machine_pose(op.leg, s)
-        unwind = abs(s.articulation_deg) / self.p.knowledge.articulation_rate
-        unwind += self.p.style.reaction_time
-        target = min(target, (max(s_left, 0.0) + ap.final_straight) / max(unwind, 1e-3))
+        target = min(target, op.steering.unwind_speed(op.leg, s, ap.final_straight))
         return clip(target, ap.creep_speed, ap.max_speed)
 
 

@@ -124,7 +124,10 @@ class TowardsBank(PhaseUnit):
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
         op = self.op
         r = self.p.return_
-        throttle, brake = self.skills.drive(s.speed_mps, r.max_speed)
+        # a tight turn onto the bank line is driven slowly (as towards the receiver)
+        speed = op.steering.unwind_speed(op.leg, s)
+        speed = min(max(speed, self.p.filling.entry_speed), r.max_speed)
+        throttle, brake = self.skills.drive(s.speed_mps, speed)
         gamma = op.steering.approach_articulation(op.leg, self.course, s, dt)
         c = Controls(
             throttle=throttle,

@@ -123,8 +123,8 @@ def _params(
 def records_from_session(result: SessionResult, run: Run) -> Run:
     """Fill ``run`` with the per-tick records of ``result``'s frames (see module doc)."""
     db = contract.load_database()
-    period_ns = Schedule(db=db).tick_period_ns
-    period_s = contract.tick_period_s(db)
+    schedule = Schedule(db=db)
+    period_ns = schedule.tick_period_ns
     state_names = machine_state_messages(db)
     tick_id = db.get_message_by_name(contract.SIM_TICK).frame_id
     operator_ids = {m.frame_id for m in contract.messages_sent_by(*operator_nodes(db), db=db)}
@@ -144,7 +144,7 @@ def records_from_session(result: SessionResult, run: Run) -> Run:
                 raise BusRecordError(f"tick {k}: no valid {name} sent at this tick")
         assert pending is not None
         status, faults = status_from_values(sent.values)
-        run.t.append(k * period_s)
+        run.t.append(schedule.tick_time_s(k))  # the time the operator ECU steps on
         run.states.append(pending)
         run.controls.append(controls_from_values(sent.values))
         run.phases.append(Phase(status.phase))
@@ -171,7 +171,7 @@ def records_from_session(result: SessionResult, run: Run) -> Run:
             buffered.append(msg)
     if tick is not None:
         close(tick)
-    if run.t != [k * period_s for k in range(len(run.t))]:
+    if run.t != [schedule.tick_time_s(k) for k in range(len(run.t))]:
         raise BusRecordError("ticks missing from the session's frames")
     run.session = result
     return run
@@ -217,11 +217,13 @@ def direct_run(
     model = OperatorModel(o, wp)
     run = Run(plan=OperatorModel(o, wp), machine=m)
     dt = contract.tick_period_s()
+    schedule = Schedule()
     k = 0
-    while k * dt < max_time and not model.finished:
+    while schedule.tick_time_s(k) < max_time and not model.finished:
         s = plant.state()
-        c = model.step(k * dt, s)
-        run.t.append(k * dt)
+        t = schedule.tick_time_s(k)  # as the runners: k * T from integer milliseconds
+        c = model.step(t, s)
+        run.t.append(t)
         run.states.append(s)
         run.controls.append(c)
         run.phases.append(model.phase)
