@@ -41,13 +41,15 @@ def run_point(
     cycles: int = 1,
     over_bus: bool = False,
     max_sim_time_s: float | None = None,
+    log: Path | None = None,
 ) -> tuple[SessionSummary, dict[str, Any]]:
-    """One session with ``--set`` items; its summary and effective configuration."""
+    """One session with ``--set`` items; its summary and effective configuration (the
+    bus log kept at ``log`` if given)."""
     cfg = scenario.build(None, list(sets))
     runner: Callable[..., SessionResult] = run_session if over_bus else run_cosim
     limit = max_sim_time_s if max_sim_time_s is not None else 60.0 + 60.0 * cycles
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "bus.mcap"
+        path = Path(tmp) / "bus.mcap" if log is None else log
         writer = McapLogWriter(path, config=cfg.to_dict(), background_flush=False)
         try:
             runner(

@@ -46,7 +46,7 @@ from dbc.workplace import Workplace
 from loaderbus import scenario
 from loaderbus.command import stop_on_signals
 from loaderbus.summary import SessionSummary, format_summary, summarize
-from loaderbus.viz.figures import write_report
+from loaderbus.viz.figures import steady_cycle, write_report
 from loaderbus.viz.live import RerunLiveListener
 from plant_ecu.loader import check_site
 from plant_ecu.params import machine_params
@@ -412,7 +412,7 @@ def _summarise(options: RunOptions, out_dir: Path, errors: list[str]) -> Session
             json.dumps(summary.to_dict(), indent=2), encoding="utf-8"
         )
         if options.report:
-            _write_report(decoded, out_dir, errors)
+            _write_report(decoded, out_dir, errors, summary)
         gaps = 0 if options.realtime else _lockstep_gaps(decoded)
         if gaps:
             errors.append(
@@ -459,9 +459,9 @@ def _report(
         options.on_progress(p)
 
 
-def _write_report(decoded: Any, out_dir: Path, errors: list[str]) -> None:
-    try:
-        write_report([decoded], out_dir)
+def _write_report(decoded: Any, out_dir: Path, errors: list[str], summary: SessionSummary) -> None:
+    try:  # a steady cycle when the session has one (the first starts from the start pose)
+        write_report([decoded], out_dir, cycle=steady_cycle(summary))
     except Exception as e:
         errors.append(f"figures: {e}")
 

@@ -12,6 +12,8 @@ from test_viz_derive import synthetic_log, write_synthetic_mcap
 
 from bus.mcaplog.reader import load_log
 from loaderbus import cli
+from loaderbus.envelope import run_point
+from loaderbus.summary import summarize
 from loaderbus.viz import derive, figures
 
 
@@ -130,3 +132,39 @@ def test_names_go_before_the_logs_and_name_the_per_run_files(
 def test_names_must_match_the_logs(logs: list[Path], tmp_path: Path) -> None:
     assert cli.main(["report", *map(str, logs), "--names", "only-one", "-o", str(tmp_path)]) == 2
     assert not list(tmp_path.glob("*.png"))
+
+
+@pytest.fixture(scope="module")
+def session_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real 3-cycle default session (bus-less, the same frames as over the bus)."""
+    path = tmp_path_factory.mktemp("session") / "bus.mcap"
+    run_point((), cycles=3, log=path)
+    return path
+
+
+def test_report_of_one_cycle_shows_that_pass(session_log: Path, tmp_path: Path) -> None:
+    decoded = load_log(session_log)
+    summary = summarize(decoded)
+    assert len(summary.cycles) == 3
+    assert figures.steady_cycle(summary) == 1  # the default run's figures: a steady cycle
+    assert cli.main(["report", "--cycle", "1", str(session_log), "-o", str(tmp_path)]) == 0
+    assert {p.name for p in tmp_path.glob("*.png")} == {figures.FIG13, figures.FIG14, figures.FIG5}
+    c = summary.cycles[1]
+    assert c.arrival is not None
+    fig = figures.build_figure14(decoded, cycle=1)
+    location, harmony = fig.axes[0], fig.axes[1]
+    # the theoretical path is that pass's: from (0, a) to its aim point on the receiver line
+    (path,) = [ln for ln in location.lines if ln.get_linestyle() == "--"]
+    assert f"b = {c.arrival.aim_x_m:.2f} m" in str(path.get_label())
+    assert np.asarray(path.get_xdata())[-1] == pytest.approx(c.arrival.aim_x_m)
+    # the harmony diagram is that cycle's: its distance from 0 to the cycle's
+    xs = np.concatenate([ln.get_xdata() for ln in harmony.lines if len(ln.get_xdata()) > 1])
+    assert np.nanmin(xs) == pytest.approx(0.0, abs=0.1)
+    assert np.nanmax(xs) == pytest.approx(c.distance_m, rel=0.02)
+
+
+def test_report_refuses_a_cycle_the_log_does_not_have(
+    session_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert cli.main(["report", "--cycle", "7", str(session_log), "-o", str(tmp_path)]) == 2
+    assert "cycle 7 not in the log" in capsys.readouterr().err

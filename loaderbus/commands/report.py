@@ -31,6 +31,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="comma-separated run names, one per log in order: the overlay legends and the "
         "per-run file names (fig13_controls_<name>.png); default run 1, run 2, ...",
     )
+    parser.add_argument(
+        "--cycle",
+        type=int,
+        default=None,
+        metavar="N",
+        help="draw cycle N only (summary.json's cycle index, from 0); Fig. 14's theoretical "
+        "path is then that pass's (its aim point); default: the whole log",
+    )
 
 
 def run_names(text: str) -> list[str]:
@@ -55,7 +63,12 @@ def run(args: argparse.Namespace) -> int:
         )
         return 2
     logs = [load_log(p) for p in args.logs]
-    for path in write_report(logs, args.out, names=args.names):
+    try:
+        paths = write_report(logs, args.out, names=args.names, cycle=args.cycle)
+    except ValueError as e:  # a cycle the log does not have
+        print(f"loaderbus report: {e}", file=sys.stderr)
+        return 2
+    for path in paths:
         print(path)
     return 0
 

@@ -154,6 +154,30 @@ class CycleSeries:
         ok = ~np.isnan(self.phase_raw)
         return phase_spans(self.t[ok], self.phase_raw[ok].astype(int), db or self.db)
 
+    def window(self, t0: float, t1: float) -> CycleSeries:
+        """The part with ``t0 <= t < t1`` (one cycle): every per-sample array cut, the
+        travelled distance counted from the window's start, the reversing points inside
+        it re-indexed."""
+        keep = (self.t >= t0) & (self.t < t1)
+        idx = np.flatnonzero(keep)
+        n = int(self.t.size)
+        cut: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, np.ndarray) and v.shape == (n,):
+                cut[f.name] = v[keep]
+        if idx.size and cut["distance"].size:
+            cut["distance"] = cut["distance"] - np.nan_to_num(cut["distance"][0])
+        reversals = None
+        if self.reversals is not None:
+            first = int(idx[0]) if idx.size else 0
+            reversals = [
+                dataclasses.replace(p, index=p.index - first)
+                for p in self.reversals
+                if idx.size and idx[0] <= p.index <= idx[-1]
+            ]
+        return dataclasses.replace(self, reversals=reversals, **cut)
+
     def reversing(self) -> list[ReversingPoint]:
         """Direction changes (:func:`loaderbus.analysis.reversing_points`), ``index`` into ``t``."""
         if self.reversals is not None:

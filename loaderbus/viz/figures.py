@@ -2,7 +2,11 @@
 
 One run: ``fig13_controls.png`` (control inputs over the cycle, phase below),
 ``fig14_location_harmony.png`` (location plot and machine harmony diagram),
-``fig05_bucket.png`` (bucket height over bucket angle). Several runs, in addition:
+``fig05_bucket.png`` (bucket height over bucket angle): the whole log, or with ``cycle``
+one cycle of it (summary.json's index; the default ``loaderbus run`` shows a steady
+cycle, :func:`steady_cycle`), Fig. 14's theoretical path for the aim point of the pass it
+shows (OPERATOR_STATUS.AimX, the dump position b_k; the whole log: its first pass). Several
+runs, in addition:
 ``compare_location_harmony.png`` and ``compare_bucket.png`` overlay the runs (as the
 paper's Fig. 15-17 compare runs), each run in its colour with its own receiver and Eq. 5-7
 path (runs of different layouts, e.g. b = 10 and b = 14 m as in Fig. 15, show both).
@@ -28,6 +32,7 @@ from matplotlib.patches import Patch, Polygon, Rectangle
 
 from dbc.workplace import Workplace
 from loaderbus import analysis
+from loaderbus.summary import SessionSummary, summarize
 from loaderbus.viz import derive
 from loaderbus.viz.derive import CycleSeries, LogLike
 
@@ -72,12 +77,19 @@ RECEIVER_LABEL, PATH_LABEL = "load receiver", "theoretical path (Eq. 5-7)"
 
 
 def _receiver_and_path(
-    ax: Axes, wp: Workplace, colour: Any, path_colour: Any = None, run: str | None = None
+    ax: Axes,
+    wp: Workplace,
+    colour: Any,
+    path_colour: Any = None,
+    run: str | None = None,
+    aim_x: float | None = None,
 ) -> None:
-    """The load receiver's outline and the theoretical path of the run's layout (a, b), in
-    ``colour`` (the path in ``path_colour`` if given); ``run``: the run's name for the
-    legend when several runs are drawn."""
+    """The load receiver's outline and the theoretical path of the run's layout (a, and
+    the pass's aim point ``aim_x``, else b), in ``colour`` (the path in ``path_colour`` if
+    given); ``run``: the run's name for the legend when several runs are drawn."""
     suffix = "" if run is None else f", {run}"
+    # a log without the pass's aim point (no AimX, or 0: older logs) draws the layout's b
+    b = aim_x if aim_x is not None and math.isfinite(aim_x) and aim_x > 0.0 else wp.b
     ax.add_patch(
         Rectangle(
             (wp.receiver_x_min, -wp.receiver_width),
@@ -89,7 +101,7 @@ def _receiver_and_path(
             label=RECEIVER_LABEL + suffix,
         )
     )
-    path = derive.theoretical_path(wp.a, wp.b)
+    path = derive.theoretical_path(wp.a, b)
     if path is not None:
         ax.plot(
             path[:, 0],
@@ -97,19 +109,57 @@ def _receiver_and_path(
             "--",
             color=colour if path_colour is None else path_colour,
             lw=1.0,
-            label=PATH_LABEL + suffix,
+            label=f"{PATH_LABEL}, b = {b:.2f} m{suffix}",
         )
 
 
-def _site(ax: Axes, decoded: LogLike) -> None:
+def _site(ax: Axes, decoded: LogLike, aim_x: float | None = None) -> None:
     wp = derive.workplace_of(decoded)
     _bank_and_pile(ax, wp)
-    _receiver_and_path(ax, wp, "tab:blue", path_colour="k")
+    _receiver_and_path(ax, wp, "tab:blue", path_colour="k", aim_x=aim_x)
 
 
-def _location(ax: Axes, decoded: LogLike, cs: CycleSeries, *, site: bool = True) -> set[int]:
+class Shown:
+    """What a run's figures show: the whole log, or cycle ``cycle`` of it (its time
+    window from summary.json's cycle boundaries), and the aim point of the pass shown."""
+
+    def __init__(
+        self, decoded: LogLike, cycle: int | None = None, summary: SessionSummary | None = None
+    ) -> None:
+        cs = derive.cycle_series(decoded)
+        cycles = (summary if summary is not None else summarize(decoded)).cycles
+        self.aim_x: float | None = None
+        if cycle is None:
+            self.series = cs
+            if cycles and cycles[0].arrival is not None:
+                self.aim_x = cycles[0].arrival.aim_x_m
+            return
+        if not 0 <= cycle < len(cycles):
+            raise ValueError(f"cycle {cycle} not in the log (cycles 0..{len(cycles) - 1})")
+        c = cycles[cycle]
+        self.series = cs.window(c.start_s, c.start_s + c.duration_s + 1e-9)
+        if c.arrival is not None:
+            self.aim_x = c.arrival.aim_x_m
+
+
+def steady_cycle(summary: SessionSummary) -> int | None:
+    """The cycle a run's figures show by default: the first steady one (neither the
+    first, which starts from the session's start pose, nor the last, which has no
+    return), None (the whole log) when there is none."""
+    done = [c.index for c in summary.cycles if c.completed]
+    return done[1] if len(done) >= 3 else None
+
+
+def _location(
+    ax: Axes,
+    decoded: LogLike,
+    cs: CycleSeries,
+    *,
+    site: bool = True,
+    aim_x: float | None = None,
+) -> set[int]:
     if site:
-        _site(ax, decoded)
+        _site(ax, decoded, aim_x)
     seen = _phase_lines(ax, cs.x, cs.z, cs)
     for k, rp in enumerate(cs.reversing()):
         label = "reversing point" if k == 0 else None
@@ -151,8 +201,8 @@ def _harmony(ax: Axes, cs: CycleSeries) -> set[int]:
     return seen
 
 
-def build_figure13(decoded: LogLike) -> Figure:
-    cs = derive.cycle_series(decoded)
+def build_figure13(decoded: LogLike, cycle: int | None = None) -> Figure:
+    cs = Shown(decoded, cycle).series
     fig, axes = plt.subplots(
         len(derive.CONTROL_SIGNALS) + 1, 1, sharex=True, figsize=(9, 9), dpi=DPI
     )
@@ -183,20 +233,22 @@ def build_figure13(decoded: LogLike) -> Figure:
     return fig
 
 
-def build_figure14(decoded: LogLike) -> Figure:
-    cs = derive.cycle_series(decoded)
+def build_figure14(decoded: LogLike, cycle: int | None = None) -> Figure:
+    shown = Shown(decoded, cycle)
+    cs = shown.series
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 5), dpi=DPI)
-    seen = _location(a1, decoded, cs)
+    seen = _location(a1, decoded, cs, aim_x=shown.aim_x)
     a1.legend(fontsize=7, loc="upper left")
     seen |= _harmony(a2, cs)
     _phase_legend(a2, seen, cs, loc="lower right")
-    fig.suptitle("Machine location plot and harmony diagram (cf. paper Fig. 14)")
+    which = "" if cycle is None else f", cycle {cycle}"
+    fig.suptitle(f"Machine location plot and harmony diagram (cf. paper Fig. 14){which}")
     fig.tight_layout()
     return fig
 
 
-def build_figure5(decoded: LogLike) -> Figure:
-    cs = derive.cycle_series(decoded)
+def build_figure5(decoded: LogLike, cycle: int | None = None) -> Figure:
+    cs = Shown(decoded, cycle).series
     fig, ax = plt.subplots(figsize=(6.5, 5), dpi=DPI)
     seen = _phase_lines(ax, cs.bucket_angle, cs.bucket_height, cs)
     ax.set_xlabel("bucket angle [deg] (+ tilted back)")
@@ -302,11 +354,15 @@ def run_suffixes(n: int, names: Sequence[str] | None = None) -> list[str]:
 
 
 def write_report(
-    logs: Sequence[LogLike], out_dir: str | Path, names: Sequence[str] | None = None
+    logs: Sequence[LogLike],
+    out_dir: str | Path,
+    names: Sequence[str] | None = None,
+    cycle: int | None = None,
 ) -> list[Path]:
     """Write the figures of ``logs`` into ``out_dir``: per run Fig. 13, 14 and 5 (with
-    several runs named by :func:`run_suffixes`: ``_<name>`` from ``names``, else ``_<n>``);
-    with several runs also the overlays. Returns the paths."""
+    several runs named by :func:`run_suffixes`: ``_<name>`` from ``names``, else ``_<n>``),
+    of the whole log or of cycle ``cycle``; with several runs also the overlays (whole
+    logs). Returns the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
@@ -316,7 +372,8 @@ def write_report(
             (FIG14, build_figure14),
             (FIG5, build_figure5),
         ):
-            paths.append(_save(build(decoded), out / name.replace(".png", f"{suffix}.png")))
+            fig = build(decoded, cycle)
+            paths.append(_save(fig, out / name.replace(".png", f"{suffix}.png")))
     if len(logs) > 1:
         paths += compare(logs, out, names)
     return paths
