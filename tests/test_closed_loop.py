@@ -207,30 +207,13 @@ BANK_PERPENDICULAR_TOL_DEG = 8.0
 BANK_LINE_TOL_M = 1.0
 
 
-def _known_failure(value: int, reason: str) -> object:
-    """A case that fails over the bus today: strict, so that a fix shows as XPASS (and the
-    marker must go), and only an assertion failure counts; the tolerance is kept."""
-    return pytest.param(
-        value,
-        marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason),
-    )
-
-
 def _bank_arrival(r: Run, ret: int) -> MachineState:
     """State on arriving back at the bank (entry of phase 1) on return ``ret`` (the first
     entry is the session's first fill, from the start pose)."""
     return r.states[r.entries(Phase.P1_BUCKET_FILLING)[ret + 1]]
 
 
-_RETURN_1_OVERSHOOT = (
-    "the first return (dump position 9.2 m) plans its mirrored V for a' = 3.2 m, b' = 10 m: "
-    "reverses 21 m nearly straight (Eq. 5 arc 34.9 m), then a forward arc of 6.7 m, close "
-    "to the turning limit; the turn-in lags and the machine reaches the bank at z 8.16 m "
-    "(a = 10, tol 1), theta 5.8 deg, articulation -13.3 deg"
-)
-
-
-@pytest.mark.parametrize("ret", [_known_failure(0, _RETURN_1_OVERSHOOT), 1])
+@pytest.mark.parametrize("ret", [0, 1])
 def test_every_return_reaches_the_bank_on_its_line(ret: int) -> None:
     arrival = _bank_arrival(run(cycles=3, max_time=150.0), ret)
     assert abs(arrival.z_m - load_workplace().a) < BANK_LINE_TOL_M
