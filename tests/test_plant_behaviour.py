@@ -49,7 +49,9 @@ def test_driving_into_the_pile_pulls_the_engine_down_and_slows_the_lift(
 ) -> None:
     def run(drive: bool) -> tuple[float, float]:
         wl = WheelLoader(machine, site)
-        wl.place(pin_height=0.6, bucket_angle_deg=3.0, payload_kg=0.0)
+        # the bucket's edge 0.4 m in the pile (the paper's start x; a session's own start
+        # is 1 m short of the face)
+        wl.place(x=2.6, pin_height=0.6, bucket_angle_deg=3.0, payload_kg=0.0)
         wl.step(C(throttle=1.0), 2.0)
         d = 1 if drive else 0
         wl.step(C(throttle=1.0, direction=d, kickdown=True), 1.0)
