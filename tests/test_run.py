@@ -26,7 +26,8 @@ RUN = [sys.executable, "-m", "loaderbus.cli", "run", "--quiet"]
 def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     out = tmp_path_factory.mktemp("run") / "session"
     scenario = out.parent / "scenario.toml"
-    scenario.write_text("[workplace.receiver]\nheight = 3.0\n")
+    # a truck this loader can dump into (side boards up to its dump clearance, 2.99 m)
+    scenario.write_text("[workplace.receiver]\nheight = 2.9\n")
     done = run(
         [
             *RUN,
@@ -69,7 +70,7 @@ def test_scenario_and_set_reach_the_effective_configuration(session: tuple[Path,
     out, _ = session
     cfg = tomllib.loads((out / "config.toml").read_text())
     assert cfg["workplace"]["layout"]["b"] == 11.0
-    assert cfg["workplace"]["receiver"]["height"] == 3.0
+    assert cfg["workplace"]["receiver"]["height"] == 2.9
     assert cfg["plant"]["lift_control"]["scale"] == 0.9
     plant = tomllib.loads((out / "plant.toml").read_text())
     assert plant["lift_control"]["scale"] == 0.9
