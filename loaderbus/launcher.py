@@ -22,6 +22,7 @@ import datetime as _dt
 import importlib.metadata
 import json
 import logging
+import math
 import signal
 import subprocess
 import sys
@@ -40,12 +41,12 @@ from bus.lifecycle import child_env
 from bus.mcaplog.reader import DecodedLog, load_log
 from bus.ticks import unanswered_ticks
 from bus.transports import Server, start_server
-from dbc import contract
+from dbc import contract, files
 from dbc.errors import BadInput, LinkError
 from loaderbus import scenario
 from loaderbus.command import stop_on_signals
 from loaderbus.summary import SessionSummary, format_summary, summarize
-from loaderbus.viz.figures import write_report
+from loaderbus.viz.figures import report_paths, write_report
 from loaderbus.viz.live import RerunLiveListener
 
 log = logging.getLogger(__name__)
@@ -92,6 +93,7 @@ class RunOptions:
     rerun: bool = False
     report: bool = True
     on_progress: Callable[[Progress], None] | None = None
+    force: bool = False  # replace the outputs of a previous run in out_dir
 
 
 @dataclass
@@ -229,6 +231,7 @@ def run(options: RunOptions) -> RunResult:
         options.cycles if options.cycles is not None else int(cfg.workplace["receiver"]["passes"])
     )
     out_dir = options.out_dir or default_out_dir()
+    _prepare_out_dir(out_dir, options.force)
     run_info = {
         "schedule": "realtime" if options.realtime else "lockstep",
         "cycles": cycles,
@@ -237,7 +240,7 @@ def run(options: RunOptions) -> RunResult:
     }
     paths = scenario.write(cfg, out_dir, run=run_info)
     config_json = out_dir / ".config.json"
-    config_json.write_text(json.dumps({**cfg.to_dict(), "run": run_info}), encoding="utf-8")
+    files.write_text(config_json, json.dumps({**cfg.to_dict(), "run": run_info}))
     session = _Processes(options, cfg, cycles, out_dir, paths, config_json)
     with stop_on_signals() as stop:
         session.run(stop)
@@ -251,6 +254,39 @@ def run(options: RunOptions) -> RunResult:
     return RunResult(out_dir, children, summary, stop.is_set(), stop.signum, session.errors)
 
 
+#: The children, in start order (each writes NAME.log into the run folder).
+CHILDREN = ("logger", "operator-ecu", "plant-ecu")
+#: What a run writes into its folder (with the figures and the children's logs).
+RUN_OUTPUTS = (
+    "bus.mcap",
+    "summary.json",
+    "config.toml",
+    *(f"{side}.toml" for side in scenario.SIDES),
+    ".config.json",
+)
+
+
+def run_outputs(out_dir: Path) -> list[Path]:
+    """Every file a run writes into ``out_dir``."""
+    names = [*RUN_OUTPUTS, *(f"{c}.log" for c in CHILDREN)]
+    return [out_dir / n for n in names] + report_paths(1, out_dir)
+
+
+def _prepare_out_dir(out_dir: Path, force: bool) -> None:
+    """Refuse a run folder that holds a previous run's outputs unless ``force``; with
+    ``force`` remove them (so that no stale figure or summary stays beside the new log)."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise LaunchError(f"--out {out_dir}: a file, not a folder")
+    previous = [p for p in run_outputs(out_dir) if p.exists()]
+    if previous and not force:
+        raise LaunchError(
+            f"--out {out_dir} holds a previous run ({previous[0].name}): kept; choose "
+            "another folder or pass --force to replace it"
+        )
+    for path in previous:
+        path.unlink()
+
+
 def _check(options: RunOptions) -> None:
     if options.bus is not None and options.bus.interface in IN_PROCESS_INTERFACES:
         raise LaunchError(
@@ -260,8 +296,8 @@ def _check(options: RunOptions) -> None:
         )
     if options.cycles is not None and options.cycles < 1:
         raise LaunchError(f"--cycles must be at least 1, got {options.cycles}")
-    if options.max_sim_time_s <= 0:
-        raise LaunchError(f"--max-time must be positive, got {options.max_sim_time_s}")
+    if not (math.isfinite(options.max_sim_time_s) and options.max_sim_time_s > 0):
+        raise LaunchError(f"--max-time must be positive and finite, got {options.max_sim_time_s}")
 
 
 class _Processes:
@@ -417,9 +453,7 @@ def _summarise(options: RunOptions, out_dir: Path, errors: list[str]) -> Session
     try:
         decoded = load_log(mcap_path)
         summary = summarize(decoded)
-        (out_dir / "summary.json").write_text(
-            json.dumps(summary.to_dict(), indent=2), encoding="utf-8"
-        )
+        files.write_text(out_dir / "summary.json", json.dumps(summary.to_dict(), indent=2))
         if options.report:
             _write_report(decoded, out_dir, errors)
         gaps = 0 if options.realtime else _lockstep_gaps(decoded)

@@ -24,7 +24,7 @@ from typing import Any
 
 import tomli_w
 
-from dbc import parameters, workplace
+from dbc import files, parameters, workplace
 from operator_ecu.params import load_operator
 from plant_ecu.params import load_machine
 
@@ -106,8 +106,8 @@ def write(
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"config": out_dir / "config.toml"}
     whole = cfg.to_dict() if run is None else {**cfg.to_dict(), "run": dict(run)}
-    paths["config"].write_text(tomli_w.dumps(whole), encoding="utf-8")
+    files.write_text(paths["config"], tomli_w.dumps(whole))
     for side in SIDES:
         paths[side] = out_dir / f"{side}.toml"
-        paths[side].write_text(tomli_w.dumps(cfg.side(side)), encoding="utf-8")
+        files.write_text(paths[side], tomli_w.dumps(cfg.side(side)))
     return paths

@@ -20,6 +20,7 @@ from mcap.records import Message as McapMessage
 from mcap.writer import CompressionType, Writer
 
 from bus.mcaplog.reader import ReadStatus, iter_records
+from dbc import files
 
 log = logging.getLogger(__name__)
 
@@ -53,14 +54,16 @@ def recover(
     if src.resolve() == dst.resolve():
         raise ValueError("recover writes a new file: give an output path other than the input")
     status = ReadStatus()
-    with open(dst, "wb") as out:
-        rewriter = _Rewriter(out, src, chunk_size, compression)
-        for rec in iter_records(src, status):
-            rewriter.take(rec)
-        finished = rewriter.finish()
-    if not finished:
-        dst.unlink()
-        raise ValueError(f"{src}: not a readable MCAP file ({status.error or 'no header'})")
+    # written under a temporary name and renamed once finalised: an existing ``dst`` is
+    # only replaced by a complete file
+    with files.atomic_path(dst) as tmp:
+        with open(tmp, "wb") as out:
+            rewriter = _Rewriter(out, src, chunk_size, compression)
+            for rec in iter_records(src, status):
+                rewriter.take(rec)
+            finished = rewriter.finish()
+        if not finished:
+            raise ValueError(f"{src}: not a readable MCAP file ({status.error or 'no header'})")
     report = rewriter.report
     report.complete = status.complete
     report.error = status.error

@@ -20,6 +20,7 @@ from typing import Any
 
 import can
 
+from bus.mcaplog.reader import database_from_text
 from bus.mcaplog.writer import DEFAULT_FLUSH_INTERVAL_S, McapLogWriter
 from bus.transports import (
     LINK_ERRORS,
@@ -31,6 +32,7 @@ from bus.transports import (
     spec_from_args,
     start_server,
 )
+from dbc import contract, files
 from dbc.errors import BadInput
 from loaderbus.command import run_command, stop_on_signals
 from loaderbus.viz.live import RerunLiveListener
@@ -57,6 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--dbc", type=Path, help="decode with and store this DBC (default: the contract)"
     )
     parser.add_argument("--append", action="store_true", help="keep the frames of an existing file")
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing file (default: refuse unless --append)",
+    )
     parser.add_argument("--duration", type=float, help="stop after this many wall-clock seconds")
     parser.add_argument(
         "--flush-interval",
@@ -90,27 +97,50 @@ def build_parser() -> argparse.ArgumentParser:
 def _read_config(path: Path | None) -> dict[str, Any] | None:
     if path is None:
         return None
+    text = files.read_text(path, "JSON configuration")
     try:
-        value = json.loads(path.read_text(encoding="utf-8"))
+        value = json.loads(text)
     except ValueError as exc:
         raise BadInput(f"--config {path}: not JSON ({exc})") from exc
     return value if isinstance(value, dict) else {"value": value}
 
 
-def _check_output(path: Path) -> None:
-    """Refuse an output that cannot be written (before the bus is opened)."""
-    parent = path.parent
-    if not parent.is_dir():
-        raise BadInput(f"no such directory {parent} for the output {path}")
-    if path.is_dir():
-        raise BadInput(f"the output is a directory: {path}")
+def _check_output(args: argparse.Namespace) -> None:
+    """Refuse an output that cannot be written or would replace something (before the bus
+    is opened): an input, a directory, an existing log without --append or --force."""
+    files.check_output(
+        args.output, [args.config, args.dbc], force=args.force or args.append, what="log"
+    )
+
+
+def _read_dbc(path: Path) -> str:
+    """The text of ``--dbc``, parsed once here so that a bad or truncated file is one line
+    before the bus is opened."""
+    text = files.read_text(path, "DBC file")
+    try:
+        db = database_from_text(text)
+    except Exception as exc:  # cantools raises many kinds, none of them ours
+        detail = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise BadInput(f"--dbc {path}: not a valid DBC file ({detail})") from None
+    missing = sorted(contract_names() - {m.name for m in db.messages})
+    if missing:
+        raise BadInput(
+            f"--dbc {path}: lacks the contract's message(s) {', '.join(missing[:4])}"
+            f"{' ...' if len(missing) > 4 else ''} (truncated, or not a loaderbus DBC)"
+        )
+    return text
+
+
+def contract_names() -> set[str]:
+    """The names of the messages of the loaderbus contract (``dbc/wheel_loader.dbc``)."""
+    return {m.name for m in contract.load_database().messages}
 
 
 def run(args: argparse.Namespace) -> int:
     """Record until a signal; exit code 0 when the file was finalised, 1 on a lost bus."""
     config = _read_config(args.config)
-    db_text = None if args.dbc is None else args.dbc.read_text(encoding="utf-8")
-    _check_output(args.output)
+    db_text = None if args.dbc is None else _read_dbc(args.dbc)
+    _check_output(args)
     spec = spec_from_args(args)
     with stop_on_signals() as stop, contextlib.ExitStack() as resources:
         if args.start_hub:

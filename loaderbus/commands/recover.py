@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from bus.mcaplog.recover import recover
+from dbc import files
 from loaderbus.command import run_command
 
 log = logging.getLogger(__name__)
@@ -27,6 +28,9 @@ DESCRIPTION = __doc__
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", type=Path, help="the broken .mcap file")
     parser.add_argument("-o", "--output", required=True, type=Path, help="the new .mcap file")
+    parser.add_argument(
+        "--force", action="store_true", help="replace an existing output (default: refuse)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -40,6 +44,8 @@ def run(args: argparse.Namespace) -> int:
 
     A missing or unreadable file raises OSError: ``loaderbus`` reports it in one line.
     """
+    files.check_regular(args.input, "MCAP log")
+    files.check_output(args.output, [args.input], force=args.force)
     try:
         report = recover(args.input, args.output)
     except ValueError as exc:

@@ -7,7 +7,9 @@ import sys
 from pathlib import Path
 
 from bus.mcaplog.reader import load_log
-from loaderbus.viz.figures import write_report
+from dbc import files
+from dbc.errors import BadInput
+from loaderbus.viz.figures import report_paths, write_report
 
 #: One line for ``loaderbus --help``.
 HELP = "render the paper's figures (Fig. 13, 14, 5; overlays for several runs) as PNGs"
@@ -30,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="A,B,...",
         help="comma-separated run names, one per log in order: the overlay legends and the "
         "per-run file names (fig13_controls_<name>.png); default run 1, run 2, ...",
+    )
+    parser.add_argument(
+        "--force", action="store_true", help="replace figures that exist (default: refuse)"
     )
 
 
@@ -54,6 +59,10 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    if args.out.exists() and not args.out.is_dir():
+        raise BadInput(f"the output folder {args.out} is a file")
+    for path in report_paths(len(args.logs), args.out, args.names) if args.out.is_dir() else []:
+        files.check_output(path, args.logs, force=args.force, what="figure")
     logs = [load_log(p) for p in args.logs]
     for path in write_report(logs, args.out, names=args.names):
         print(path)

@@ -69,6 +69,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="stop after this much simulated time (default: 1800 s)",
     )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the outputs of a previous run in --out (default: keep them and refuse)",
+    )
     p.add_argument("--rerun", action="store_true", help="stream the run live to a Rerun viewer")
     p.add_argument("--no-report", action="store_true", help="do not render the PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress display")
@@ -120,6 +125,7 @@ def main(args: argparse.Namespace) -> int:
         rerun=args.rerun,
         report=not args.no_report,
         on_progress=progress,
+        force=args.force,
     )
     try:
         result = launcher.run(options)

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from bus.mcaplog.reader import load_log
+from dbc import files
 from dbc.errors import RunError
 from loaderbus.command import stop_on_signals
 from loaderbus.viz import rerun_log, screenshot, serve
@@ -78,6 +79,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="WxH",
         help="viewer window for the screenshot (default: 1400x900)",
     )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing recording or screenshot (default: keep it and refuse)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -88,6 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     rrd = args.rrd or args.log.with_suffix(".rrd")
+    files.check_regular(args.log, "MCAP log")
+    files.check_output(rrd, [args.log], force=args.force, what="recording")
+    if args.screenshot is not None:
+        files.check_output(args.screenshot, [args.log, rrd], force=args.force, what="screenshot")
     t0 = time.perf_counter()
     decoded = load_log(args.log)
     counts = rerun_log.write_rrd(decoded, rrd)

@@ -26,6 +26,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch, Polygon, Rectangle
 
+from dbc import files
 from dbc.workplace import Workplace
 from loaderbus import analysis
 from loaderbus.viz import derive
@@ -209,8 +210,11 @@ def build_figure5(decoded: LogLike) -> Figure:
 
 
 def _save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path)
-    plt.close(fig)
+    try:
+        with files.atomic_path(path) as tmp:  # renamed into place once complete
+            fig.savefig(tmp)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -299,6 +303,17 @@ def run_suffixes(n: int, names: Sequence[str] | None = None) -> list[str]:
         suffix = f"_{safe}" if safe else f"_{i + 1}"
         out.append(suffix if suffix not in out else f"{suffix}_{i + 1}")
     return out
+
+
+def report_paths(n: int, out_dir: str | Path, names: Sequence[str] | None = None) -> list[Path]:
+    """The files :func:`write_report` writes for ``n`` logs into ``out_dir``, in order."""
+    out = Path(out_dir)
+    paths = [
+        out / name.replace(".png", f"{suffix}.png")
+        for suffix in run_suffixes(n, names)
+        for name in (FIG13, FIG14, FIG5)
+    ]
+    return paths + ([out / COMPARE14, out / COMPARE5] if n > 1 else [])
 
 
 def write_report(

@@ -76,6 +76,7 @@ import numpy as np
 import rerun as rr
 from cantools.database.can import Database
 
+from dbc import files
 from loaderbus import gaps
 from loaderbus.viz import blueprint, derive, layout
 from loaderbus.viz.derive import CycleSeries, LogLike
@@ -107,12 +108,15 @@ def write_rrd(
     """
     rec = rr.RecordingStream(application_id, recording_id=f"{application_id}-{Path(path).stem}")
     bounds = location_bounds(decoded, derive.cycle_series(decoded))
-    rec.save(str(path), default_blueprint=blueprint.default_blueprint(location_bounds=bounds))
-    try:
-        return log_recording(decoded, rec)
-    finally:
-        rec.flush()
-        rec.disconnect()
+    # written under a temporary name, renamed when complete (never a half recording)
+    with files.atomic_path(path) as tmp:
+        rec.save(str(tmp), default_blueprint=blueprint.default_blueprint(location_bounds=bounds))
+        try:
+            counts = log_recording(decoded, rec)
+        finally:
+            rec.flush()
+            rec.disconnect()
+    return counts
 
 
 def log_recording(

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from dbc import files
 from dbc.errors import RunError
 from loaderbus.viz import blueprint, rerun_log
 
@@ -173,5 +174,6 @@ def screenshot(
         with headless_viewer(window=window) as client:
             shots = capture(client, rrd, Path(tmp), at_s, views=False, settle_s=settle_s)
         png.parent.mkdir(parents=True, exist_ok=True)
-        png.write_bytes(shots.window.read_bytes())
+        with files.atomic_path(png) as partial:
+            partial.write_bytes(shots.window.read_bytes())
     return png
