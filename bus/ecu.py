@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 import threading
 import time
 from collections import Counter
@@ -557,8 +558,8 @@ class _Event(Protocol):
 
 def max_ticks_for(duration_s: float, db: Database | None = None) -> int | None:
     """Ticks in ``duration_s`` simulated seconds (0 = unlimited: None)."""
-    if duration_s < 0:
-        raise ValueError(f"--duration {duration_s}: must be >= 0")
+    if not (math.isfinite(duration_s) and duration_s >= 0):
+        raise ValueError(f"--duration {duration_s}: must be a finite number of seconds >= 0")
     if duration_s == 0:
         return None
     return max(1, round(duration_s / contract.tick_period_s(db)))

@@ -1,15 +1,19 @@
 """Parameter files: TOML where every parameter carries its value, unit and source.
 
-A parameter is a TOML table with the keys ``value``, ``unit`` and ``source``
-(``source`` may say ``"estimate: ..."``)::
+A parameter is a TOML table with the keys ``value``, ``unit``, ``source`` (which may say
+``"estimate: ..."``) and, for a number or an array of numbers, ``range``: the physically
+plausible ``[lowest, highest]`` (inclusive, in ``unit``; every element of an array)::
 
     [engine]
-    rated_power = { value = 220.0, unit = "kW", source = "class typical, 20-30 t loaders" }
+    rated_power = { value = 220.0, unit = "kW", range = [50.0, 1000.0], source = "class typical" }
 
 :func:`load_parameters` returns the plain values (``cfg["engine"]["rated_power"] == 220.0``);
 :func:`parameter_meta` returns the units and sources. ``--set section.key=value`` overrides
 (:func:`apply_overrides`) take TOML literals (``1.5``, ``true``, ``[1, 2]``, ``"text"``) or a
-bare word as a string. An unknown key is an error, never silently added.
+bare word as a string (``nan``, ``NaN``, ``inf`` and ``-Infinity`` in any case are the
+floats, and then refused by the range). An unknown key is an error, never silently added.
+:func:`parameter_ranges` reads the ranges of a document and :func:`check_ranges` refuses a
+value outside its range in one line naming the key, the value and the allowed range.
 """
 
 from __future__ import annotations
@@ -23,9 +27,10 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
+from dbc import files
 from dbc.errors import BadInput
 
-PARAM_KEYS = frozenset({"value", "unit", "source"})
+PARAM_KEYS = frozenset({"value", "unit", "source", "range"})
 
 
 class ConfigError(BadInput):
@@ -37,13 +42,16 @@ def is_parameter(node: Any) -> bool:
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file (a regular file of bounded size, UTF-8) as a document; one
+    :class:`ConfigError` line naming the file otherwise."""
     try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError as e:
-        raise ConfigError(f"{path}: no such file") from e
+        text = files.read_text(path, "TOML file")
+    except BadInput as e:
+        raise ConfigError(str(e)) from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+        raise ConfigError(f"{path}: not valid TOML: {' '.join(str(e).split())}") from e
 
 
 def _values(node: Mapping[str, Any]) -> dict[str, Any]:
@@ -75,8 +83,26 @@ def parameter_meta(doc: Mapping[str, Any], prefix: str = "") -> dict[str, tuple[
     return out
 
 
+#: Spellings of the non-finite floats taken as numbers (then refused by the ranges).
+_NON_FINITE = {
+    "nan": math.nan,
+    "+nan": math.nan,
+    "-nan": math.nan,
+    "inf": math.inf,
+    "+inf": math.inf,
+    "infinity": math.inf,
+    "+infinity": math.inf,
+    "-inf": -math.inf,
+    "-infinity": -math.inf,
+}
+
+
 def parse_literal(text: str) -> Any:
-    """A TOML literal (number, bool, array, quoted string), or the bare text as a string."""
+    """A TOML literal (number, bool, array, quoted string), or the bare text as a string;
+    ``nan``/``NaN``/``inf``/``-Infinity`` (any case) are floats."""
+    special = _NON_FINITE.get(text.strip().lower())
+    if special is not None:
+        return special
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
@@ -300,3 +326,61 @@ def check_units(cls: type[Section], doc: Mapping[str, Any], where: str = "") -> 
         if stated != unit:
             problems.append(f"{name}: file says {stated!r}, model reads {unit!r}")
     return problems
+
+
+# --- ranges ---------------------------------------------------------------------------------
+
+
+def parameter_ranges(
+    doc: Mapping[str, Any], prefix: str = ""
+) -> dict[str, tuple[float, float, str]]:
+    """``{"section.key": (lowest, highest, unit)}`` of every parameter with a ``range``."""
+    out: dict[str, tuple[float, float, str]] = {}
+    for key, sub in doc.items():
+        name = f"{prefix}{key}"
+        if is_parameter(sub):
+            if "range" in sub:
+                out[name] = (*_range_of(name, sub["range"]), str(sub.get("unit", "")))
+        elif isinstance(sub, Mapping):
+            out.update(parameter_ranges(sub, prefix=f"{name}."))
+    return out
+
+
+def _range_of(name: str, rng: Any) -> tuple[float, float]:
+    ok = (
+        isinstance(rng, list)
+        and len(rng) == 2
+        and all(isinstance(v, int | float) and not isinstance(v, bool) for v in rng)
+        and rng[0] <= rng[1]
+    )
+    if not ok:
+        raise ConfigError(f"{name}: range must be [lowest, highest], got {rng!r}")
+    return float(rng[0]), float(rng[1])
+
+
+def _numbers_in(value: Any) -> Iterable[Any]:
+    if isinstance(value, list | tuple):
+        for item in value:
+            yield from _numbers_in(item)
+    else:
+        yield value
+
+
+def check_ranges(
+    values: Mapping[str, Any], ranges: Mapping[str, tuple[float, float, str]], label: str
+) -> None:
+    """Raise :class:`ConfigError` for the first number of ``values`` outside its range
+    (NaN never inside): ``LABEL: KEY = VALUE UNIT is outside LOW..HIGH UNIT``. Parameters
+    ``values`` lacks, and values that are not numbers, are left to the typed sections."""
+    for name, (low, high, unit) in ranges.items():
+        node: Any = values
+        for part in name.split("."):
+            node = node.get(part) if isinstance(node, Mapping) else None
+        for v in _numbers_in(node):
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                continue
+            if not low <= v <= high:
+                u = f" {unit}" if unit not in ("", "1") else ""
+                raise ConfigError(
+                    f"{label}: {name} = {v!r}{u} is outside its allowed range {low:g}..{high:g}{u}"
+                )

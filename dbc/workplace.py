@@ -6,6 +6,7 @@ Values and their units and sources are in ``workplace.toml``.
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -45,6 +46,7 @@ class Workplace:
     def from_values(cls, v: Mapping[str, Any]) -> Workplace:
         """The workplace from plain values; :class:`~dbc.parameters.ConfigError` (one line
         naming the parameter) when one is missing or out of its range."""
+        parameters.check_ranges(v, workplace_ranges(), "workplace")
         try:
             wp = cls(
                 a=float(v["layout"]["a"]),
@@ -53,7 +55,7 @@ class Workplace:
                 receiver_width=float(v["receiver"]["width"]),
                 receiver_height=float(v["receiver"]["height"]),
                 receiver_capacity=float(v["receiver"]["capacity"]),
-                passes=int(v["receiver"]["passes"]),
+                passes=_whole(v["receiver"]["passes"], "receiver.passes"),
                 pile_repose_angle=float(v["pile"]["repose_angle"]),
                 pile_height=float(v["pile"]["height"]),
                 pile_density=float(v["pile"]["density"]),
@@ -94,6 +96,20 @@ class Workplace:
         for name, value in (("start.x", self.start_x), ("start.theta", self.start_theta)):
             if not math.isfinite(value):
                 raise parameters.ConfigError(f"workplace: {name} = {value}: must be finite")
+
+
+@functools.cache
+def workplace_ranges() -> dict[str, tuple[float, float, str]]:
+    """The allowed range of every numeric workplace value, from the packaged file."""
+    return parameters.parameter_ranges(default_document())
+
+
+def _whole(value: Any, name: str) -> int:
+    """An integer parameter: 4 or 4.0, never 2.5 (a truncated count would pass silently)."""
+    number = float(value)
+    if isinstance(value, bool) or not (math.isfinite(number) and number.is_integer()):
+        raise parameters.ConfigError(f"workplace: {name} = {value!r}: must be a whole number")
+    return int(number)
 
 
 def default_document() -> dict[str, Any]:

@@ -25,8 +25,8 @@ from typing import Any
 import tomli_w
 
 from dbc import files, parameters, workplace
-from operator_ecu.params import load_operator
-from plant_ecu.params import load_machine
+from operator_ecu.params import load_operator, operator_params
+from plant_ecu.params import load_machine, machine_params
 
 SIDES = ("plant", "operator", "workplace")
 
@@ -91,11 +91,23 @@ def apply_scenario(cfg: EffectiveConfig, doc: Mapping[str, Any], label: str) -> 
 
 
 def build(scenario: str | Path | None = None, sets: Sequence[str] = ()) -> EffectiveConfig:
-    """Defaults, then the scenario file, then the ``--set`` items."""
+    """Defaults, then the scenario file, then the ``--set`` items; every value checked
+    (:func:`check`) before anything is started on them."""
     cfg = defaults()
     if scenario is not None:
         cfg = apply_scenario(cfg, parameters.read_toml(scenario), str(scenario))
-    return apply_sets(cfg, sets)
+    cfg = apply_sets(cfg, sets)
+    check(cfg)
+    return cfg
+
+
+def check(cfg: EffectiveConfig) -> None:
+    """Every check each side makes of its parameters (types, relations, the ranges in its
+    file), here in the parent, once: a bad value is one :class:`ConfigError` line before
+    any process or bus is opened, never a child's exit."""
+    machine_params(cfg.plant)
+    operator_params(cfg.operator)
+    workplace.Workplace.from_values(cfg.workplace)
 
 
 def write(

@@ -15,6 +15,7 @@ field ``return_`` (``return`` is a Python keyword); :func:`field_document` renam
 from __future__ import annotations
 
 import dataclasses
+import functools
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -270,14 +271,22 @@ def operator_params(values: Mapping[str, Any]) -> OperatorParams:
     """The typed operator parameters from plain values (:func:`load_operator`), checked:
     :func:`validate`, then every type (numbers finite); a :class:`ConfigError` names the
     parameter."""
+    parameters.check_ranges(values, operator_ranges(), "operator")
     validate(values)
     try:
-        return OperatorParams.from_values(field_document(values))
+        typed = OperatorParams.from_values(field_document(values))
     except parameters.ConfigError as e:
         message = str(e)
         for table, field in KEYWORD_TABLES.items():
             message = message.replace(f"{field}.", f"{table}.")
         raise parameters.ConfigError(f"operator: {message}") from e
+    return typed
+
+
+@functools.cache
+def operator_ranges() -> dict[str, tuple[float, float, str]]:
+    """The allowed range of every numeric operator parameter, from the packaged file."""
+    return parameters.parameter_ranges(default_document())
 
 
 def validate(values: Mapping[str, Any]) -> None:

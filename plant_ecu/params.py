@@ -5,12 +5,14 @@ sessions, scenario files and logs carry them; units and sources stay in the file
 (:func:`machine_meta`). :func:`machine_params` turns plain values into the typed
 :class:`~plant_ecu.machine.MachineParams` the model reads (:func:`load_machine_params`
 does both). Values are checked here, once, so that the model can trust them: types and
-finiteness by the typed sections, ranges by :func:`validate`; a bad value is a
+finiteness by the typed sections, ranges by :func:`validate` (the relations between
+parameters, and each value's ``range`` in the packaged ``machine.toml``); a bad value is a
 :class:`dbc.parameters.ConfigError` with one line naming the parameter and the reason.
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import tomllib
@@ -123,7 +125,7 @@ def load_machine(path: str | Path | None = None, sets: Sequence[str] = ()) -> di
     """Plain machine values: the packaged file (or ``path``) with ``--set`` overrides applied
     (``sets`` items are ``section.key=value``), checked; ConfigError if anything is wrong."""
     values = parameters.apply_overrides(parameters.load_parameters(machine_document(path)), sets)
-    validate(values)
+    machine_params(values)  # every check, once
     return values
 
 
@@ -131,9 +133,10 @@ def machine_params(values: Mapping[str, Any]) -> MachineParams:
     """The typed parameters of plain machine values, checked (ConfigError if invalid)."""
     validate(values)
     try:
-        return MachineParams.from_values(values)
+        typed = MachineParams.from_values(values)
     except ConfigError as e:
         raise ConfigError(f"machine: {e}") from None
+    return typed
 
 
 def load_machine_params(path: str | Path | None = None, sets: Sequence[str] = ()) -> MachineParams:
@@ -170,12 +173,20 @@ def _numbers(values: Mapping[str, Any], section: str, key: str) -> list[float]:
 
 
 def validate(values: Mapping[str, Any]) -> None:
-    """Raise ConfigError (one line) on the first invalid machine parameter."""
+    """Raise ConfigError (one line) on the first invalid machine parameter: a value out of
+    the range its file states, then the relations between parameters."""
+    parameters.check_ranges(values, machine_ranges(), "machine")
     _check_ranges(values)
     _check_curves(values)
     _check_engine(values)
     _check_transmission(values)
     _check_geometry(values)
+
+
+@functools.cache
+def machine_ranges() -> dict[str, tuple[float, float, str]]:
+    """The allowed range of every numeric machine parameter, from the packaged file."""
+    return parameters.parameter_ranges(default_document())
 
 
 def _check_ranges(values: Mapping[str, Any]) -> None:

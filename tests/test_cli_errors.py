@@ -30,7 +30,7 @@ from bus.transports import close_bus, open_bus
 from bus.transports.hub import Hub
 from dbc.errors import EXIT_BROKEN_PIPE
 from dbc.parameters import ConfigError
-from dbc.workplace import Workplace, load_values
+from dbc.workplace import Workplace, load_values, workplace_ranges
 from loaderbus import cli
 
 
@@ -116,19 +116,19 @@ def test_replay_speed_must_be_a_positive_number(
 @pytest.mark.parametrize(
     ("key", "value", "why"),
     [
-        ("layout.a", 0.0, "> 0"),
-        ("layout.b", -5.0, "> 0"),
-        ("receiver.length", -1.0, "> 0"),
-        ("receiver.width", 0.0, "> 0"),
-        ("receiver.height", -0.1, "> 0"),
-        ("receiver.capacity", 0.0, "> 0"),
-        ("pile.height", 0.0, "> 0"),
-        ("pile.density", -1700.0, "> 0"),
-        ("pile.density", math.inf, "> 0"),
-        ("receiver.passes", 0, ">= 1"),
-        ("pile.repose_angle", 0.0, "between 0 and 90"),
-        ("pile.repose_angle", 90.0, "between 0 and 90"),
-        ("pile.repose_angle", 120.0, "between 0 and 90"),
+        ("layout.a", 0.0, "outside its allowed range"),
+        ("layout.b", -5.0, "outside its allowed range"),
+        ("receiver.length", -1.0, "outside its allowed range"),
+        ("receiver.width", 0.0, "outside its allowed range"),
+        ("receiver.height", -0.1, "outside its allowed range"),
+        ("receiver.capacity", 0.0, "outside its allowed range"),
+        ("pile.height", 0.0, "outside its allowed range"),
+        ("pile.density", -1700.0, "outside its allowed range"),
+        ("pile.density", math.inf, "outside its allowed range"),
+        ("receiver.passes", 0, "outside its allowed range"),
+        ("pile.repose_angle", 0.0, "outside its allowed range"),
+        ("pile.repose_angle", 90.0, "outside its allowed range"),
+        ("pile.repose_angle", 120.0, "outside its allowed range"),
     ],
 )
 def test_workplace_values_out_of_range_name_the_parameter(key: str, value: float, why: str) -> None:
@@ -144,9 +144,10 @@ def test_workplace_limits_just_inside_are_accepted() -> None:
     values = load_values()
     values["pile"]["repose_angle"] = 89.9
     values["receiver"]["passes"] = 1
-    values["layout"]["b"] = 1e-3
+    lowest_b = workplace_ranges()["layout.b"][0]  # the range workplace.toml states
+    values["layout"]["b"] = lowest_b
     wp = Workplace.from_values(values)
-    assert (wp.pile_repose_angle, wp.passes, wp.b) == (89.9, 1, 1e-3)
+    assert (wp.pile_repose_angle, wp.passes, wp.b) == (89.9, 1, lowest_b)
     Workplace.from_values(load_values())  # the packaged workplace is valid
 
 
@@ -159,7 +160,7 @@ def test_ecus_report_a_bad_workplace_in_one_line(prog: str) -> None:
     with contextlib.redirect_stderr(err):
         assert main(["-i", "virtual", "--set", "layout.b=-5"]) == 2
     lines = err.getvalue().strip().splitlines()
-    assert len(lines) == 1 and "layout.b" in lines[0] and "must be > 0" in lines[0]
+    assert len(lines) == 1 and "layout.b = -5" in lines[0] and "allowed range 1..100 m" in lines[0]
     assert lines[0].startswith(prog.replace("_cli", "-ecu") + ": error: ")
 
 

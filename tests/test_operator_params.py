@@ -62,11 +62,17 @@ def test_plain_values_round_trip() -> None:
 @pytest.mark.parametrize(
     ("sets", "message"),
     [
-        (["approach.decel=inf"], r"operator: approach\.decel = inf: must be a finite number"),
-        (["return.carry_height=nan"], r"operator: return\.carry_height = nan: must be a finite"),
+        (["approach.decel=inf"], r"operator: approach\.decel = inf m/s\^2 is outside its allowed"),
+        (["return.carry_height=nan"], r"operator: return\.carry_height = nan m is outside"),
         (["style.mode=gentle"], r"style\.mode 'gentle' is not one of"),
-        (["style.reaction_time=3.0"], r"reaction_time must be within 0\.\.2 s"),
-        (["knowledge.hinge_to_rear_axle=0.0"], r"knowledge\.hinge_to_rear_axle must be > 0"),
+        (
+            ["style.reaction_time=3.0"],
+            r"reaction_time = 3\.0 s is outside its allowed range 0\.\.2 s",
+        ),
+        (
+            ["knowledge.hinge_to_rear_axle=0.0"],
+            r"knowledge\.hinge_to_rear_axle = 0\.0 m is outside",
+        ),
         (["session.cycles=1.5"], r"operator: session\.cycles: expected an integer"),
     ],
 )

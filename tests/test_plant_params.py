@@ -34,7 +34,7 @@ def _leaves(doc: dict, prefix: str = "") -> list[tuple[str, object]]:
 
 def test_every_machine_value_has_unit_and_source() -> None:
     for name, leaf in _leaves(default_document()):
-        assert isinstance(leaf, dict) and set(leaf) == {"value", "unit", "source"}, name
+        assert isinstance(leaf, dict) and set(leaf) - {"range"} == {"value", "unit", "source"}, name
         assert leaf["source"].strip(), f"{name}: empty source"
         assert leaf["unit"].strip(), f"{name}: empty unit"
 
@@ -60,9 +60,9 @@ def test_override_applies_and_keeps_the_rest() -> None:
 @pytest.mark.parametrize(
     ("item", "words"),
     [
-        ("engine.inertia=-1", "engine.inertia must be > 0"),
-        ("engine.low_idle=3000", "high_idle must be above"),
-        ("driveline.rolling_resistance=1.5", "within 0..1"),
+        ("engine.inertia=-1", "engine.inertia = -1.0 kg*m^2 is outside its allowed range 0.32..32"),
+        ("engine.low_idle=2200", "high_idle must be above"),  # in its range, above high idle
+        ("driveline.rolling_resistance=1.5", "outside its allowed range 0..0.5"),
         ("engine.nosuch=1", "no parameter"),
         ("lift_control.scale=-0.5", "lift_control.scale"),
         ("torque_converter.capacity=[1.0, 2.0]", "differ in length"),
@@ -108,10 +108,10 @@ def test_typed_parameters_are_the_plain_values_as_attributes() -> None:
     ("change", "words"),
     [
         (("engine", "stall_speed", "fast"), "machine: engine.stall_speed: expected a number"),
-        (("engine", "firing_speed", float("nan")), "engine.firing_speed = nan: must be a finite"),
+        (("engine", "firing_speed", float("nan")), "engine.firing_speed = nan rpm is outside"),
         (("engine", "boost", 1.0), "machine: unknown parameter(s) engine.boost"),
         (("working_hydraulics", "lift_cylinder_count", 2.5), "expected an integer"),
-        (("engine", "inertia", -1.0), "machine: engine.inertia must be > 0"),
+        (("engine", "inertia", -1.0), "machine: engine.inertia = -1.0 kg*m^2 is outside"),
     ],
 )
 def test_typed_parameters_name_a_bad_value(change: tuple[str, str, object], words: str) -> None:
