@@ -31,7 +31,7 @@ from types import ModuleType
 
 import loaderbus.commands
 from bus.lifecycle import die_with_parent
-from loaderbus.command import run_command
+from loaderbus.command import OneLineParser, run_command
 
 PACKAGE = loaderbus.commands.__name__
 
@@ -57,7 +57,7 @@ def commands() -> dict[str, str]:
 
 def command_parser(name: str, module: ModuleType) -> argparse.ArgumentParser:
     """The full parser of one command (``loaderbus NAME ...``)."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog=f"loaderbus {name}",
         description=getattr(module, "DESCRIPTION", None) or module.__doc__,
         formatter_class=getattr(module, "FORMATTER", argparse.HelpFormatter),
@@ -68,7 +68,7 @@ def command_parser(name: str, module: ModuleType) -> argparse.ArgumentParser:
 
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser: global options and one placeholder per command."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="loaderbus",
         description="Wheel loader CAN bus tools: the DBC contract, the bus hub, self-test, "
         "loading sessions, logging, replay and views. `loaderbus COMMAND --help` for one.",

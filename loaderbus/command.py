@@ -18,25 +18,46 @@ import argparse
 import contextlib
 import errno
 import logging
+import math
 import os
 import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from typing import Any, NoReturn
 
 from mcap.exceptions import McapError
 
-from bus.mcaplog.reader import LogFormatError
+from bus.mcaplog.reader import LogFormatError, database_from_text
+from dbc import contract, files
 from dbc.errors import (
     EXIT_BAD_INPUT,
     EXIT_BROKEN_PIPE,
     EXIT_OK,
+    BadInput,
     LoaderbusError,
     exit_code_for_signal,
     exit_code_of,
 )
 
 log = logging.getLogger(__name__)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """The argument parser of every loaderbus command line: a usage error is one line
+    (``PROG: error: WHAT (see PROG --help)``, exit 2), and a number option refuses NaN and
+    the infinities (``--duration inf`` would run for ever, ``nan`` compares false with
+    every limit)."""
+
+    def error(self, message: str) -> NoReturn:
+        text = " ".join(message.split())
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
+
+    def _get_value(self, action: argparse.Action, arg_string: str) -> Any:
+        value = super()._get_value(action, arg_string)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise argparse.ArgumentError(action, f"{arg_string!r} is not a finite number")
+        return value
 
 
 class Stop(threading.Event):
@@ -80,6 +101,31 @@ def stop_on_signals(
             signal.signal(s, handler)
 
 
+def read_dbc(path: str | os.PathLike[str], option: str) -> str:
+    """The text of a DBC file an option names (``--dbc``, ``--trust-dbc``), parsed once so
+    that a bad, binary or truncated file is one :class:`BadInput` line before anything
+    else happens. A DBC that lacks messages of the loaderbus contract is refused."""
+    text = files.read_text(path, "DBC file")
+    try:
+        db = database_from_text(text)
+    except Exception as exc:  # cantools raises many kinds, none of them ours
+        detail = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise BadInput(f"{option} {path}: not a valid DBC file ({detail})") from None
+    missing = sorted(contract_names() - {m.name for m in db.messages})
+    if missing:
+        more = " ..." if len(missing) > 4 else ""
+        raise BadInput(
+            f"{option} {path}: lacks the contract's message(s) {', '.join(missing[:4])}{more} "
+            "(truncated, or not a loaderbus DBC)"
+        )
+    return text
+
+
+def contract_names() -> set[str]:
+    """The names of the messages of the loaderbus contract (``dbc/wheel_loader.dbc``)."""
+    return {m.name for m in contract.load_database().messages}
+
+
 def run_command(
     prog: str, func: Callable[[argparse.Namespace], int], args: argparse.Namespace
 ) -> int:
@@ -98,6 +144,9 @@ def run_command(
         return exit_code_of(exc)
     except OSError as exc:
         print(f"{prog}: {os_error_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ValueError as exc:  # bad input a library refused (a number, a text encoding)
+        print(f"{prog}: {error_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
 

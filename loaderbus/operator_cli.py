@@ -22,7 +22,7 @@ from bus.lifecycle import die_with_parent
 from dbc.parameters import ConfigError
 from dbc.workplace import Workplace, load_values
 from loaderbus import daemon
-from loaderbus.command import run_command
+from loaderbus.command import OneLineParser, run_command
 from operator_ecu.ecu import OperatorApplication
 from operator_ecu.params import load_operator
 
@@ -31,7 +31,7 @@ PROG = "operator-ecu"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog=PROG,
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -28,7 +28,7 @@ from dbc import contract
 from dbc.parameters import ConfigError
 from dbc.workplace import Workplace, load_values
 from loaderbus import daemon
-from loaderbus.command import run_command
+from loaderbus.command import OneLineParser, run_command
 from plant_ecu import bench
 from plant_ecu.ecu import PlantApplication
 from plant_ecu.params import load_machine
@@ -38,7 +38,7 @@ PROG = "plant-ecu"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog=PROG,
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -59,7 +59,7 @@ from bus.transports import (
 )
 from dbc import contract
 from dbc.errors import RunError
-from loaderbus.command import stop_on_signals
+from loaderbus.command import OneLineParser, stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -487,7 +487,7 @@ class _Driver:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="python -m loaderbus.selftest", description="Echo side of `loaderbus selftest`."
     )
     parser.add_argument("--echo", action="store_true", required=True, help="run the echo side")

@@ -58,6 +58,7 @@ from bus.mcaplog.schema import (
     signal_is_integer,
 )
 from bus.ticks import frame_ticks, is_follower, master_frame_ids
+from dbc import files
 from dbc.contract import SIM_TICK
 from dbc.errors import BadInput
 
@@ -99,7 +100,7 @@ def iter_records(
     given) records whether the footer was reached and why reading stopped otherwise.
     """
     status = status if status is not None else ReadStatus()
-    size = os.path.getsize(path)
+    size = os.path.getsize(files.check_regular(path, "MCAP log"))
     status.bytes_total = size
     with open(path, "rb") as f:
         reader = StreamReader(f, validate_crcs=True, record_size_limit=max(size, 1))
@@ -155,7 +156,13 @@ def stored_dbc_text(contents: Contents) -> str:
     """The DBC text stored in a log (its DBC attachment)."""
     att = contents.attachment(DBC_ATTACHMENT)
     if att is not None:
-        return bytes(att.data).decode("utf-8")
+        try:
+            return bytes(att.data).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise LogFormatError(
+                f"the DBC stored in the log is not UTF-8 text (byte {exc.start}): the log is "
+                "damaged"
+            ) from None
     raise LogFormatError("no DBC stored in the log (not written by loaderbus?)")
 
 
@@ -164,7 +171,10 @@ def stored_config(contents: Contents) -> dict[str, Any]:
     att = contents.attachment(CONFIG_ATTACHMENT)
     if att is None:
         return {}
-    value = json.loads(bytes(att.data).decode("utf-8"))
+    try:
+        value = json.loads(bytes(att.data).decode("utf-8"))
+    except ValueError as exc:  # UnicodeDecodeError is one
+        raise LogFormatError(f"the configuration stored in the log is damaged ({exc})") from None
     return value if isinstance(value, dict) else {"value": value}
 
 
@@ -457,8 +467,17 @@ def load_log(path: str | os.PathLike[str]) -> DecodedLog:
             blocks.append(batch.data)
     if contents.header is None:
         raise LogFormatError(f"{path}: not an MCAP file ({contents.status.error})")
-    dbc_text = stored_dbc_text(contents)
-    db = database_from_text(dbc_text)
+    try:
+        dbc_text = stored_dbc_text(contents)
+        db = database_from_text(dbc_text)
+        config = stored_config(contents)
+    except LogFormatError as exc:
+        raise LogFormatError(f"{path}: {exc}") from None
+    except Exception as exc:  # cantools raises many kinds, none of them ours
+        detail = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise LogFormatError(
+            f"{path}: the DBC stored in the log does not parse ({detail})"
+        ) from None
     times = np.concatenate([np.zeros(0, dtype=np.uint64), *log_times]).astype(np.int64)
     if columns.supported(db):
         table, series = decode_columns(columns.columns_from_payloads(blocks, times), db)
@@ -471,7 +490,7 @@ def load_log(path: str | os.PathLike[str]) -> DecodedLog:
         )
     return DecodedLog(
         dbc_text=dbc_text,
-        config=stored_config(contents),
+        config=config,
         frames=table,
         messages=series,
         complete=contents.complete,

@@ -35,6 +35,8 @@ from mcap.records import Attachment, Channel, DataEnd, Footer, Header, Metadata,
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import CRCValidationError
 
+from dbc import files
+
 log = logging.getLogger(__name__)
 
 
@@ -170,7 +172,8 @@ class _Scanner:
         self.contents = contents
         self.wanted = None if topics is None else set(topics)
         self.keep: set[int] = set()
-        with open(path, "rb") as f:
+        # a directory, /dev/zero or a FIFO is one line, never an unbounded read
+        with open(files.check_regular(path, "MCAP log"), "rb") as f:
             self.buf = f.read()
         self.size = len(self.buf)
         contents.status.bytes_total = self.size

@@ -12,7 +12,7 @@ from bus.transports.broker import DEFAULT_NAME, BrokerProcess, socket_path
 from bus.transports.gateway import MIN_TOKEN, GatewayProcess, parse_address, read_token
 from bus.transports.hub import DEFAULT_PORT, Hub, HubError
 from dbc.errors import BadInput
-from loaderbus.command import run_command, stop_on_signals
+from loaderbus.command import OneLineParser, run_command, stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -121,7 +121,7 @@ def _gateway(args: argparse.Namespace, server: ChildProcess) -> GatewayProcess |
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="loaderbus hub", description=DESCRIPTION)
+    parser = OneLineParser(prog="loaderbus hub", description=DESCRIPTION)
     add_arguments(parser)
     return parser
 

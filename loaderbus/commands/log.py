@@ -20,7 +20,6 @@ from typing import Any
 
 import can
 
-from bus.mcaplog.reader import database_from_text
 from bus.mcaplog.writer import DEFAULT_FLUSH_INTERVAL_S, McapLogWriter
 from bus.transports import (
     LINK_ERRORS,
@@ -32,9 +31,9 @@ from bus.transports import (
     spec_from_args,
     start_server,
 )
-from dbc import contract, files
+from dbc import files
 from dbc.errors import BadInput
-from loaderbus.command import run_command, stop_on_signals
+from loaderbus.command import OneLineParser, read_dbc, run_command, stop_on_signals
 from loaderbus.viz.live import RerunLiveListener
 
 log = logging.getLogger(__name__)
@@ -89,7 +88,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="loaderbus log", description=__doc__)
+    parser = OneLineParser(prog="loaderbus log", description=__doc__)
     add_arguments(parser)
     return parser
 
@@ -113,33 +112,10 @@ def _check_output(args: argparse.Namespace) -> None:
     )
 
 
-def _read_dbc(path: Path) -> str:
-    """The text of ``--dbc``, parsed once here so that a bad or truncated file is one line
-    before the bus is opened."""
-    text = files.read_text(path, "DBC file")
-    try:
-        db = database_from_text(text)
-    except Exception as exc:  # cantools raises many kinds, none of them ours
-        detail = " ".join(str(exc).split())[:200] or type(exc).__name__
-        raise BadInput(f"--dbc {path}: not a valid DBC file ({detail})") from None
-    missing = sorted(contract_names() - {m.name for m in db.messages})
-    if missing:
-        raise BadInput(
-            f"--dbc {path}: lacks the contract's message(s) {', '.join(missing[:4])}"
-            f"{' ...' if len(missing) > 4 else ''} (truncated, or not a loaderbus DBC)"
-        )
-    return text
-
-
-def contract_names() -> set[str]:
-    """The names of the messages of the loaderbus contract (``dbc/wheel_loader.dbc``)."""
-    return {m.name for m in contract.load_database().messages}
-
-
 def run(args: argparse.Namespace) -> int:
     """Record until a signal; exit code 0 when the file was finalised, 1 on a lost bus."""
     config = _read_config(args.config)
-    db_text = None if args.dbc is None else _read_dbc(args.dbc)
+    db_text = None if args.dbc is None else read_dbc(args.dbc, "--dbc")
     _check_output(args)
     spec = spec_from_args(args)
     with stop_on_signals() as stop, contextlib.ExitStack() as resources:

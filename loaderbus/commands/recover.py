@@ -13,7 +13,7 @@ from pathlib import Path
 
 from bus.mcaplog.recover import recover
 from dbc import files
-from loaderbus.command import run_command
+from loaderbus.command import OneLineParser, run_command
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="loaderbus recover", description=__doc__)
+    parser = OneLineParser(prog="loaderbus recover", description=__doc__)
     add_arguments(parser)
     return parser
 

@@ -22,7 +22,6 @@ from pathlib import Path
 
 import can
 
-from bus.mcaplog.reader import LogFormatError
 from bus.transports import (
     LINK_ERRORS,
     BusError,
@@ -37,7 +36,8 @@ from bus.transports import (
     start_server,
 )
 from bus.transports.hub import HubError
-from loaderbus.command import run_command, stop_on_signals
+from dbc.errors import BadInput
+from loaderbus.command import OneLineParser, run_command, stop_on_signals
 from loaderbus.replay import load_frames, replay, select_frames, verify
 
 log = logging.getLogger(__name__)
@@ -105,7 +105,7 @@ def positive_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="loaderbus replay",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -141,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
             return _verify(args)
         logged = load_frames(args.input)
         frames = select_frames(logged, args.node, args.message)
-    except LogFormatError:
+    except BadInput:  # a file that is no (readable) log: one line, exit 2
         raise
     except (ValueError, RuntimeError) as exc:
         print(f"loaderbus replay: {exc}", file=sys.stderr)

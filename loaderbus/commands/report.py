@@ -9,6 +9,7 @@ from pathlib import Path
 from bus.mcaplog.reader import load_log
 from dbc import files
 from dbc.errors import BadInput
+from loaderbus.command import OneLineParser
 from loaderbus.viz.figures import report_paths, write_report
 
 #: One line for ``loaderbus --help``.
@@ -47,7 +48,7 @@ def run_names(text: str) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="loaderbus report")
+    parser = OneLineParser(prog="loaderbus report")
     add_arguments(parser)
     return parser
 

@@ -12,6 +12,7 @@ from bus.transports import (
     check_interlock,
     spec_from_args,
 )
+from loaderbus.command import OneLineParser
 from loaderbus.selftest import (
     DEFAULT_PINGS,
     DEFAULT_ROUNDS,
@@ -57,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="loaderbus selftest", description=__doc__)
+    parser = OneLineParser(prog="loaderbus selftest", description=__doc__)
     add_arguments(parser)
     return parser
 

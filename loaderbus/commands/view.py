@@ -11,7 +11,7 @@ from typing import Any
 from bus.mcaplog.reader import load_log
 from dbc import files
 from dbc.errors import RunError
-from loaderbus.command import stop_on_signals
+from loaderbus.command import OneLineParser, stop_on_signals
 from loaderbus.viz import rerun_log, screenshot, serve
 
 log = logging.getLogger(__name__)
@@ -87,7 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="loaderbus view")
+    parser = OneLineParser(prog="loaderbus view")
     add_arguments(parser)
     return parser
 
