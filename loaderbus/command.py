@@ -24,6 +24,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import Any, NoReturn
 
 from mcap.exceptions import McapError
@@ -124,6 +125,24 @@ def read_dbc(path: str | os.PathLike[str], option: str) -> str:
 def contract_names() -> set[str]:
     """The names of the messages of the loaderbus contract (``dbc/wheel_loader.dbc``)."""
     return {m.name for m in contract.load_database().messages}
+
+
+def add_trust_dbc_argument(parser: argparse.ArgumentParser) -> None:
+    """``--trust-dbc FILE``: decode a log with this DBC instead of the one stored in it."""
+    parser.add_argument(
+        "--trust-dbc",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="decode with this DBC instead of the one stored in the log (for a log whose "
+        "stored DBC is damaged: its digest does not match)",
+    )
+
+
+def trusted_dbc(args: argparse.Namespace) -> str | None:
+    """The text of ``--trust-dbc`` (None when not given)."""
+    path = getattr(args, "trust_dbc", None)
+    return None if path is None else read_dbc(path, "--trust-dbc")
 
 
 def run_command(

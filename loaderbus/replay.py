@@ -68,17 +68,22 @@ class LoggedFrames:
         return str(m.name) if m.is_extended_frame == msg.is_extended_id else None
 
 
-def load_frames(path: str | Path) -> LoggedFrames:
-    """Read a loaderbus log's raw frames (works on truncated files too)."""
+def load_frames(path: str | Path, trust_dbc: str | None = None) -> LoggedFrames:
+    """Read a loaderbus log's raw frames (works on truncated files too), with the DBC
+    stored in it (checked against its digest) or ``trust_dbc`` instead."""
     contents = read_contents(path, topics=[RAW_TOPIC])
     if contents.header is None:
         raise LogFormatError(f"{path}: not an MCAP file ({contents.status.error})")
-    dbc_text = stored_dbc_text(contents)
+    try:
+        dbc_text = stored_dbc_text(contents) if trust_dbc is None else trust_dbc
+        config = stored_config(contents)
+    except LogFormatError as exc:
+        raise LogFormatError(f"{path}: {exc}") from None
     return LoggedFrames(
         frames=[frame_from_json(m.data) for m in contents.messages],
         db=database_from_text(dbc_text),
         dbc_text=dbc_text,
-        config=stored_config(contents),
+        config=config,
         complete=contents.complete,
     )
 

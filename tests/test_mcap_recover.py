@@ -22,6 +22,7 @@ from bus.mcaplog.schema import DBC_ATTACHMENT, RAW_TOPIC
 from bus.mcaplog.writer import McapLogWriter
 from bus.transports import close_bus, open_bus
 from bus.transports.hub import Hub
+from loaderbus.commands.recover import lost_lines
 
 
 @pytest.fixture(scope="module")
@@ -193,3 +194,38 @@ def test_sigkilled_logger_loses_at_most_about_a_second(tmp_path: Path, hub: Hub)
     with open(fixed, "rb") as f:
         topics = {c.topic for _, c, _ in make_reader(f).iter_messages()}
     assert topics == {RAW_TOPIC}
+
+
+def test_damage_in_the_middle_keeps_every_intact_chunk_after_it(
+    tmp_path: Path, full_log: Path
+) -> None:
+    data = bytearray(full_log.read_bytes())
+    # a chunk in the middle of the file: flip bytes inside its compressed records
+    starts = [i for i in range(8, len(data) - 9) if data[i] == 0x06]
+    chunk_starts = []
+    for i in starts:
+        (length,) = struct.unpack_from("<Q", data, i + 1)
+        if 40 < length < len(data) - i:
+            chunk_starts.append(i)
+    middle = chunk_starts[len(chunk_starts) // 2]
+    for k in range(60, 70):
+        data[middle + k] ^= 0xFF
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(bytes(data))
+    report = recover(broken, tmp_path / "fixed.mcap")
+    full = load_log(full_log)
+    fixed = load_log(tmp_path / "fixed.mcap")
+    assert len(report.lost) == 1
+    before, after, skipped = report.lost[0]
+    assert before is not None and after is not None and before < after and skipped > 0
+    # everything outside the lost stretch is kept, bit for bit: the full log less one
+    # contiguous run of frames, the run within the reported log-time range
+    n, m = len(full.frames), len(fixed.frames)
+    assert 0.8 * n < m < n
+    a = int(np.argmax(fixed.frames.log_time_ns != full.frames.log_time_ns[:m]))
+    b = a + (n - m)
+    np.testing.assert_array_equal(fixed.frames.data[:a], full.frames.data[:a])
+    np.testing.assert_array_equal(fixed.frames.data[a:], full.frames.data[b:])
+    lost_times = full.frames.log_time_ns[a:b]
+    assert before <= lost_times.min() and lost_times.max() <= after
+    assert "lost" in lost_lines(report)[0]

@@ -51,7 +51,9 @@ from bus.mcaplog.schema import (
     CONFIG_ATTACHMENT,
     DBC_ATTACHMENT,
     EVENT_METADATA,
+    METADATA_NAME,
     RAW_TOPIC,
+    digest,
     frame_from_json,
     frame_from_record,
     records_from_json,
@@ -152,17 +154,39 @@ def iter_frames(path: str | os.PathLike[str]) -> Iterator[can.Message]:
             yield frame_from_record(record)
 
 
+def stored_digests(contents: Contents) -> dict[str, str]:
+    """The digests the logger stored (``dbc_sha256``, ``config_sha256``; {} for a log
+    that predates them)."""
+    for record in contents.metadata:
+        if record.name == METADATA_NAME:
+            return {k: v for k, v in record.metadata.items() if k.endswith("_sha256")}
+    return {}
+
+
+def _checked(contents: Contents, text: str, key: str, what: str) -> str:
+    expected = stored_digests(contents).get(key)
+    if expected is not None and digest(text) != expected:
+        hint = "; --trust-dbc FILE decodes it with another DBC" if key == "dbc_sha256" else ""
+        raise LogFormatError(
+            f"the {what} stored in the log does not match its digest (the log is damaged or "
+            f"was altered){hint}"
+        )
+    return text
+
+
 def stored_dbc_text(contents: Contents) -> str:
-    """The DBC text stored in a log (its DBC attachment)."""
+    """The DBC text stored in a log (its DBC attachment), checked against the digest the
+    logger stored beside it; :class:`LogFormatError` when it is damaged."""
     att = contents.attachment(DBC_ATTACHMENT)
     if att is not None:
         try:
-            return bytes(att.data).decode("utf-8")
+            text = bytes(att.data).decode("utf-8")
         except UnicodeDecodeError as exc:
             raise LogFormatError(
                 f"the DBC stored in the log is not UTF-8 text (byte {exc.start}): the log is "
-                "damaged"
+                "damaged; --trust-dbc FILE decodes it with another DBC"
             ) from None
+        return _checked(contents, text, "dbc_sha256", "DBC")
     raise LogFormatError("no DBC stored in the log (not written by loaderbus?)")
 
 
@@ -172,7 +196,10 @@ def stored_config(contents: Contents) -> dict[str, Any]:
     if att is None:
         return {}
     try:
-        value = json.loads(bytes(att.data).decode("utf-8"))
+        text = bytes(att.data).decode("utf-8")
+        value = json.loads(_checked(contents, text, "config_sha256", "configuration"))
+    except LogFormatError:
+        raise
     except ValueError as exc:  # UnicodeDecodeError is one
         raise LogFormatError(f"the configuration stored in the log is damaged ({exc})") from None
     return value if isinstance(value, dict) else {"value": value}
@@ -448,8 +475,9 @@ def _find(db: Database, name: str) -> Any:
         return None
 
 
-def load_log(path: str | os.PathLike[str]) -> DecodedLog:
-    """Load and decode a loaderbus MCAP log with the DBC stored in it (see module doc).
+def load_log(path: str | os.PathLike[str], trust_dbc: str | None = None) -> DecodedLog:
+    """Load and decode a loaderbus MCAP log with the DBC stored in it (see module doc),
+    or with ``trust_dbc`` (DBC text the user vouches for: ``--trust-dbc FILE``) instead.
 
     The raw channel is read into columns once and decoded in bulk
     (:func:`decode_columns`); a DBC the bulk decoder does not cover (messages over 8
@@ -468,7 +496,7 @@ def load_log(path: str | os.PathLike[str]) -> DecodedLog:
     if contents.header is None:
         raise LogFormatError(f"{path}: not an MCAP file ({contents.status.error})")
     try:
-        dbc_text = stored_dbc_text(contents)
+        dbc_text = stored_dbc_text(contents) if trust_dbc is None else trust_dbc
         db = database_from_text(dbc_text)
         config = stored_config(contents)
     except LogFormatError as exc:

@@ -1,25 +1,36 @@
-"""Recovering a truncated MCAP file (a logger killed before ``finish()``).
+"""Recovering a truncated or damaged MCAP file (a logger killed before ``finish()``, a
+disk that lost a block).
 
-Reads the file front to back up to its last readable record and rewrites every schema,
-channel, message, attachment and metadata record into a new, finalised file (summary,
-indexes, footer), in the original order. No recovery tool for truncated MCAP files
-installs from PyPI (the official ``mcap recover`` is a Go program); this is the same
-idea for the records Python's ``mcap`` can read.
+Reads the file front to back, record by record, and rewrites every schema, channel,
+message, attachment and metadata record into a new, finalised file (summary, indexes,
+footer), in the original order. A damaged record (a chunk whose CRC does not match, a
+torn length) is skipped: reading resumes at the next intact chunk (found by its opcode,
+a length that fits and a CRC that matches), so everything intact after the damage is
+kept; :attr:`RecoveryReport.lost` says what was lost, by log time. No recovery tool for
+truncated MCAP files installs from PyPI (the official ``mcap recover`` is a Go
+program); this is the same idea for the records Python's ``mcap`` can read.
 """
 
 from __future__ import annotations
 
+import io
 import logging
 import os
-from dataclasses import dataclass
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
-from mcap.records import Attachment, Channel, Header, Metadata, Schema
+from mcap.exceptions import EndOfFile
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Footer, Header, McapRecord, Metadata, Schema
 from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from bus.mcaplog.reader import ReadStatus, iter_records
+from bus.mcaplog.reader import ReadStatus
+from bus.mcaplog.scan import READ_ERRORS
 from dbc import files
 
 log = logging.getLogger(__name__)
@@ -40,6 +51,9 @@ class RecoveryReport:
     bytes_out: int = 0
     first_log_time_ns: int | None = None
     last_log_time_ns: int | None = None
+    #: Damaged stretches skipped: (last log time before, first log time after; None at
+    #: an end of the file, bytes skipped), in file order.
+    lost: list[tuple[int | None, int | None, int]] = field(default_factory=list)
 
 
 def recover(
@@ -59,7 +73,7 @@ def recover(
     with files.atomic_path(dst) as tmp:
         with open(tmp, "wb") as out:
             rewriter = _Rewriter(out, src, chunk_size, compression)
-            for rec in iter_records(src, status):
+            for rec in salvage(src, status, rewriter.report):
                 rewriter.take(rec)
             finished = rewriter.finish()
         if not finished:
@@ -71,6 +85,78 @@ def recover(
     report.bytes_out = dst.stat().st_size
     log.info("recovered %d messages from %s into %s", report.messages, src, dst)
     return report
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+_HEAD = struct.Struct("<BQ")  # opcode, content length
+
+
+def _records_at(buf: bytes, pos: int) -> tuple[list[McapRecord], int] | None:
+    """The records of the one record at ``pos`` (a chunk's content broken up) and where
+    the next starts; None when it is torn or damaged (CRC, length, compression)."""
+    if pos + _HEAD.size > len(buf):
+        return None
+    _, length = _HEAD.unpack_from(buf, pos)
+    end = pos + _HEAD.size + length
+    if end > len(buf):
+        return None
+    reader = StreamReader(io.BytesIO(buf[pos:end]), skip_magic=True, validate_crcs=True)
+    out: list[McapRecord] = []
+    try:
+        for rec in reader.records:
+            out.append(rec)
+    except EndOfFile:
+        return out, end  # the whole record read
+    except READ_ERRORS:
+        return None
+    return out, end  # a footer: the reader stopped by itself
+
+
+def _resync(buf: bytes, pos: int) -> tuple[list[McapRecord], int, int] | None:
+    """The first intact chunk after ``pos``: its records, start and end; or None."""
+    chunk = bytes([Opcode.CHUNK])
+    i = buf.find(chunk, pos + 1)
+    while i >= 0:
+        found = _records_at(buf, i)
+        if found is not None:
+            return found[0], i, found[1]
+        i = buf.find(chunk, i + 1)
+    return None
+
+
+def salvage(
+    src: str | os.PathLike[str], status: ReadStatus, report: RecoveryReport
+) -> Iterator[McapRecord]:
+    """Every intact record of ``src`` in file order, skipping damaged stretches (noted in
+    ``report.lost`` by the log times around them) and a torn end."""
+    with open(files.check_regular(src, "MCAP log"), "rb") as f:
+        buf = f.read()
+    status.bytes_total = len(buf)
+    if buf[:8] != _MAGIC:
+        status.error = "no MCAP magic at the start"
+        return
+    pos = len(_MAGIC)
+    while pos < len(buf):
+        found = _records_at(buf, pos)
+        if found is None:
+            status.error = status.error or f"damaged or torn record at byte {pos}"
+            before = report.last_log_time_ns
+            resynced = _resync(buf, pos)
+            if resynced is None:  # a torn end (truncation) or damage up to the end
+                report.lost.append((before, None, len(buf) - pos))
+                return
+            records, start, end = resynced
+            after = next((r.log_time for r in records if isinstance(r, McapMessage)), None)
+            report.lost.append((before, after, start - pos))
+            log.warning("%s: skipped %d damaged bytes at byte %d", src, start - pos, pos)
+            found = records, end
+        records, end = found
+        for rec in records:
+            yield rec
+            if isinstance(rec, Footer):
+                status.complete = True
+                return
+        pos = end
 
 
 class _Rewriter:

@@ -66,6 +66,11 @@ def topic_message(topic: str) -> str | None:
     return topic[len(MESSAGE_TOPIC_PREFIX) :]
 
 
+def digest(text: str) -> str:
+    """SHA-256 (hex) of a stored text's UTF-8 bytes: what a reader checks it against."""
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 def dbc_digest(dbc_text: str) -> str:
     """SHA-256 of the DBC text (hex), stored in the metadata to tell contracts apart."""
     return hashlib.sha256(dbc_text.encode("utf-8")).hexdigest()

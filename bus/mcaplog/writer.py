@@ -52,6 +52,7 @@ from bus.mcaplog.schema import (
     RAW_TOPIC,
     DecodedJson,
     dbc_digest,
+    digest,
     frame_to_json,
     message_schema,
     message_topic,
@@ -192,6 +193,7 @@ class McapLogWriter(can.Listener):
                 "dbc_attachment": DBC_ATTACHMENT,
                 "dbc_sha256": dbc_digest(self.db_text),
                 "config_attachment": CONFIG_ATTACHMENT,
+                "config_sha256": digest(config_json),
                 "config": config_json,
             },
         )

@@ -1,4 +1,6 @@
-"""loaderbus recover: finalise a truncated MCAP log (a logger killed before it closed).
+"""loaderbus recover: finalise a truncated or damaged MCAP log (a logger killed before it
+closed, a lost disk block): damaged chunks are skipped, everything intact after them kept,
+and what was lost is reported by log time.
 
 Rewrites every readable schema, channel, message, attachment and metadata record into a
 new file with summary and footer, and reports how many messages it kept.
@@ -11,7 +13,7 @@ import logging
 import sys
 from pathlib import Path
 
-from bus.mcaplog.recover import recover
+from bus.mcaplog.recover import RecoveryReport, recover
 from dbc import files
 from loaderbus.command import OneLineParser, run_command
 
@@ -60,7 +62,23 @@ def run(args: argparse.Namespace) -> int:
         f"{report.attachments} attachments, {report.metadata} metadata records "
         f"into {args.output}; the input {state}"
     )
+    for line in lost_lines(report):
+        print(line)
     return 0
+
+
+def lost_lines(report: RecoveryReport) -> list[str]:
+    """One line per damaged stretch skipped: its size and the log time it covered (s from
+    the first message kept)."""
+    t0 = report.first_log_time_ns
+
+    def at(ns: int | None, end: str) -> str:
+        return end if ns is None or t0 is None else f"{(ns - t0) / 1e9:.3f} s"
+
+    return [
+        f"lost {skipped} bytes from {at(before, 'the start')} to {at(after, 'the end')}"
+        for before, after, skipped in report.lost
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:

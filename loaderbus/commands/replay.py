@@ -37,7 +37,13 @@ from bus.transports import (
 )
 from bus.transports.hub import HubError
 from dbc.errors import BadInput
-from loaderbus.command import OneLineParser, run_command, stop_on_signals
+from loaderbus.command import (
+    OneLineParser,
+    add_trust_dbc_argument,
+    run_command,
+    stop_on_signals,
+    trusted_dbc,
+)
 from loaderbus.replay import load_frames, replay, select_frames, verify
 
 log = logging.getLogger(__name__)
@@ -91,6 +97,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_bus_arguments(parser)
     add_interlock_argument(parser)
+    add_trust_dbc_argument(parser)
 
 
 def positive_float(text: str) -> float:
@@ -115,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    result = verify(args.input, max_ticks=args.max_ticks)
+    result = verify(load_frames(args.input, trusted_dbc(args)), max_ticks=args.max_ticks)
     note = "" if result.complete else " (the log is truncated)"
     if result.divergence is not None:
         print(
@@ -139,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.verify:
             return _verify(args)
-        logged = load_frames(args.input)
+        logged = load_frames(args.input, trusted_dbc(args))
         frames = select_frames(logged, args.node, args.message)
     except BadInput:  # a file that is no (readable) log: one line, exit 2
         raise

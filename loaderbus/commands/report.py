@@ -9,7 +9,7 @@ from pathlib import Path
 from bus.mcaplog.reader import load_log
 from dbc import files
 from dbc.errors import BadInput
-from loaderbus.command import OneLineParser
+from loaderbus.command import OneLineParser, add_trust_dbc_argument, trusted_dbc
 from loaderbus.viz.figures import report_paths, write_report
 
 #: One line for ``loaderbus --help``.
@@ -37,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--force", action="store_true", help="replace figures that exist (default: refuse)"
     )
+    add_trust_dbc_argument(parser)
 
 
 def run_names(text: str) -> list[str]:
@@ -64,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
         raise BadInput(f"the output folder {args.out} is a file")
     for path in report_paths(len(args.logs), args.out, args.names) if args.out.is_dir() else []:
         files.check_output(path, args.logs, force=args.force, what="figure")
-    logs = [load_log(p) for p in args.logs]
+    trust = trusted_dbc(args)
+    logs = [load_log(p, trust_dbc=trust) for p in args.logs]
     for path in write_report(logs, args.out, names=args.names):
         print(path)
     return 0

@@ -11,7 +11,12 @@ from typing import Any
 from bus.mcaplog.reader import load_log
 from dbc import files
 from dbc.errors import RunError
-from loaderbus.command import OneLineParser, stop_on_signals
+from loaderbus.command import (
+    OneLineParser,
+    add_trust_dbc_argument,
+    stop_on_signals,
+    trusted_dbc,
+)
 from loaderbus.viz import rerun_log, screenshot, serve
 
 log = logging.getLogger(__name__)
@@ -79,6 +84,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="WxH",
         help="viewer window for the screenshot (default: 1400x900)",
     )
+    add_trust_dbc_argument(parser)
     parser.add_argument(
         "--force",
         action="store_true",
@@ -99,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     if args.screenshot is not None:
         files.check_output(args.screenshot, [args.log, rrd], force=args.force, what="screenshot")
     t0 = time.perf_counter()
-    decoded = load_log(args.log)
+    decoded = load_log(args.log, trust_dbc=trusted_dbc(args))
     counts = rerun_log.write_rrd(decoded, rrd)
     print(
         f"{rrd}: {len(counts)} entities, {sum(counts.values())} samples "
