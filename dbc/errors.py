@@ -16,6 +16,7 @@ lives where it is raised, and every command maps what reaches it with
      |    +-- HubError             bus.transports.hub  a hub could not be started
      +-- RunError                  exit 1   a session or tool failed while running
           +-- SessionStalled       loaderbus.session   lock-step made no progress
+          +-- DiskFull             bus.mcaplog.writer  the disk filled while logging
           +-- SelftestError        loaderbus.selftest  the bus self-test failed
           +-- ViewerUnavailable    loaderbus.viz       no Rerun viewer could be used
 

@@ -18,6 +18,7 @@ The codec is fed the frame timestamps (ns), never the clock.
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import os
@@ -60,6 +61,7 @@ from bus.mcaplog.schema import (
     schema_bytes,
     timestamp_ns,
 )
+from dbc.errors import RunError
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +92,34 @@ class WriterStats:
         }
 
 
+#: Bytes kept free beside a log (a ``.NAME.reserve`` file) so that it can be finalised
+#: even when the disk fills: freed at the first ENOSPC and at stop.
+RESERVE_BYTES = 1024 * 1024
+#: The errors that mean the disk (or the user's quota) is full.
+DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
+
+
+class DiskFull(RunError):
+    """The disk (or the quota) filled while logging; the log is finalised up to there."""
+
+    prefix = "disk full: "
+
+
+class _Reserve:
+    """A file of ``size`` bytes beside ``path`` that holds room for finalising it."""
+
+    def __init__(self, path: Path, size: int) -> None:
+        self.path: Path | None = path.with_name(f".{path.name}.reserve") if size > 0 else None
+        if self.path is not None:
+            with open(self.path, "wb") as f:
+                f.write(bytes(size))  # real blocks (a sparse file would reserve nothing)
+
+    def release(self) -> None:
+        if self.path is not None:
+            self.path.unlink(missing_ok=True)
+            self.path = None
+
+
 class McapLogWriter(can.Listener):
     """Log every frame it receives to an MCAP file at ``path``.
 
@@ -113,6 +143,7 @@ class McapLogWriter(can.Listener):
         compression: str = "zstd",
         background_flush: bool = True,
         clock: Callable[[], float] = time.monotonic,
+        reserve_bytes: int = RESERVE_BYTES,
     ) -> None:
         self.path = Path(path)
         self.db_text = dbc.dbc_text() if db_text is None else db_text
@@ -131,6 +162,9 @@ class McapLogWriter(can.Listener):
 
         previous = self._take_previous() if append else None
         self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in stop()
+        #: The error that stopped the log when the disk filled (ENOSPC, EDQUOT), else None.
+        self.disk_full: OSError | None = None
+        self._reserve = _Reserve(self.path, reserve_bytes)
         self._writer = _Writer(
             self._file,
             chunk_size=int(chunk_size),
@@ -264,29 +298,36 @@ class McapLogWriter(can.Listener):
         t_ns = timestamp_ns(msg)
         raw = frame_to_json(msg)
         with self._lock:
-            if self._closed:
+            if self._closed or self.disk_full is not None:
                 return
-            seq = self._sequence & 0xFFFFFFFF
-            self._sequence += 1
-            self._writer.add_message(self._raw_channel, t_ns, raw, t_ns, seq)
-            self.stats.frames += 1
-            decoder = self._decoders.get((msg.arbitration_id, msg.is_extended_id))
-            if decoder is None:
-                self.stats.unknown += 1
-            elif not (msg.is_error_frame or msg.is_remote_frame):
-                name = self._parser.update(t_ns, msg)
-                if name is None:
-                    self.stats.rejected += 1
-                else:
-                    data = decoder[1](msg.data)
-                    self._writer.add_message(self._channels[name], t_ns, data, t_ns, seq)
-                    self.stats.decoded += 1
-                    self.stats.per_message[name] = self.stats.per_message.get(name, 0) + 1
-            self._pending += 1
-            if self._pending >= self._flush_every or (
-                self._clock() - self._last_flush >= self._flush_interval
-            ):
-                self._flush_locked()
+            try:
+                self._take(msg, t_ns, raw)
+            except OSError as exc:
+                self._note_disk_full(exc)
+
+    def _take(self, msg: can.Message, t_ns: int, raw: bytes) -> None:
+        """Write one frame (under the lock)."""
+        seq = self._sequence & 0xFFFFFFFF
+        self._sequence += 1
+        self._writer.add_message(self._raw_channel, t_ns, raw, t_ns, seq)
+        self.stats.frames += 1
+        decoder = self._decoders.get((msg.arbitration_id, msg.is_extended_id))
+        if decoder is None:
+            self.stats.unknown += 1
+        elif not (msg.is_error_frame or msg.is_remote_frame):
+            name = self._parser.update(t_ns, msg)
+            if name is None:
+                self.stats.rejected += 1
+            else:
+                data = decoder[1](msg.data)
+                self._writer.add_message(self._channels[name], t_ns, data, t_ns, seq)
+                self.stats.decoded += 1
+                self.stats.per_message[name] = self.stats.per_message.get(name, 0) + 1
+        self._pending += 1
+        if self._pending >= self._flush_every or (
+            self._clock() - self._last_flush >= self._flush_interval
+        ):
+            self._flush_locked()
 
     def add_event(self, event: str, t_wall_s: float, detail: str = "") -> None:
         """Note an event on the bus link (``"lost"``, ``"restored"``) at wall-clock time
@@ -315,10 +356,24 @@ class McapLogWriter(can.Listener):
             with self._lock:
                 if (
                     not self._closed
+                    and self.disk_full is None
                     and self._pending
                     and self._clock() - self._last_flush >= self._flush_interval
                 ):
-                    self._flush_locked()
+                    try:
+                        self._flush_locked()
+                    except OSError as exc:
+                        self._note_disk_full(exc)
+
+    def _note_disk_full(self, exc: OSError) -> None:
+        """A write failed: a full disk stops logging (the reserve is freed so that the file
+        can still be finalised); any other error is raised."""
+        if exc.errno not in DISK_FULL_ERRNOS:
+            raise exc
+        if self.disk_full is None:
+            log.error("%s: disk full (%s); logging stopped", self.path, exc.strerror)
+        self.disk_full = exc
+        self._reserve.release()
 
     def stop(self) -> None:
         """Finalise the file (summary, indexes, footer) and close it; idempotent."""
@@ -326,8 +381,11 @@ class McapLogWriter(can.Listener):
             if self._closed:
                 return
             self._closed = True
-            self._writer.finish()
-            self._file.close()
+            self._reserve.release()  # the room to finalise in
+            try:
+                self._writer.finish()
+            finally:
+                self._file.close()
         self._stop_event.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5)

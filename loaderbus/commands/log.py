@@ -20,7 +20,7 @@ from typing import Any
 
 import can
 
-from bus.mcaplog.writer import DEFAULT_FLUSH_INTERVAL_S, McapLogWriter
+from bus.mcaplog.writer import DEFAULT_FLUSH_INTERVAL_S, DiskFull, McapLogWriter
 from bus.transports import (
     LINK_ERRORS,
     BusLost,
@@ -169,6 +169,11 @@ def _pump(
         if msg is not None:
             for listener in listeners:
                 listener.on_message_received(msg)
+        if writer.disk_full is not None:  # never "bus lost": the bus is fine, the disk not
+            raise DiskFull(
+                f"{writer.path}: {(writer.disk_full.strerror or 'no space left').lower()}; "
+                "the log is finalised up to here"
+            )
         while logged < len(events):
             event, t_wall = events[logged]
             writer.add_event(event, t_wall, str(bus.channel_info))

@@ -17,7 +17,6 @@ import argparse
 import logging
 import math
 import sys
-import threading
 from pathlib import Path
 
 import can
@@ -36,9 +35,10 @@ from bus.transports import (
     start_server,
 )
 from bus.transports.hub import HubError
-from dbc.errors import BadInput
+from dbc.errors import EXIT_SIGINT, BadInput
 from loaderbus.command import (
     OneLineParser,
+    Stop,
     add_trust_dbc_argument,
     run_command,
     stop_on_signals,
@@ -157,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
         return _send(args, frames, stop)
 
 
-def _send(args: argparse.Namespace, frames: list[can.Message], stop: threading.Event) -> int:
+def _send(args: argparse.Namespace, frames: list[can.Message], stop: Stop) -> int:
     spec = spec_from_args(args)
     check_interlock(spec, args.physical_bus, "logged machine controls and plant frames")
     hub: Server | None = None
@@ -179,7 +179,8 @@ def _send(args: argparse.Namespace, frames: list[can.Message], stop: threading.E
             f"in {stats.duration_s:.3f} s",
             file=sys.stderr,
         )
-        return 0 if stats.frames == len(frames) else 130
+        # cut short by a signal: 130 after SIGINT, 143 after SIGTERM
+        return 0 if stats.frames == len(frames) else stop.exit_code(EXIT_SIGINT)
     finally:
         close_bus(bus)
         if hub is not None:
