@@ -428,10 +428,11 @@ def test_loaderbus_replay_refuses_a_real_time_log_in_one_line(
 
     path = tmp_path / "rt.mcap"
     write_log(path, session_frames(10), config={"run": {"schedule": "realtime"}})
-    assert cli.main(["replay", "--verify", str(path)]) == 1
+    # a log that --verify cannot check is bad input (NotLockstepError, dbc.errors): exit 2
+    assert cli.main(["replay", "--verify", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.strip().splitlines() == [
-        "loaderbus replay: not a lock-step log: recorded with schedule 'realtime'"
+        "loaderbus replay: error: not a lock-step log: recorded with schedule 'realtime'"
     ]
 
 

@@ -138,10 +138,12 @@ def _verify(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Exit code: 0 replayed (or identical), 1 diverged / not replayable / bus trouble.
+    """Exit code: 0 replayed (or identical), 1 diverged / not replayable / bus trouble,
+    2 bad input.
 
-    A missing or non-MCAP input raises (OSError, :class:`LogFormatError`): ``loaderbus``
-    reports those in one line with exit code 2.
+    A missing or non-MCAP input, a damaged log or one ``--verify`` cannot check (not
+    lock-step) raises a :class:`~dbc.errors.BadInput` (or OSError): ``loaderbus`` reports
+    it in one line with exit code 2.
     """
     try:
         if args.verify:
