@@ -118,7 +118,10 @@ def test_a_machine_file_is_checked_when_loaded(tmp_path: Path) -> None:
 def _cli(main: Any, argv: list[str]) -> tuple[int, str]:
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        code = main(argv)
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # refused by the argument parser (a non-finite number)
+            code = exc.code  # type: ignore[assignment]
     return code, err.getvalue()
 
 
