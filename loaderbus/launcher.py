@@ -352,7 +352,15 @@ class _Processes:
             )
             return False
         if self.hub is not None and not self.hub.running():
-            self.errors.append(f"the bus ({self.hub.describe()}) stopped during the session")
+            # its exit code and last words say why (a busy machine, a signal, a crash)
+            process = getattr(self.hub, "process", None)
+            code = getattr(process, "returncode", None)
+            tail = getattr(self.hub, "output_tail", lambda lines: "")(3)
+            why = f" with code {code}" if code is not None else ""
+            last = f": {' | '.join(tail.splitlines())}" if tail else ""
+            self.errors.append(
+                f"the bus ({self.hub.describe()}) stopped during the session{why}{last}"
+            )
             return False
         return True
 
