@@ -28,7 +28,7 @@ from dbc import contract
 from dbc.parameters import ConfigError
 from dbc.workplace import Workplace, load_values
 from loaderbus import daemon
-from loaderbus.command import run_command
+from loaderbus.command import OneLineParser, run_command
 from loaderbus.fmu import apps as fmu_apps
 from plant_ecu import bench
 from plant_ecu.ecu import PlantApplication
@@ -39,7 +39,7 @@ PROG = "plant-ecu"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog=PROG,
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,

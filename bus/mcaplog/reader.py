@@ -51,13 +51,16 @@ from bus.mcaplog.schema import (
     CONFIG_ATTACHMENT,
     DBC_ATTACHMENT,
     EVENT_METADATA,
+    METADATA_NAME,
     RAW_TOPIC,
+    digest,
     frame_from_json,
     frame_from_record,
     records_from_json,
     signal_is_integer,
 )
 from bus.ticks import frame_ticks, is_follower, master_frame_ids
+from dbc import files
 from dbc.contract import SIM_TICK
 from dbc.errors import BadInput
 
@@ -99,7 +102,7 @@ def iter_records(
     given) records whether the footer was reached and why reading stopped otherwise.
     """
     status = status if status is not None else ReadStatus()
-    size = os.path.getsize(path)
+    size = os.path.getsize(files.check_regular(path, "MCAP log"))
     status.bytes_total = size
     with open(path, "rb") as f:
         reader = StreamReader(f, validate_crcs=True, record_size_limit=max(size, 1))
@@ -151,11 +154,39 @@ def iter_frames(path: str | os.PathLike[str]) -> Iterator[can.Message]:
             yield frame_from_record(record)
 
 
+def stored_digests(contents: Contents) -> dict[str, str]:
+    """The digests the logger stored (``dbc_sha256``, ``config_sha256``; {} for a log
+    that predates them)."""
+    for record in contents.metadata:
+        if record.name == METADATA_NAME:
+            return {k: v for k, v in record.metadata.items() if k.endswith("_sha256")}
+    return {}
+
+
+def _checked(contents: Contents, text: str, key: str, what: str) -> str:
+    expected = stored_digests(contents).get(key)
+    if expected is not None and digest(text) != expected:
+        hint = "; --trust-dbc FILE decodes it with another DBC" if key == "dbc_sha256" else ""
+        raise LogFormatError(
+            f"the {what} stored in the log does not match its digest (the log is damaged or "
+            f"was altered){hint}"
+        )
+    return text
+
+
 def stored_dbc_text(contents: Contents) -> str:
-    """The DBC text stored in a log (its DBC attachment)."""
+    """The DBC text stored in a log (its DBC attachment), checked against the digest the
+    logger stored beside it; :class:`LogFormatError` when it is damaged."""
     att = contents.attachment(DBC_ATTACHMENT)
     if att is not None:
-        return bytes(att.data).decode("utf-8")
+        try:
+            text = bytes(att.data).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise LogFormatError(
+                f"the DBC stored in the log is not UTF-8 text (byte {exc.start}): the log is "
+                "damaged; --trust-dbc FILE decodes it with another DBC"
+            ) from None
+        return _checked(contents, text, "dbc_sha256", "DBC")
     raise LogFormatError("no DBC stored in the log (not written by loaderbus?)")
 
 
@@ -164,7 +195,13 @@ def stored_config(contents: Contents) -> dict[str, Any]:
     att = contents.attachment(CONFIG_ATTACHMENT)
     if att is None:
         return {}
-    value = json.loads(bytes(att.data).decode("utf-8"))
+    try:
+        text = bytes(att.data).decode("utf-8")
+        value = json.loads(_checked(contents, text, "config_sha256", "configuration"))
+    except LogFormatError:
+        raise
+    except ValueError as exc:  # UnicodeDecodeError is one
+        raise LogFormatError(f"the configuration stored in the log is damaged ({exc})") from None
     return value if isinstance(value, dict) else {"value": value}
 
 
@@ -444,8 +481,9 @@ def _find(db: Database, name: str) -> Any:
         return None
 
 
-def load_log(path: str | os.PathLike[str]) -> DecodedLog:
-    """Load and decode a loaderbus MCAP log with the DBC stored in it (see module doc).
+def load_log(path: str | os.PathLike[str], trust_dbc: str | None = None) -> DecodedLog:
+    """Load and decode a loaderbus MCAP log with the DBC stored in it (see module doc),
+    or with ``trust_dbc`` (DBC text the user vouches for: ``--trust-dbc FILE``) instead.
 
     The raw channel is read into columns once and decoded in bulk
     (:func:`decode_columns`); a DBC the bulk decoder does not cover (messages over 8
@@ -463,8 +501,17 @@ def load_log(path: str | os.PathLike[str]) -> DecodedLog:
             blocks.append(batch.data)
     if contents.header is None:
         raise LogFormatError(f"{path}: not an MCAP file ({contents.status.error})")
-    dbc_text = stored_dbc_text(contents)
-    db = database_from_text(dbc_text)
+    try:
+        dbc_text = stored_dbc_text(contents) if trust_dbc is None else trust_dbc
+        db = database_from_text(dbc_text)
+        config = stored_config(contents)
+    except LogFormatError as exc:
+        raise LogFormatError(f"{path}: {exc}") from None
+    except Exception as exc:  # cantools raises many kinds, none of them ours
+        detail = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise LogFormatError(
+            f"{path}: the DBC stored in the log does not parse ({detail})"
+        ) from None
     times = np.concatenate([np.zeros(0, dtype=np.uint64), *log_times]).astype(np.int64)
     if columns.supported(db):
         table, series = decode_columns(columns.columns_from_payloads(blocks, times), db)
@@ -477,7 +524,7 @@ def load_log(path: str | os.PathLike[str]) -> DecodedLog:
         )
     return DecodedLog(
         dbc_text=dbc_text,
-        config=stored_config(contents),
+        config=config,
         frames=table,
         messages=series,
         complete=contents.complete,

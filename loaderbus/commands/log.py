@@ -20,7 +20,7 @@ from typing import Any
 
 import can
 
-from bus.mcaplog.writer import DEFAULT_FLUSH_INTERVAL_S, McapLogWriter
+from bus.mcaplog.writer import DEFAULT_FLUSH_INTERVAL_S, DiskFull, McapLogWriter
 from bus.transports import (
     LINK_ERRORS,
     BusLost,
@@ -31,8 +31,9 @@ from bus.transports import (
     spec_from_args,
     start_server,
 )
+from dbc import files
 from dbc.errors import BadInput
-from loaderbus.command import run_command, stop_on_signals
+from loaderbus.command import OneLineParser, read_dbc, run_command, stop_on_signals
 from loaderbus.viz.live import RerunLiveListener
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--dbc", type=Path, help="decode with and store this DBC (default: the contract)"
     )
     parser.add_argument("--append", action="store_true", help="keep the frames of an existing file")
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing file (default: refuse unless --append)",
+    )
     parser.add_argument("--duration", type=float, help="stop after this many wall-clock seconds")
     parser.add_argument(
         "--flush-interval",
@@ -82,7 +88,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="loaderbus log", description=__doc__)
+    parser = OneLineParser(prog="loaderbus log", description=__doc__)
     add_arguments(parser)
     return parser
 
@@ -90,27 +96,27 @@ def build_parser() -> argparse.ArgumentParser:
 def _read_config(path: Path | None) -> dict[str, Any] | None:
     if path is None:
         return None
+    text = files.read_text(path, "JSON configuration")
     try:
-        value = json.loads(path.read_text(encoding="utf-8"))
+        value = json.loads(text)
     except ValueError as exc:
         raise BadInput(f"--config {path}: not JSON ({exc})") from exc
     return value if isinstance(value, dict) else {"value": value}
 
 
-def _check_output(path: Path) -> None:
-    """Refuse an output that cannot be written (before the bus is opened)."""
-    parent = path.parent
-    if not parent.is_dir():
-        raise BadInput(f"no such directory {parent} for the output {path}")
-    if path.is_dir():
-        raise BadInput(f"the output is a directory: {path}")
+def _check_output(args: argparse.Namespace) -> None:
+    """Refuse an output that cannot be written or would replace something (before the bus
+    is opened): an input, a directory, an existing log without --append or --force."""
+    files.check_output(
+        args.output, [args.config, args.dbc], force=args.force or args.append, what="log"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     """Record until a signal; exit code 0 when the file was finalised, 1 on a lost bus."""
     config = _read_config(args.config)
-    db_text = None if args.dbc is None else args.dbc.read_text(encoding="utf-8")
-    _check_output(args.output)
+    db_text = None if args.dbc is None else read_dbc(args.dbc, "--dbc")
+    _check_output(args)
     spec = spec_from_args(args)
     with stop_on_signals() as stop, contextlib.ExitStack() as resources:
         if args.start_hub:
@@ -163,6 +169,11 @@ def _pump(
         if msg is not None:
             for listener in listeners:
                 listener.on_message_received(msg)
+        if writer.disk_full is not None:  # never "bus lost": the bus is fine, the disk not
+            raise DiskFull(
+                f"{writer.path}: {(writer.disk_full.strerror or 'no space left').lower()}; "
+                "the log is finalised up to here"
+            )
         while logged < len(events):
             event, t_wall = events[logged]
             writer.add_event(event, t_wall, str(bus.channel_info))

@@ -17,12 +17,10 @@ import argparse
 import logging
 import math
 import sys
-import threading
 from pathlib import Path
 
 import can
 
-from bus.mcaplog.reader import LogFormatError
 from bus.transports import (
     LINK_ERRORS,
     BusError,
@@ -37,7 +35,15 @@ from bus.transports import (
     start_server,
 )
 from bus.transports.hub import HubError
-from loaderbus.command import run_command, stop_on_signals
+from dbc.errors import EXIT_SIGINT, BadInput
+from loaderbus.command import (
+    OneLineParser,
+    Stop,
+    add_trust_dbc_argument,
+    run_command,
+    stop_on_signals,
+    trusted_dbc,
+)
 from loaderbus.replay import load_frames, replay, select_frames, verify
 
 log = logging.getLogger(__name__)
@@ -91,6 +97,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_bus_arguments(parser)
     add_interlock_argument(parser)
+    add_trust_dbc_argument(parser)
 
 
 def positive_float(text: str) -> float:
@@ -105,7 +112,7 @@ def positive_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="loaderbus replay",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -115,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    result = verify(args.input, max_ticks=args.max_ticks)
+    result = verify(load_frames(args.input, trusted_dbc(args)), max_ticks=args.max_ticks)
     note = "" if result.complete else " (the log is truncated)"
     if result.divergence is not None:
         print(
@@ -131,17 +138,19 @@ def _verify(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Exit code: 0 replayed (or identical), 1 diverged / not replayable / bus trouble.
+    """Exit code: 0 replayed (or identical), 1 diverged / not replayable / bus trouble,
+    2 bad input.
 
-    A missing or non-MCAP input raises (OSError, :class:`LogFormatError`): ``loaderbus``
-    reports those in one line with exit code 2.
+    A missing or non-MCAP input, a damaged log or one ``--verify`` cannot check (not
+    lock-step) raises a :class:`~dbc.errors.BadInput` (or OSError): ``loaderbus`` reports
+    it in one line with exit code 2.
     """
     try:
         if args.verify:
             return _verify(args)
-        logged = load_frames(args.input)
+        logged = load_frames(args.input, trusted_dbc(args))
         frames = select_frames(logged, args.node, args.message)
-    except LogFormatError:
+    except BadInput:  # a file that is no (readable) log: one line, exit 2
         raise
     except (ValueError, RuntimeError) as exc:
         print(f"loaderbus replay: {exc}", file=sys.stderr)
@@ -150,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         return _send(args, frames, stop)
 
 
-def _send(args: argparse.Namespace, frames: list[can.Message], stop: threading.Event) -> int:
+def _send(args: argparse.Namespace, frames: list[can.Message], stop: Stop) -> int:
     spec = spec_from_args(args)
     check_interlock(spec, args.physical_bus, "logged machine controls and plant frames")
     hub: Server | None = None
@@ -172,7 +181,8 @@ def _send(args: argparse.Namespace, frames: list[can.Message], stop: threading.E
             f"in {stats.duration_s:.3f} s",
             file=sys.stderr,
         )
-        return 0 if stats.frames == len(frames) else 130
+        # cut short by a signal: 130 after SIGINT, 143 after SIGTERM
+        return 0 if stats.frames == len(frames) else stop.exit_code(EXIT_SIGINT)
     finally:
         close_bus(bus)
         if hub is not None:

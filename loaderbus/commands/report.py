@@ -7,7 +7,10 @@ import sys
 from pathlib import Path
 
 from bus.mcaplog.reader import load_log
-from loaderbus.viz.figures import write_report
+from dbc import files
+from dbc.errors import BadInput
+from loaderbus.command import OneLineParser, add_trust_dbc_argument, trusted_dbc
+from loaderbus.viz.figures import report_paths, write_report
 
 #: One line for ``loaderbus --help``.
 HELP = "render the paper's figures (Fig. 13, 14, 5; overlays for several runs) as PNGs"
@@ -39,6 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="draw cycle N only (summary.json's cycle index, from 0); Fig. 14's theoretical "
         "path is then that pass's (its aim point); default: the whole log",
     )
+    parser.add_argument(
+        "--force", action="store_true", help="replace figures that exist (default: refuse)"
+    )
+    add_trust_dbc_argument(parser)
 
 
 def run_names(text: str) -> list[str]:
@@ -50,7 +57,7 @@ def run_names(text: str) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="loaderbus report")
+    parser = OneLineParser(prog="loaderbus report")
     add_arguments(parser)
     return parser
 
@@ -62,7 +69,12 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    logs = [load_log(p) for p in args.logs]
+    if args.out.exists() and not args.out.is_dir():
+        raise BadInput(f"the output folder {args.out} is a file")
+    for path in report_paths(len(args.logs), args.out, args.names) if args.out.is_dir() else []:
+        files.check_output(path, args.logs, force=args.force, what="figure")
+    trust = trusted_dbc(args)
+    logs = [load_log(p, trust_dbc=trust) for p in args.logs]
     try:
         paths = write_report(logs, args.out, names=args.names, cycle=args.cycle)
     except ValueError as e:  # a cycle the log does not have
