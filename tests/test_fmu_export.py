@@ -51,7 +51,12 @@ def test_operator_interface_is_the_dbc_state_in_and_controls_out(fmus: tuple[Pat
     inputs = [v.name for v in md.modelVariables if v.causality == "input"]
     outputs = [v.name for v in md.modelVariables if v.causality == "output"]
     assert inputs == [f"{c.message}.{c.signal}" for c in STATE if c.primary] + [slave.STATE_VALID]
-    assert outputs[-2:] == ["OPERATOR_STATUS.Phase", "OPERATOR_STATUS.CycleCount"]
+    # OPERATOR_STATUS after the controls, in the DBC's order (AimX: the pass's aim point)
+    assert outputs[-3:] == [
+        "OPERATOR_STATUS.Phase",
+        "OPERATOR_STATUS.CycleCount",
+        "OPERATOR_STATUS.AimX",
+    ]
     assert {"MACHINE_CONTROLS.ThrottleRequest", "BJM1.Y_Axis", "BJM1.X_Axis"} <= set(outputs)
     db = contract.load_database()
     x = by_name["VEHICLE_POSE.PositionX"]
@@ -92,7 +97,8 @@ def test_plant_fmu_is_controls_in_state_out_with_array_parameters(fmus: tuple[Pa
     names = {v.name for v in md.modelVariables}
     assert "machine.engine.torque_curve_nm[1]" in names and "machine.engine.high_idle" in names
     start = {v.name: v.start for v in md.modelVariables}
-    assert float(start["VEHICLE_POSE.PositionX"]) == pytest.approx(2.6, abs=0.2)
+    start_x = float(workplace_document()["start"]["x"]["value"])  # the site's start pose
+    assert float(start["VEHICLE_POSE.PositionX"]) == pytest.approx(start_x, abs=0.2)
 
 
 def test_the_fmu_says_where_it_runs_and_what_the_importer_needs(fmus: tuple[Path, Path]) -> None:

@@ -6,11 +6,15 @@ quantises to the DBC's resolutions and sends PAYLOAD, CCVS1, ETC2 and LFE1 every
 
 - reversing point (reverse -> forward) and arrival at the receiver: within 0.25 s and
   0.25 m, the arrival heading within 2 deg;
-- the payload on the receiver when the cycle completes: within 2 % of the bus-less
-  session's.
+- the payload on the receiver when the cycle completes: within 5 % of the bus-less
+  session's. The session starts with an empty bucket (issue 10), so the fill happens in
+  the loop, and how much the bucket takes depends on the moment the operator leaves the
+  pile, which the FMUs' unquantised, every-tick values shift (2 % held while the first
+  bucket was preset full).
 
-Measured when written: reversing point and arrival identical (0.00 s, 0.000 m), payload
-7495 kg against 7512 kg (0.2 %), cycle complete at 19.84 s against 19.90 s.
+Measured when written (full first bucket): reversing point and arrival identical, payload
+7495 kg against 7512 kg (0.2 %); with the empty-bucket start: reversing and arrival within
+tolerance, payload 6795 kg against 7013 kg (3.1 %).
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from loaderbus.fmu.loop import FmuLoop, cycle_marks, session_trace
 from operator_ecu.params import load_operator
 from plant_ecu.params import load_machine
 
-TOLERANCE = {"t_s": 0.25, "m": 0.25, "deg": 2.0, "payload": 0.02}
+TOLERANCE = {"t_s": 0.25, "m": 0.25, "deg": 2.0, "payload": 0.05}
 
 
 @pytest.fixture(scope="module")

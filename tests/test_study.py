@@ -20,6 +20,7 @@ import pytest
 from distributed import LocalCluster
 from helpers.processes import running
 
+from dbc.workplace import load_values
 from loaderbus import cli, scenario
 from loaderbus.commands import study as study_cmd
 from loaderbus.study import builtin, driver, results, runner, spec
@@ -53,6 +54,10 @@ FAULT_INJECTION = {2: "raise", 3: "exit"}
 
 #: Wall-clock deadline for a whole study in these tests (a loaded 2-core machine).
 DEADLINE_S = 420.0
+
+
+#: The default truck's side board over ground, m (the workplace file).
+RECEIVER_HEIGHT_M = float(load_values()["receiver"]["height"])
 
 
 def _study(text: str) -> spec.Study:
@@ -220,7 +225,8 @@ def _paper_study(name: str, tmp_path: Path) -> list[dict[str, Any]]:
     assert (figures / "overlay_location_harmony.png").exists()
     assert (figures / "overlay_bucket.png").exists()
     for r in rows:  # both arrive high enough to empty, without waiting long in 5a
-        assert r["cycle.arrival.bucket_height_m"] > 3.0
+        # the hinge pin above the truck's side board (the default body: 2.8 m)
+        assert r["cycle.arrival.bucket_height_m"] > RECEIVER_HEIGHT_M
         assert r["wait_5a_s"] <= 2.0
     return rows
 

@@ -66,7 +66,9 @@ def test_a_single_cycle_gives_plausible_indicators_from_its_frames() -> None:
     assert v["steady_cycles"] == 1
     assert v["productivity_tph"] == pytest.approx(s.totals.tonnes_per_hour)
     assert v["efficiency_tpl"] == pytest.approx(s.totals.tonnes_per_litre)
-    assert v["direction_changes"] == 1  # reverse out of the bank, forward to the receiver
+    # forward into the pile to fill (the session starts with an empty bucket), reverse out
+    # of the bank, forward to the receiver: two changes of direction
+    assert v["direction_changes"] == 2
     assert v["lever_actions"] > 5 and v["lever_travel"] > 2.0 and v["pedal_actions"] > 2
     assert v["control_effort"] == pytest.approx(v["lever_travel"] + v["pedal_travel"])
     assert 0.0 < v["full_throttle_share"] < 1.0  # the rough style floors it, not always
