@@ -1,0 +1,276 @@
+"""The inter-process transports side by side: round trip, fan-out, a stalled client.
+
+For each transport (the loaderbus broker ``-i loaderbus``, the hardened python-can-remote
+hub ``-i remote``, and, when pyzmq is installed, a ZeroMQ XSUB/XPUB proxy as a
+reference), measured in the same run on this machine, through python-can's API where
+there is one:
+
+- round trip: one frame out, an echo process sends one back; p50 / p99 over --pings;
+- fan-out: one sender, four receiving processes; frames per second each received of
+  --burst frames, and how many were lost;
+- a stalled client: a fifth client that connects and never reads; do the four still
+  get everything, and how fast (no client may stall the others).
+
+Usage: ``.venv/bin/python bench/transports.py [--pings 2000] [--burst 50000]``; prints a
+table and writes ``runs/bench/transports.json``. Run it on a quiet machine: the figures
+are wall-clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import can
+
+from bus.transports.broker import BrokerProcess
+from bus.transports.hub import Hub, free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+
+ECHO = r"""
+import sys, can
+bus = can.Bus(interface=sys.argv[1], channel=sys.argv[2])
+print("ready", flush=True)
+while True:
+    m = bus.recv(1.0)
+    if m is None:
+        continue
+    if m.arbitration_id == 0x1:
+        break
+    bus.send(can.Message(arbitration_id=m.arbitration_id + 1, data=m.data))
+bus.shutdown()
+"""
+
+COUNTER = r"""
+import sys, time, can
+bus = can.Bus(interface=sys.argv[1], channel=sys.argv[2])
+n = int(sys.argv[3]); seen = 0; t0 = None
+print("ready", flush=True)
+deadline = time.monotonic() + 120
+while seen < n and time.monotonic() < deadline:
+    m = bus.recv(2.0)
+    if m is None:
+        if t0 is not None:
+            break
+        continue
+    if t0 is None:
+        t0 = time.perf_counter()
+    seen += 1
+t1 = time.perf_counter()
+print(seen, (t1 - t0) if t0 else 0.0, flush=True)
+bus.shutdown()
+"""
+
+STALLER = r"""
+import socket, sys, time
+sys.path.insert(0, sys.argv[3])
+kind, channel = sys.argv[1], sys.argv[2]
+if kind == "loaderbus":
+    from bus.transports import wire
+    s = socket.socket(socket.AF_UNIX); s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s.connect(channel); s.sendall(wire.hello("staller"))
+else:
+    import can
+    b = can.Bus(interface=kind, channel=channel)
+print("ready", flush=True)
+time.sleep(600)
+"""
+
+
+def _spawn(code: str, *args: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, *args], stdout=subprocess.PIPE, text=True, env=env
+    )
+    assert proc.stdout is not None
+    proc.stdout.readline()  # "ready"
+    return proc
+
+
+def _stop(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def round_trip(interface: str, channel: str, pings: int) -> dict[str, float]:
+    echo = _spawn(ECHO, interface, channel)
+    bus = can.Bus(interface=interface, channel=channel)
+    try:
+        msg = can.Message(arbitration_id=0x18FF0000, data=bytes(8))
+        rtt = []
+        for _ in range(pings):
+            t0 = time.perf_counter_ns()
+            bus.send(msg)
+            while True:
+                got = bus.recv(5.0)
+                if got is None:
+                    raise RuntimeError("no echo")
+                if got.arbitration_id == 0x18FF0001:
+                    break
+            rtt.append((time.perf_counter_ns() - t0) / 1000.0)
+        bus.send(can.Message(arbitration_id=0x1, data=b""))
+        rtt.sort()
+        return {
+            "rtt_p50_us": rtt[len(rtt) // 2],
+            "rtt_p99_us": rtt[int(0.99 * len(rtt))],
+        }
+    finally:
+        bus.shutdown()
+        _stop(echo)
+
+
+def fan_out(interface: str, channel: str, burst: int, staller: bool) -> dict[str, float]:
+    stalled = _spawn(STALLER, interface, channel, str(ROOT)) if staller else None
+    counters = [_spawn(COUNTER, interface, channel, str(burst)) for _ in range(4)]
+    bus = can.Bus(interface=interface, channel=channel)
+    try:
+        t0 = time.perf_counter()
+        for i in range(burst):
+            bus.send(can.Message(arbitration_id=0x18FF0000 | (i & 0xFF), data=bytes(8)))
+        send_s = time.perf_counter() - t0
+        results = []
+        for c in counters:
+            assert c.stdout is not None
+            seen, dt = c.stdout.readline().split()
+            results.append((int(seen), float(dt)))
+        rates = [n / dt if dt > 0 else 0.0 for n, dt in results]
+        return {
+            "send_fps": burst / send_s,
+            "receive_fps_min": min(rates),
+            "receive_fps_mean": statistics.mean(rates),
+            "lost": sum(burst - n for n, _ in results),
+        }
+    finally:
+        bus.shutdown()
+        for c in counters:
+            _stop(c)
+        if stalled is not None:
+            _stop(stalled)
+
+
+@contextmanager
+def broker() -> Iterator[tuple[str, str]]:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.sock"
+        with BrokerProcess(path):
+            yield "loaderbus", str(path)
+
+
+@contextmanager
+def hub() -> Iterator[tuple[str, str]]:
+    with Hub("127.0.0.1", free_port()) as h:
+        yield "remote", h.channel
+
+
+def zmq_round_trip(pings: int) -> dict[str, float] | None:
+    """A ZeroMQ XSUB/XPUB proxy over ipc://, two extra subscribers: raw pyzmq frames."""
+    try:
+        import zmq
+    except ImportError:
+        return None
+    code = r"""
+import sys, zmq
+ctx = zmq.Context(); xs = ctx.socket(zmq.XSUB); xp = ctx.socket(zmq.XPUB)
+xs.bind(sys.argv[1]); xp.bind(sys.argv[2]); print("ready", flush=True)
+zmq.proxy(xs, xp)
+"""
+    echo = r"""
+import sys, time, zmq
+ctx = zmq.Context(); pub = ctx.socket(zmq.PUB); sub = ctx.socket(zmq.SUB)
+pub.connect(sys.argv[1]); sub.connect(sys.argv[2]); sub.setsockopt(zmq.SUBSCRIBE, b"p")
+time.sleep(0.3); print("ready", flush=True)
+while True:
+    m = sub.recv()
+    if m == b"pstop":
+        break
+    pub.send(b"e" + m[1:])
+"""
+    with tempfile.TemporaryDirectory() as tmp:
+        a, b = f"ipc://{tmp}/in", f"ipc://{tmp}/out"
+        proxy = _spawn(code, a, b)
+        peer = _spawn(echo, a, b)
+        import zmq
+
+        ctx = zmq.Context()
+        pub, sub = ctx.socket(zmq.PUB), ctx.socket(zmq.SUB)
+        pub.connect(a)
+        sub.connect(b)
+        sub.setsockopt(zmq.SUBSCRIBE, b"e")
+        time.sleep(0.5)
+        rtt = []
+        for _ in range(pings):
+            t0 = time.perf_counter_ns()
+            pub.send(b"p" + bytes(16))
+            sub.recv()
+            rtt.append((time.perf_counter_ns() - t0) / 1000.0)
+        pub.send(b"pstop")
+        ctx.destroy(linger=0)
+        _stop(peer)
+        _stop(proxy)
+    rtt.sort()
+    return {"rtt_p50_us": rtt[len(rtt) // 2], "rtt_p99_us": rtt[int(0.99 * len(rtt))]}
+
+
+def measure(name: str, open_: Callable[[], Any], pings: int, burst: int) -> dict[str, Any]:
+    with open_() as (interface, channel):
+        out: dict[str, Any] = {"transport": name}
+        out.update(round_trip(interface, channel, pings))
+        out.update({f"fanout_{k}": v for k, v in fan_out(interface, channel, burst, False).items()})
+        out.update({f"stalled_{k}": v for k, v in fan_out(interface, channel, burst, True).items()})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--pings", type=int, default=2000)
+    p.add_argument("--burst", type=int, default=50_000)
+    args = p.parse_args(argv)
+    rows = [
+        measure("loaderbus broker (-i loaderbus)", broker, args.pings, args.burst),
+        measure("python-can-remote hub (-i remote)", hub, args.pings, args.burst),
+    ]
+    z = zmq_round_trip(args.pings)
+    print(f"load average at the start: {os.getloadavg()[0]:.2f} (cores: {os.cpu_count()})")
+    head = (
+        f"{'transport':36} {'rtt p50':>8} {'p99':>7} {'fan-out f/s':>12} {'lost':>6} "
+        f"{'w/ stalled f/s':>15} {'lost':>6}"
+    )
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        print(
+            f"{r['transport']:36} {r['rtt_p50_us']:8.0f} {r['rtt_p99_us']:7.0f} "
+            f"{r['fanout_receive_fps_min']:12.0f} {r['fanout_lost']:6d} "
+            f"{r['stalled_receive_fps_min']:15.0f} {r['stalled_lost']:6d}"
+        )
+    if z is not None:
+        name = "zmq XSUB/XPUB proxy (raw, reference)"
+        print(f"{name:36} {z['rtt_p50_us']:8.0f} {z['rtt_p99_us']:7.0f}")
+    print("(round trip in µs; fan-out: the slowest of four receiving processes, frames/s)")
+    out = ROOT / "runs" / "bench"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "transports.json").write_text(
+        json.dumps({"rows": rows, "zmq": z, "host": socket.gethostname()}, indent=2)
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
