@@ -21,6 +21,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import can
+
 #: Largest identifier + 1, by frame format.
 EXTENDED_ID_LIMIT = 1 << 29
 STANDARD_ID_LIMIT = 1 << 11
@@ -116,3 +118,26 @@ def _timestamp_problem(msg: Any) -> str | None:
     if isinstance(ts, bool) or not isinstance(ts, int | float) or not math.isfinite(ts):
         return "timestamp not a finite number"
     return None
+
+
+def copy_frame(msg: Any, data: bytes | bytearray | None = None, **changes: Any) -> can.Message:
+    """A new ``can.Message`` with every CAN field of ``msg`` (a frame or a log's record),
+    ``data`` instead of its payload (dlc following), and ``changes`` (timestamp, channel,
+    is_rx, ...); unchecked, like a frame off the wire."""
+    payload = bytes(msg.data) if data is None else bytes(data)
+    fields: dict[str, Any] = {
+        "timestamp": getattr(msg, "timestamp", 0.0),
+        "arbitration_id": msg.arbitration_id,
+        "is_extended_id": msg.is_extended_id,
+        "is_remote_frame": getattr(msg, "is_remote_frame", False),
+        "is_error_frame": getattr(msg, "is_error_frame", False),
+        "is_fd": getattr(msg, "is_fd", False),
+        "bitrate_switch": getattr(msg, "bitrate_switch", False),
+        "error_state_indicator": getattr(msg, "error_state_indicator", False),
+        "dlc": msg.dlc if data is None else len(payload),
+        "data": payload,
+        "channel": getattr(msg, "channel", None),
+        "is_rx": getattr(msg, "is_rx", True),
+    }
+    fields.update(changes)
+    return can.Message(check=False, **fields)

@@ -53,6 +53,7 @@ from typing import Any, cast
 
 import can
 
+from bus.frames import copy_frame
 from bus.transports.base import BusSpec, Provider
 from dbc import contract
 from dbc.errors import BadInput
@@ -221,21 +222,7 @@ def _plan_of(faults: Faults, seed: int | None, clock: str | None) -> FaultPlan:
 
 
 def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
-    data = bytes(msg.data) if data is None else bytes(data)
-    return can.Message(
-        timestamp=msg.timestamp,
-        arbitration_id=msg.arbitration_id,
-        is_extended_id=msg.is_extended_id,
-        is_remote_frame=msg.is_remote_frame,
-        is_error_frame=msg.is_error_frame,
-        is_fd=msg.is_fd,
-        bitrate_switch=msg.bitrate_switch,
-        dlc=len(data),
-        data=data,
-        channel=msg.channel,
-        is_rx=msg.is_rx,
-        check=False,
-    )
+    return copy_frame(msg, data)
 
 
 class FaultyBus(can.BusABC):

@@ -28,7 +28,7 @@ from typing import Any
 
 import can
 
-from bus.frames import frame_problem
+from bus.frames import copy_frame, frame_problem
 from bus.transports import wire
 from bus.transports.broker import READ_SIZE, socket_path
 
@@ -245,21 +245,7 @@ class LoaderbusBus(can.BusABC):
             self._lost(exc)
             return
         if self.receive_own_messages:
-            own = can.Message(
-                timestamp=time.time(),
-                arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id,
-                is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame,
-                is_fd=msg.is_fd,
-                bitrate_switch=msg.bitrate_switch,
-                error_state_indicator=msg.error_state_indicator,
-                dlc=msg.dlc,
-                data=bytes(msg.data),
-                channel=self.channel_info,
-                is_rx=False,
-                check=False,
-            )
+            own = copy_frame(msg, timestamp=time.time(), channel=self.channel_info, is_rx=False)
             self._pending.append(own)
 
     def fileno(self) -> int:
