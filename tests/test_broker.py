@@ -255,6 +255,44 @@ def test_a_stalled_client_is_dropped_and_stalls_nobody(sock: Path) -> None:
             close_bus(b)
 
 
+def test_clients_that_vanish_while_frames_flow_leave_the_broker_serving(sock: Path) -> None:
+    """A client may close between the broker's last read of it and its next write to it
+    (an ECU that exits mid-session): that write fails, the client is dropped, and the
+    broker goes on serving the others."""
+    with BrokerProcess(sock) as b:
+        sender, keeper = open_bus(spec(sock)), open_bus(spec(sock))
+        stop = threading.Event()
+
+        def flood() -> None:
+            i = 0
+            while not stop.is_set():
+                sender.send(frame(i))
+                i += 1
+
+        flooder = threading.Thread(target=flood)
+        flooder.start()
+        try:
+            for _ in range(40):
+                goners = [Raw(sock) for _ in range(8)]
+                for g in goners:
+                    g.sock.setsockopt(  # close with a reset: the next write fails at once
+                        socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0)
+                    )
+                    g.sock.recv(1)  # welcomed: the broker writes frames to it
+                    g.close()
+                assert b.running(), "the broker died"
+            stop.set()
+            flooder.join()
+            sender.send(frame(7))  # the broker still serves whoever stayed
+            got = drain(keeper, 10**9, timeout=2.0)
+            assert got and got[-1].data == frame(7).data
+        finally:
+            stop.set()
+            flooder.join()
+            close_bus(sender)
+            close_bus(keeper)
+
+
 # ------------------------------------------------------------------ the socket and its directory
 def test_the_runtime_directory_is_the_users_alone(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch

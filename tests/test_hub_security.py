@@ -294,8 +294,13 @@ def test_connection_count_is_bounded(free_port: int) -> None:
     with Hub(port=free_port, options=["--max-clients", "3"]) as hub:
         idle = [socket.create_connection(("127.0.0.1", free_port)) for _ in range(3)]
         try:
-            refused = _http(free_port, _upgrade())
-            assert _status(refused) == 503
+            # the kernel completes a connection before the hub accepts it: until the hub
+            # has taken all three, a fourth may still get in (and leaves at once)
+            deadline = time.monotonic() + 10.0
+            while (status := _status(_http(free_port, _upgrade()))) != 503:
+                assert status == 101
+                assert time.monotonic() < deadline, "a fourth connection is still served"
+                time.sleep(0.05)
         finally:
             for s in idle:
                 s.close()

@@ -188,6 +188,8 @@ class Broker:
                         self._accept()
                         continue
                     client = key.data
+                    if client.sock not in self._clients:  # dropped earlier in this batch
+                        continue
                     if events & selectors.EVENT_READ:
                         self._read(client)
                     if events & selectors.EVENT_WRITE and client.sock in self._clients:
@@ -258,8 +260,9 @@ class Broker:
                 self._write(client)
                 log.info("%s connected", client.name)
         if out:
-            for other in self._clients.values():
-                if other is not client:
+            # a snapshot: a write that fails drops its client from the table
+            for other in list(self._clients.values()):
+                if other is not client and other.sock in self._clients:
                     other.outbuf += out
                     self._write(other)
         return used
