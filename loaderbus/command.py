@@ -3,9 +3,12 @@ place for signal handlers.
 
 :func:`run_command` wraps a command's ``func(args)``: an error that reaches it is one
 line on stderr (``PROG: MESSAGE``, never a traceback) and the exit code of
-:func:`dbc.errors.exit_code_of` (2 bad input, 1 a lost link or a failed run, 130/143 after
-a signal, 141 when stdout was closed). Bad input: a :class:`~dbc.errors.BadInput`, a
-missing or unreadable file (``OSError``), a file the MCAP reader rejects.
+:func:`dbc.errors.exit_code_of` (2 bad input, 1 a lost link or a failed run, 141 when
+stdout was closed). After a signal a service (an ECU, ``vecu``, ``log``, ``hub``, ``view
+--serve``) exits 0, a clean stop; a command with an end of its own (``run``, ``replay``,
+``study``) that the signal cut short exits 128 + its number (:meth:`Stop.exit_code`).
+Bad input: a :class:`~dbc.errors.BadInput`, a missing or unreadable file (``OSError``),
+a file the MCAP reader rejects.
 
 :func:`stop_on_signals` turns SIGTERM and SIGINT into a :class:`Stop` event inside a
 ``with`` block (restoring the handlers after it), and remembers which signal came, so a

@@ -82,7 +82,7 @@ def test_the_command_prints_what_it_binds_and_stops_on_ctrl_c(tmp_path: Path) ->
         host, port = _port(grpc)
         assert host == "127.0.0.1" and _connects(host, port)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(30) == 128 + signal.SIGINT
+        assert proc.wait(30) == 0  # a service: stopping it is a clean end
         assert not _connects(host, port)  # the viewer child went with it
     finally:
         if proc.poll() is None:

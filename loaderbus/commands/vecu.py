@@ -108,4 +108,4 @@ def run(args: argparse.Namespace) -> int:
         + (f", {refused} refused (not {args.node}'s)" if refused else ""),
         file=sys.stderr,
     )
-    return stop.exit_code()
+    return 0  # a service: a signal is a clean stop, as for the Python ECUs

@@ -139,7 +139,7 @@ def _serve(rrd: Path, args: argparse.Namespace) -> int:
                 raise RunError(f"the web viewer exited: {viewer.output_tail(3)}")
         finally:
             viewer.stop()
-    return stop.exit_code()
+    return 0  # a service: being stopped is its normal end
 
 
 def _middle_s(decoded: Any) -> float:
