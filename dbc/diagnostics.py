@@ -64,7 +64,7 @@ class Dtc(IntEnum):
         "ABNORMAL_UPDATE_RATE",
         "machine controls lost (invalid or stale): safe state",
     )
-    #: Operator side: the machine's state frames are invalid or stale.
+    #: Operator side: the machine's state frames, once received, are invalid or stale.
     MACHINE_STATE_LOST = (
         520193,
         "ABNORMAL_UPDATE_RATE",

@@ -2,9 +2,10 @@
 
 Reads the machine-state frames, runs the operator's phase state machine, and transmits
 MACHINE_CONTROLS, BJM1, OPERATOR_STATUS and DM1_OPERATOR at the DBC cycle times. In
-lock-step it acts on every SIM_TICK and answers SIM_TICK_ACK. When the machine state is
-missing or invalid it commands neutral, brakes and no throttle, reports
-MACHINE_STATE_LOST in DM1_OPERATOR and waits.
+lock-step it acts on every SIM_TICK and answers SIM_TICK_ACK. Until the machine's first
+state, and whenever it is missing or invalid, it commands neutral, brakes and no
+throttle and waits (WAITING_FOR_MACHINE); a state that was there and went missing is
+reported as MACHINE_STATE_LOST in DM1_OPERATOR.
 """
 
 from __future__ import annotations

@@ -4,9 +4,11 @@ Per tick k (in lock-step on ``SIM_TICK(k)``, after the machine's frames of that 
 when every machine-state message the operator reads is valid, the model steps on what
 it sees, ``OperatorModel.step(k * T, state_from_values(parser.values))``; otherwise it
 steps with ``None`` (the model then commands neutral, brakes and no throttle, and waits;
-the rule for re-entering a phase is the model's) and ``Dtc.MACHINE_STATE_LOST`` is
-reported in DM1_OPERATOR while the state is missing. The application sends
-MACHINE_CONTROLS, BJM1, OPERATOR_STATUS and DM1_OPERATOR (the runner adds SIM_TICK_ACK).
+the rule for re-entering a phase is the model's) and, once a state was seen,
+``Dtc.MACHINE_STATE_LOST`` is reported in DM1_OPERATOR while it is missing
+(:class:`MachineStateWatch`: before the first state the operator waits without a fault).
+The application sends MACHINE_CONTROLS, BJM1, OPERATOR_STATUS and DM1_OPERATOR (the
+runner adds SIM_TICK_ACK).
 
 With ``cycles`` set (it then also sets the model's ``session.cycles``) the application is
 done at the tick whose OPERATOR_STATUS first reports that many completed cycles (that
@@ -68,6 +70,38 @@ def machine_state_messages(db: Database | None = None) -> tuple[str, ...]:
     )
 
 
+class MachineStateWatch:
+    """Whether the machine's state is there, as DM1_OPERATOR reports it.
+
+    ``Dtc.MACHINE_STATE_LOST`` means a state that was there went missing or invalid: an
+    operator started before the machine waits for its first state without a fault (its
+    OPERATOR_STATUS says WAITING_FOR_MACHINE), as a J1939 node does not report a timeout
+    for a message it has never received. ``occurrences`` counts the losses.
+    """
+
+    def __init__(self) -> None:
+        self.seen = False
+        self.lost = False
+        self.occurrences = 0
+
+    def update(self, valid: bool, t_s: float) -> None:
+        if valid:
+            if self.lost:
+                log.warning("machine state valid again at t = %.2f s", t_s)
+            elif not self.seen:
+                log.info("the machine's first state at t = %.2f s", t_s)
+            self.seen, self.lost = True, False
+        elif self.seen and not self.lost:
+            self.lost = True
+            self.occurrences += 1
+            log.warning("machine state missing or invalid at t = %.2f s", t_s)
+
+    def faults(self) -> list[Fault]:
+        if not self.lost:
+            return []
+        return [Dtc.MACHINE_STATE_LOST.fault(occurrences=min(self.occurrences, 126))]
+
+
 class OperatorApplication:
     """The operator as a runner application (:class:`bus.ecu.Application`)."""
 
@@ -90,8 +124,7 @@ class OperatorApplication:
         self.supervision = operator_params(params).supervision
         self.cycles = cycles
         self.receives = machine_state_messages(db)
-        self.state_lost = False
-        self.lost_occurrences = 0
+        self.state = MachineStateWatch()
         self.controls = Controls()
         self._done = False
         #: Machine restarts (or pose jumps) seen, and cycles completed before the last one.
@@ -141,16 +174,12 @@ class OperatorApplication:
         out = []
         if self._hold_until is not None:
             out.append(Dtc.MACHINE_RESTARTED.fault(occurrences=min(self.restarts, 126)))
-        if self.state_lost:
-            out.append(Dtc.MACHINE_STATE_LOST.fault(occurrences=min(self.lost_occurrences, 126)))
-        return out
+        return out + self.state.faults()
 
     def tick(self, inp: TickInput) -> FrameValues:
         valid = inp.rx.all_valid(inp.now_ns, self.receives)
+        self.state.update(valid, inp.t_s)
         if valid:
-            if self.state_lost:
-                log.warning("machine state valid again at t = %.2f s", inp.t_s)
-            self.state_lost = False
             state = state_from_values(inp.rx.values)
             why = self._restarted(inp.t_s, state)
             if why is not None:
@@ -161,11 +190,6 @@ class OperatorApplication:
                 self._hold_until = None
                 self.controls = self.model.step(inp.t_s, state)
         else:
-            if not self.state_lost:
-                self.lost_occurrences += 1
-                if inp.tick > 0 or self.lost_occurrences > 1:
-                    log.warning("machine state missing or invalid at t = %.2f s", inp.t_s)
-            self.state_lost = True
             self.controls = self.model.step(inp.t_s, None)
         status = self.status
         reached = self.cycles is not None and status.cycle_count >= self.cycles

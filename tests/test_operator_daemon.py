@@ -107,6 +107,27 @@ def test_lost_state_commands_neutral_brakes_and_reports_dm1() -> None:
     assert app.status.phase == "WAITING_FOR_MACHINE"
 
 
+def test_a_machine_that_comes_late_is_waited_for_without_a_fault() -> None:
+    """No MACHINE_STATE_LOST before a state ever arrived: the operator holds the machine
+    and says WAITING_FOR_MACHINE; the fault is for a state that went missing."""
+    late, gone = 40, 80
+    app, model = make_app()
+    outputs = run_operator(app, 120, sending=lambda k: late <= k < gone)
+    first = next(k for k, s in enumerate(model.given) if s is not None)
+    assert first >= late
+    for out in outputs[:first]:
+        assert dm1_faults(out["DM1_OPERATOR"]) == []
+        assert out["OPERATOR_STATUS"]["Phase"] == "WAITING_FOR_MACHINE"
+        assert out["MACHINE_CONTROLS"]["Direction"] == "NEUTRAL"
+        assert out["MACHINE_CONTROLS"]["ServiceBrake"] > 0.0
+    # ... and once it was there, its loss is reported, once
+    lost_at = next(k for k in range(first, 120) if model.given[k] is None)
+    assert lost_at > gone
+    for out in outputs[lost_at:]:
+        assert [f.spn for f in dm1_faults(out["DM1_OPERATOR"])] == [int(Dtc.MACHINE_STATE_LOST)]
+    assert app.state.occurrences == 1
+
+
 def test_corrupted_state_counts_as_lost_and_recovery_clears_the_fault() -> None:
     bad = range(10, 20)
     app, model = make_app()
@@ -116,7 +137,7 @@ def test_corrupted_state_counts_as_lost_and_recovery_clears_the_fault() -> None:
     assert lost[0] > bad.start and lost[-1] < 60
     assert model.given[-1] is not None
     assert dm1_faults(outputs[-1]["DM1_OPERATOR"]) == []
-    assert app.lost_occurrences == 1
+    assert app.state.occurrences == 1
 
 
 def test_cycles_option_sets_the_model_session_length() -> None:
@@ -130,7 +151,8 @@ def test_cycles_option_sets_the_model_session_length() -> None:
 
 
 def test_operator_daemon_waits_without_state_and_sigterm_exits_0(hub: Any, tmp_path: Any) -> None:
-    """Real time with no plant on the bus: it reports MACHINE_STATE_LOST; SIGTERM stops it."""
+    """Real time with no plant on the bus: it waits for the machine without a fault
+    (WAITING_FOR_MACHINE, DM1_OPERATOR empty); SIGTERM stops it with exit 0."""
     import signal
     import subprocess
     import sys
@@ -157,18 +179,23 @@ def test_operator_daemon_waits_without_state_and_sigterm_exits_0(hub: Any, tmp_p
             start_new_session=True,
         )
         try:
-            dm1_id = contract.load_database().get_message_by_name("DM1_OPERATOR").frame_id
-            dm1: list[can.Message] = []
-            while not dm1:  # DM1_OPERATOR is sent once per second
+            db = contract.load_database()
+            names = ("DM1_OPERATOR", "OPERATOR_STATUS")
+            wanted = {db.get_message_by_name(n).frame_id: n for n in names}
+            seen: dict[str, list[can.Message]] = {n: [] for n in wanted.values()}
+            while len(seen["DM1_OPERATOR"]) < 2:  # DM1_OPERATOR is sent once per second
                 msg = watch.recv(timeout=30.0)
                 assert msg is not None, "operator-ecu sent nothing"
-                if msg.arbitration_id == dm1_id:
-                    dm1.append(msg)
+                if msg.arbitration_id in wanted:
+                    seen[wanted[msg.arbitration_id]].append(msg)
             assert ready.exists()
-            values = contract.load_database().decode_message(
-                dm1_id, dm1[0].data, decode_choices=False
-            )
-            assert [f.spn for f in dm1_faults(values)] == [int(Dtc.MACHINE_STATE_LOST)]
+            for dm1 in seen["DM1_OPERATOR"]:
+                values = db.decode_message(dm1.arbitration_id, dm1.data, decode_choices=False)
+                assert dm1_faults(values) == []
+            assert seen["OPERATOR_STATUS"]
+            for st in seen["OPERATOR_STATUS"]:
+                phase = db.decode_message(st.arbitration_id, st.data)["Phase"]
+                assert str(phase) == "WAITING_FOR_MACHINE"
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(timeout=30) == 0
         finally:

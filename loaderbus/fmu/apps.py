@@ -9,8 +9,9 @@ it sets the FMU's inputs from the controls, advances it one tick
 :class:`FmuOperator` stands behind the OPERATOR node as :class:`operator_ecu.ecu.
 OperatorApplication` does: per tick it sets the FMU's inputs from the state it parsed
 (and the FMU's state-valid input, when it has one), runs one doStep from ``t = k T`` and
-sends the outputs as the controls and status. While the state is missing or invalid it
-reports MACHINE_STATE_LOST in DM1_OPERATOR; an FMU without a state-valid input then has
+sends the outputs as the controls and status. While a state once seen is missing or
+invalid it reports MACHINE_STATE_LOST in DM1_OPERATOR (the rule of
+:class:`operator_ecu.ecu.MachineStateWatch`); an FMU without a state-valid input then has
 its controls replaced by holding the machine (neutral, brakes on).
 
 :func:`plant_from_files` / :func:`operator_from_files` check everything and start the FMU
@@ -41,7 +42,7 @@ from dbc.signals import (
 from dbc.vectors import Controls, MachineState
 from loaderbus.fmu.importer import Fmu, open_fmu
 from loaderbus.fmu.mapping import Binding, bind, load_mapping
-from operator_ecu.ecu import machine_state_messages
+from operator_ecu.ecu import MachineStateWatch, machine_state_messages
 from operator_ecu.skills import hold
 from plant_ecu.ecu import WATCHDOG_NODE, ControlsWatchdog, safe_controls
 from plant_ecu.params import machine_params
@@ -137,8 +138,7 @@ class FmuOperator(_FmuApp):
         self.receives = machine_state_messages()
         self.cycles = cycles
         self.valid_input = fmu.access([binding.state_valid]) if binding.state_valid else None
-        self.state_lost = False
-        self.lost_occurrences = 0
+        self.state = MachineStateWatch()
         self.controls = Controls()
         self.status = binding.status(self.outputs.get())
         self._done = False
@@ -148,20 +148,13 @@ class FmuOperator(_FmuApp):
         return self._done
 
     def faults(self) -> list[Fault]:
-        if not self.state_lost:
-            return []
-        return [Dtc.MACHINE_STATE_LOST.fault(occurrences=min(self.lost_occurrences, 126))]
+        return self.state.faults()
 
     def tick(self, inp: TickInput) -> FrameValues:
         valid = inp.rx.all_valid(inp.now_ns, self.receives)
+        self.state.update(valid, inp.t_s)
         if valid:
-            self.state_lost = False
             self.inputs.set(self.binding.inputs_of(state_from_values(inp.rx.values)))
-        elif not self.state_lost:
-            self.state_lost = True
-            self.lost_occurrences += 1
-            if inp.tick > 0 or self.lost_occurrences > 1:
-                log.warning("machine state missing or invalid at t = %.2f s", inp.t_s)
         if self.valid_input is not None:
             self.valid_input.set([valid])
         if self.t_fmu + self.period_s / 2 < inp.t_s:  # ticks skipped: catch up first
