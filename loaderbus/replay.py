@@ -222,6 +222,14 @@ class VerifyResult:
     frames: int  # machine frames compared
     divergence: Divergence | None
     complete: bool  # the log was finalised (not truncated)
+    #: The first tick the follower did not answer (the plant ticked on without its peer
+    #: after it, so later ticks are not compared), None when it answered every one.
+    unanswered_from: int | None = None
+    #: Ticks in the log (``ticks`` of them compared when nothing diverged).
+    logged_ticks: int = 0
+    #: Where the plant's configuration came from: ``"the log"``, ``"the command line"``
+    #: or ``"the built-in defaults"`` (a log written without one).
+    config_source: str = "the log"
 
     @property
     def ok(self) -> bool:
@@ -258,12 +266,24 @@ def with_defaults(
     return out, filled
 
 
+def has_plant_config(stored: Mapping[str, Any]) -> bool:
+    """Whether a log's configuration holds the plant's (``loaderbus run`` stores it; a
+    logger started by hand without ``--config`` does not)."""
+    return "plant" in stored and "workplace" in stored
+
+
+def default_config() -> dict[str, Any]:
+    """The configuration the ECUs start with when given no files: the packaged machine
+    and workplace (what ``plant-ecu`` without ``--machine``/``--workplace`` runs)."""
+    return {"plant": load_machine(), "workplace": load_values()}
+
+
 def completed_config(stored: Mapping[str, Any]) -> dict[str, Any]:
     """The log's plant and workplace configuration with missing parameters filled in.
 
     Logs a single warning naming every filled parameter.
     """
-    if "plant" not in stored or "workplace" not in stored:
+    if not has_plant_config(stored):
         raise ValueError(
             "the log holds no plant/workplace configuration (written without --config?)"
         )
@@ -300,35 +320,46 @@ REALTIME_PACE = 1.05
 PACE_MIN_SPAN_S = 1.0
 
 
-def check_lockstep(logged: LoggedFrames, ticks: Sequence[TickFrames]) -> None:
-    """Raise :class:`NotLockstepError` (``not a lock-step log: ...``) for a real-time log.
+def lockstep_ticks(logged: LoggedFrames, ticks: Sequence[TickFrames]) -> int:
+    """How many of ``ticks`` (numbered from 0) ran in lock-step; raise
+    :class:`NotLockstepError` (``not a lock-step log: ...``) for a real-time log.
 
-    The schedule stored by ``loaderbus run`` (``config["run"]["schedule"]``) decides when
-    present. Otherwise the log itself: in lock-step every ``SIM_TICK(k + 1)`` follows
-    ``SIM_TICK_ACK(k)``, and the ticks run ahead of the wall clock (unless the frames are
-    stamped with simulated time, as in-process sessions do); in real time the plant
-    ticks on the wall clock whether or not the operator answered.
+    In lock-step every ``SIM_TICK(k + 1)`` follows ``SIM_TICK_ACK(k)``. A plant that
+    ticked on after its peer left (an operator done with its cycles, stopped or lost)
+    leaves ticks unanswered from some tick u on: the ticks up to u ran in lock-step
+    (tick u's machine frames answer the operator's frames of tick u - 1) and are the
+    ones to compare. The schedule stored by ``loaderbus run`` (``config["run"]
+    ["schedule"]``) says whether the log is lock-step at all when present; otherwise the
+    log itself: the lock-step part must run ahead of the wall clock (unless the frames
+    are stamped with simulated time, as in-process sessions do) and span at least
+    :data:`PACE_MIN_SPAN_S`, since in real time the plant ticks on the wall clock whether
+    or not the operator answered.
     """
     run = logged.config.get("run")
     schedule = run.get("schedule") if isinstance(run, Mapping) else None
-    if schedule is not None:
-        if schedule != "lockstep":
-            raise NotLockstepError(f"not a lock-step log: recorded with schedule {schedule!r}")
-        return
+    if schedule is not None and schedule != "lockstep":
+        raise NotLockstepError(f"not a lock-step log: recorded with schedule {schedule!r}")
     unanswered = unanswered_ticks(_tick_events(logged))
+    n = len(ticks)
     if unanswered:
+        n = min(n, unanswered[0] + 1)
+    if schedule is not None:
+        return n
+    span_s = (n - 1) * contract.tick_period_s(logged.db)
+    if unanswered and span_s < PACE_MIN_SPAN_S:
         raise NotLockstepError(
             f"not a lock-step log: {len(unanswered)} of {len(ticks) - 1} SIM_TICKs were not "
             f"answered by SIM_TICK_ACK before the next one (first: tick {unanswered[0]}); "
-            "recorded in real time, or the plant ticked without its peer?"
+            "recorded in real time?"
         )
-    pace = _wall_clock_pace(ticks)
+    pace = _wall_clock_pace(ticks[:n])
     if pace is not None and pace[0] < REALTIME_PACE:
         rate, sim_s, wall_s = pace
         raise NotLockstepError(
             f"not a lock-step log: its SIM_TICKs follow the wall clock ({sim_s:.2f} s "
             f"simulated in {wall_s:.2f} s, {rate:.2f}x real time); recorded in real time?"
         )
+    return n
 
 
 def _tick_events(logged: LoggedFrames) -> list[tuple[bool, int]]:
@@ -414,30 +445,66 @@ def _first_difference(
     return None
 
 
+def _plant_config(
+    stored: Mapping[str, Any], given: Mapping[str, Any] | None
+) -> tuple[str, dict[str, Any]]:
+    """(where it came from, the configuration) the verifying plant is built from."""
+    if given is not None:
+        return "the command line", {**stored, **given}
+    if has_plant_config(stored):
+        return "the log", dict(stored)
+    return "the built-in defaults", {**stored, **default_config()}
+
+
 def verify(
     source: str | Path | LoggedFrames,
     *,
     plant: PlantFactory = plant_from_config,
     max_ticks: int | None = None,
+    config: Mapping[str, Any] | None = None,
 ) -> VerifyResult:
     """Replay the logged operator frames into a fresh plant in lock-step; compare states.
 
-    ``plant`` builds the plant application from the log's configuration (default: the
-    real plant ECU); ``max_ticks`` limits the comparison to the first ticks.
+    ``plant`` builds the plant application from the configuration (default: the real
+    plant ECU): ``config`` when given (the plant's files named on the command line),
+    else the log's, else (a log written without one) the built-in defaults.
+    ``max_ticks`` limits the comparison to the first ticks; ticks after the first one
+    the follower did not answer are not compared (:func:`lockstep_ticks`).
     """
     logged = source if isinstance(source, LoggedFrames) else load_frames(source)
     db = logged.db
     ticks = split_ticks(logged)
+    logged_ticks = len(ticks)
     if max_ticks is not None:
         ticks = ticks[:max_ticks]
     if not ticks:
         raise ValueError("the log holds no SIM_TICK frames: not a lock-step session")
     if ticks[0].tick != 0:
         raise ValueError(f"the log starts at tick {ticks[0].tick}, not 0: cannot replay")
-    check_lockstep(logged, ticks)
+    n = lockstep_ticks(logged, ticks)
+    unanswered_from = n - 1 if n < len(ticks) else None
+    ticks = ticks[:n]
+    source_name, plant_config = _plant_config(logged.config, config)
+    app = plant(plant_config, db)
+    compared_ticks, frames, diff = _replay_ticks(db, app, ticks, f"{id(logged)}")
+    return VerifyResult(
+        compared_ticks,
+        frames,
+        diff,
+        logged.complete,
+        unanswered_from=unanswered_from,
+        logged_ticks=logged_ticks,
+        config_source=source_name,
+    )
+
+
+def _replay_ticks(
+    db: Database, app: Application, ticks: Sequence[TickFrames], tag: str
+) -> tuple[int, int, Divergence | None]:
+    """Step ``app`` through ``ticks`` on a private virtual bus, feeding it the logged
+    operator frames; (ticks compared, frames compared, the first divergence)."""
     tick_msg = db.get_message_by_name(contract.SIM_TICK)
-    channel = f"loaderbus-verify-{next(_verify_runs)}-{id(logged)}"
-    app = plant(logged.config, db)
+    channel = f"loaderbus-verify-{next(_verify_runs)}-{tag}"
     buses: list[can.BusABC] = []
     compared = 0
     try:
@@ -449,12 +516,7 @@ def verify(
         )
         for i, expected in enumerate(ticks):
             if expected.tick != i:
-                return VerifyResult(
-                    i,
-                    compared,
-                    Divergence(i, contract.SIM_TICK, "TickNumber", expected.tick, i),
-                    logged.complete,
-                )
+                return i, compared, Divergence(i, contract.SIM_TICK, "TickNumber", expected.tick, i)
             if not runner.step(0.0):
                 raise RuntimeError(f"the plant did not run tick {i}")
             replayed: list[can.Message] = []
@@ -471,10 +533,10 @@ def verify(
             diff = _first_difference(db, i, expected.machine, replayed)
             compared += min(len(expected.machine), len(replayed))
             if diff is not None:
-                return VerifyResult(i + 1, compared, diff, logged.complete)
+                return i + 1, compared, diff
             for f in expected.operator:
                 peer.send(f)
-        return VerifyResult(len(ticks), compared, None, logged.complete)
+        return len(ticks), compared, None
     finally:
         for b in buses:
             b.shutdown()

@@ -406,19 +406,39 @@ def test_a_log_recorded_in_real_time_is_refused(toy_log: Path) -> None:
     assert verify(_restamped(logged, pace=10.0), plant=_toy()).ok
 
 
-def test_ticks_without_their_ack_are_not_lock_step(toy_log: Path) -> None:
+def _without_acks_from(logged: Any, first: int) -> Any:
+    """The log with every other SIM_TICK_ACK from tick ``first`` on gone (the plant
+    ticked on without its peer)."""
     import dataclasses
 
-    from loaderbus.replay import NotLockstepError
-
-    logged = load_frames(toy_log)
     ack_id = contract.load_database().get_message_by_name(contract.SIM_TICK_ACK).frame_id
     acks = [i for i, f in enumerate(logged.frames) if f.arbitration_id == ack_id]
-    dropped = set(acks[60::2])  # every other ACK from tick 60 on never came
-    frames = [f for i, f in enumerate(logged.frames) if i not in dropped]
+    dropped = set(acks[first::2])
+    return dataclasses.replace(
+        logged, frames=[f for i, f in enumerate(logged.frames) if i not in dropped]
+    )
+
+
+def test_a_plant_that_ticked_on_alone_is_verified_up_to_the_last_answered_tick(
+    toy_log: Path,
+) -> None:
+    """Ticks 0..60 ran in lock-step (tick 60's machine frames answer the operator's frames
+    of tick 59); from tick 61 on the plant ran without its peer: not compared."""
+    logged = load_frames(toy_log)
+    result = verify(_without_acks_from(logged, 60), plant=_toy())
+    assert result.ok, str(result.divergence)
+    assert (result.ticks, result.unanswered_from, result.logged_ticks) == (61, 60, 120)
+    # ... and a plant that differs inside that part is still caught
+    diverged = verify(_without_acks_from(logged, 60), plant=_toy(gain=3.0))
+    assert diverged.divergence is not None and diverged.divergence.tick == 51
+
+
+def test_ticks_unanswered_from_the_start_are_not_lock_step(toy_log: Path) -> None:
+    from loaderbus.replay import NotLockstepError
+
     with pytest.raises(NotLockstepError, match="not answered") as exc:
-        verify(dataclasses.replace(logged, frames=frames), plant=_toy())
-    assert "first: tick 60" in str(exc.value)
+        verify(_without_acks_from(load_frames(toy_log), 10), plant=_toy())
+    assert "first: tick 10" in str(exc.value)
 
 
 def test_loaderbus_replay_refuses_a_real_time_log_in_one_line(

@@ -6,9 +6,13 @@ e.g. --node OPERATOR drives a plant ECU or a real machine controller with the re
 operator.
 
 --verify needs no bus: it replays the logged operator frames into a fresh plant ECU in
-lock-step (configured from the log; parameters the log predates take today's defaults)
-and compares every machine-state frame with the logged one; exit code 0 when all are
-bit-identical, 1 with the first divergence or for a log that is not lock-step.
+lock-step and compares every machine-state frame with the logged one; exit code 0 when
+all are bit-identical, 1 with the first divergence, 2 for a log that is not lock-step.
+The plant is configured from the log (parameters the log predates take today's
+defaults); a log written without a configuration (a logger started by hand) is checked
+against the built-in machine and workplace, or against --machine, --workplace and --set
+as given to plant-ecu. A plant that ticked on after its peer left (an operator done
+with its cycles) is compared up to the last tick the operator answered.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import logging
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import can
 
@@ -36,6 +41,7 @@ from bus.transports import (
 )
 from bus.transports.hub import HubError
 from dbc.errors import EXIT_SIGINT, BadInput
+from dbc.workplace import load_values
 from loaderbus.command import (
     OneLineParser,
     Stop,
@@ -44,7 +50,9 @@ from loaderbus.command import (
     stop_on_signals,
     trusted_dbc,
 )
+from loaderbus.daemon import split_sets
 from loaderbus.replay import load_frames, replay, select_frames, verify
+from plant_ecu.params import load_machine
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +75,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--max-ticks", type=int, help="with --verify: compare only the first N ticks"
+    )
+    g = parser.add_argument_group(
+        "the plant's configuration (--verify)",
+        "as given to plant-ecu; replaces the configuration stored in the log",
+    )
+    g.add_argument("--machine", metavar="FILE", help="machine file")
+    g.add_argument("--workplace", metavar="FILE", help="workplace file")
+    g.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a parameter (repeatable), routed as plant-ecu routes it",
     )
     parser.add_argument(
         "--node",
@@ -121,9 +143,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def plant_config(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The plant's configuration named on the command line (``--machine``,
+    ``--workplace``, ``--set``), checked as plant-ecu checks it; None when none is."""
+    if args.machine is None and args.workplace is None and not args.sets:
+        return None
+    try:
+        own, site = split_sets(args.sets, load_values(args.workplace))
+        return {
+            "plant": load_machine(args.machine, own),
+            "workplace": load_values(args.workplace, site),
+        }
+    except ValueError as exc:
+        raise exc if isinstance(exc, BadInput) else BadInput(str(exc)) from exc
+
+
 def _verify(args: argparse.Namespace) -> int:
-    result = verify(load_frames(args.input, trusted_dbc(args)), max_ticks=args.max_ticks)
-    note = "" if result.complete else " (the log is truncated)"
+    config = plant_config(args)
+    result = verify(
+        load_frames(args.input, trusted_dbc(args)), max_ticks=args.max_ticks, config=config
+    )
+    notes = []
+    if result.config_source != "the log":
+        notes.append(f"the plant configured from {result.config_source}")
+    if result.unanswered_from is not None:
+        notes.append(
+            f"the operator did not answer tick {result.unanswered_from}: the "
+            f"{result.logged_ticks - result.ticks} later ticks, run without it, not compared"
+        )
+    if not result.complete:
+        notes.append("the log is truncated")
+    note = "".join(f"; {n}" for n in notes)
     if result.divergence is not None:
         print(
             f"DIVERGED after {result.ticks} ticks, {result.frames} identical frames: "
