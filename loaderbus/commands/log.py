@@ -52,7 +52,14 @@ DESCRIPTION = __doc__
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", required=True, type=Path, help="the .mcap file")
     parser.add_argument(
-        "--config", type=Path, help="a run configuration (JSON) to store in the log"
+        "--config",
+        type=Path,
+        metavar="FILE.json",
+        help="a run configuration to store in the log: a JSON object as loaderbus run "
+        'writes it, {"plant": {...}, "workplace": {...}, "operator": {...}}, each the '
+        "sections and keys of machine.toml, workplace.toml and operator.toml (what replay "
+        "--verify builds its plant from; without it, --verify uses the built-in files or "
+        "its own --machine/--workplace/--set)",
     )
     parser.add_argument(
         "--dbc", type=Path, help="decode with and store this DBC (default: the contract)"
