@@ -41,19 +41,24 @@ SPN_MAX = (1 << 19) - 1
 
 
 class Dtc(IntEnum):
-    """loaderbus's proprietary SPNs, with the FMI (DBC value name) each is reported with.
+    """loaderbus's proprietary SPNs, with the FMI (DBC value name) each is reported with
+    and the DBC node whose DM1 carries it: the one list of the codes (the README's table
+    is generated from it, ``loaderbus dbc --markdown``).
 
-    ``Dtc.CONTROLS_LOST.fmi_name == "ABNORMAL_UPDATE_RATE"``;
+    ``Dtc.CONTROLS_LOST.fmi_name == "ABNORMAL_UPDATE_RATE"``,
+    ``Dtc.CONTROLS_LOST.node == "VEHICLE"`` (in DM1_VEHICLE);
     ``Dtc.CONTROLS_LOST.fault()`` is the :class:`Fault` to put in DM1.
     """
 
     fmi_name: str
+    node: str
     description: str
 
-    def __new__(cls, spn: int, fmi_name: str, description: str) -> Dtc:
+    def __new__(cls, spn: int, fmi_name: str, node: str, description: str) -> Dtc:
         obj = int.__new__(cls, spn)
         obj._value_ = spn
         obj.fmi_name = fmi_name
+        obj.node = node
         obj.description = description
         return obj
 
@@ -62,38 +67,34 @@ class Dtc(IntEnum):
     CONTROLS_LOST = (
         520192,
         "ABNORMAL_UPDATE_RATE",
+        "VEHICLE",
         "machine controls lost (invalid or stale): safe state",
     )
     #: Operator side: the machine's state frames, once received, are invalid or stale.
     MACHINE_STATE_LOST = (
         520193,
         "ABNORMAL_UPDATE_RATE",
+        "OPERATOR",
         "machine state lost (invalid or stale): operator waits",
     )
     #: The machine touches the load receiver.
-    RECEIVER_COLLISION = (520194, "CONDITION_EXISTS", "machine in contact with the receiver")
+    RECEIVER_COLLISION = (
+        520194,
+        "CONDITION_EXISTS",
+        "VEHICLE",
+        "machine in contact with the receiver",
+    )
     #: The machine (not its bucket) has driven into the pile.
-    MACHINE_IN_PILE = (520195, "CONDITION_EXISTS", "machine body in the pile")
-    #: Lift circuit relief valve open (cylinder pressure at its limit).
-    LIFT_RELIEF_VALVE = (
-        520196,
-        "ABOVE_NORMAL_MOST_SEVERE",
-        "lift circuit at relief pressure",
-    )
-    #: Tilt circuit relief valve open.
-    TILT_RELIEF_VALVE = (
-        520197,
-        "ABOVE_NORMAL_MOST_SEVERE",
-        "tilt circuit at relief pressure",
-    )
-    #: Bucket payload above the rated load.
-    BUCKET_OVERLOAD = (520198, "ABOVE_NORMAL_MODERATELY_SEVERE", "bucket payload above rated")
+    MACHINE_IN_PILE = (520195, "CONDITION_EXISTS", "VEHICLE", "machine body in the pile")
+    # 520196-520198 were reserved for relief-valve and overload codes that nothing ever
+    # reported; they stay unassigned rather than be reused with another meaning.
     #: The engine has stalled (dragged below its stall speed); it restarts when the operator
     #: holds neutral, the service brake, a released throttle and centred levers (the
     #: start interlock).
     ENGINE_STALLED = (
         520199,
         "BELOW_NORMAL_MOST_SEVERE",
+        "ENGINE",
         "engine stalled: restart with neutral, brake, throttle released, levers centred",
     )
 
@@ -103,6 +104,7 @@ class Dtc(IntEnum):
     MACHINE_RESTARTED = (
         520200,
         "ERRATIC",
+        "OPERATOR",
         "machine restarted or its pose jumped: operator stopped, starts its cycle again",
     )
 
@@ -111,6 +113,7 @@ class Dtc(IntEnum):
     SECOND_CONTROLLER = (
         520201,
         "RECEIVED_NETWORK_DATA_IN_ERROR",
+        "VEHICLE",
         "two senders of machine controls: safe state, neither obeyed",
     )
 

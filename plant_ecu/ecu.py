@@ -42,7 +42,7 @@ from plant_ecu.params import machine_params
 log = logging.getLogger(__name__)
 
 #: The node whose DM1 carries the watchdog's fault.
-WATCHDOG_NODE = "VEHICLE"
+WATCHDOG_NODE = Dtc.CONTROLS_LOST.node
 
 
 class WatchdogState(enum.Enum):

@@ -42,9 +42,9 @@ from plant_ecu.transmission import Transmission
 
 #: DM1 node and DTC of each collision kind.
 COLLISION_DTC = {"RECEIVER": Dtc.RECEIVER_COLLISION, "PILE": Dtc.MACHINE_IN_PILE}
-COLLISION_NODE = "VEHICLE"
+COLLISION_NODE = Dtc.RECEIVER_COLLISION.node
 #: DM1 node of the engine's faults (stall).
-ENGINE_NODE = "ENGINE"
+ENGINE_NODE = Dtc.ENGINE_STALLED.node
 
 
 def check_site(params: MachineParams, workplace: Workplace) -> float:

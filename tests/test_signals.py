@@ -261,6 +261,9 @@ def test_diagnostic_spns_are_proprietary_and_fmis_in_the_dbc() -> None:
         assert diagnostics.is_proprietary(dtc)
         assert diagnostics.fmi_name(dtc.fmi) == dtc.fmi_name
         assert diagnostics.join_spn(*diagnostics.split_spn(dtc)) == dtc
+        # reported by a node that has a DM1 message in the DBC, and sends it
+        dm1 = DB.get_message_by_name(diagnostics.dm1_message_of(dtc.node))
+        assert dm1.senders == [dtc.node]
     assert diagnostics.describe(0) == "no active fault"
     assert diagnostics.dtc_of(520192) is Dtc.CONTROLS_LOST
     assert diagnostics.dtc_of(190) is None

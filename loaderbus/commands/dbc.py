@@ -16,6 +16,7 @@ from cantools import j1939
 from cantools.database.can import Database, Message, Signal
 
 from dbc.contract import bitrate, e2e_data_id, load_database, tick_period_s
+from dbc.diagnostics import Dtc, dm1_message_of, fmi_number
 
 
 @dataclass
@@ -196,10 +197,34 @@ def render_markdown(db: Database | None = None) -> str:
         "",
     ]
     lines += _md_table(MESSAGE_HEADER, [_message_cells(m) for m in rows])
+    lines += ["", "#### Diagnostic trouble codes", ""]
+    lines += [
+        "Proprietary SPNs (J1939 range 520192-524287) in the DM1 of the node named, active "
+        "while the condition lasts (`dbc/diagnostics.py`, `Dtc`).",
+        "",
+    ]
+    lines += _md_table(DTC_HEADER, dtc_rows(db))
     for m in rows:
         lines += ["", f"#### {m.name}", ""]
         lines += _md_table(SIGNAL_HEADER, [_signal_cells(s) for s in m.signals])
     return "\n".join(lines) + "\n"
+
+
+DTC_HEADER = ["SPN", "FMI", "in", "name", "meaning"]
+
+
+def dtc_rows(db: Database) -> list[list[str]]:
+    """One row per trouble code: SPN, FMI (number and name), DM1 message, name, meaning."""
+    return [
+        [
+            str(int(d)),
+            f"{fmi_number(d.fmi_name, db)} {d.fmi_name}",
+            dm1_message_of(d.node),
+            d.name,
+            d.description,
+        ]
+        for d in Dtc
+    ]
 
 
 def render_json(db: Database | None = None) -> str:
