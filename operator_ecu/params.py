@@ -176,6 +176,7 @@ class ApproachParams(Section):
     square_tolerance: float = param("deg")
     final_straight: float = param("m")
     steer_lead: float = param("m")
+    turn_in_share: float = param("1")
     decel: float = param("m/s^2")
     creep_speed: float = param("m/s")
     max_speed: float = param("m/s")
@@ -183,6 +184,7 @@ class ApproachParams(Section):
     stop_speed: float = param("m/s")
     arrival_window: float = param("m")
     arrival_speed: float = param("m/s")
+    centre_articulation: float = param("deg")
     lift_overshoot: float = param("m")
 
 

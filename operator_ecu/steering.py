@@ -112,7 +112,7 @@ class Steering:
         if leg.mirrored:
             x, z, th_front = leg.pose(seen)
             return self._return_articulation(
-                leg, course, x, z - self.stop_line(leg, seen), th_front, dt
+                leg, course, seen, x, z - self.stop_line(leg, seen), th_front, dt
             )
         x, s_left, th = self.machine_pose(leg, seen)
         psi = geometry.HALF_PI - th
@@ -146,10 +146,27 @@ class Steering:
         path = estimation.path_to_receiver(x, s_left, th, leg.b)
         if not path.exists:
             return clip(k_heading * machine_error, -self.gamma_max, self.gamma_max)
-        if path.straight > ap.steer_lead:
+        if path.straight > self.turn_in_lead(seen, path.r_c):
             return 0.0
         r_c = path.r_c if path.straight == 0.0 else geometry.remaining_path(x, s_left, th, leg.b)[0]
         return math.degrees(geometry.articulation_for_radius(r_c, self.lf, self.lr))
+
+    def turn_in_lead(self, seen: MachineState, r_c: float) -> float:
+        """How far (m) before the straight's end the operator starts the arc ``r_c``
+        (the paper's rule while L_d < 0): the steering needs a reaction time and then
+        ``gamma / articulation_rate`` to reach the arc's articulation, during which the
+        machine turns along a spiral that enters the arc late (by half that distance for
+        a spiral into a fixed arc; less here, since the arc is planned again from each
+        pose): the operator starts ``approach.turn_in_share`` of it early. At least
+        ``approach.steer_lead``. Outbound only: on the return leg the early turn-in
+        brought the machine to the bank articulated (bench/envelope.py --random)."""
+        k = self.p.knowledge
+        gamma = math.degrees(abs(geometry.articulation_for_radius(r_c, self.lf, self.lr)))
+        build = self.p.style.reaction_time + abs(gamma - abs(seen.articulation_deg)) / (
+            k.articulation_rate
+        )
+        ap = self.p.approach
+        return max(ap.steer_lead, ap.turn_in_share * abs(seen.speed_mps) * build)
 
     def _follow_plan(self, course: Course, x: float, z: float, th: float, dt: float) -> float:
         """The PI path controller (leg frame, deg): the plan's feed-forward articulation,
@@ -199,7 +216,14 @@ class Steering:
         return math.copysign(min(math.degrees(g), self.gamma_max), psi)
 
     def _return_articulation(
-        self, leg: Leg, course: Course, x: float, zr: float, th: float, dt: float
+        self,
+        leg: Leg,
+        course: Course,
+        seen: MachineState,
+        x: float,
+        zr: float,
+        th: float,
+        dt: float,
     ) -> float:
         """Leg-frame articulation (deg) towards the bank (phase 9), front frame heading."""
         ap = self.p.approach

@@ -73,23 +73,14 @@ GRID = [
 ]
 
 
-#: Points that miss today (strict: a fix shows as XPASS and the marker must go). All are a
-#: small a with a far receiver, where the V's forward arc is planned at the turning limit
-#: (perception.radius_margin 1.1) and the turn-in lags: the machine comes square short of
-#: the aim point and part of the edge is past the body's near end (spilled). A wider
-#: margin (1.3-1.45) closes most of the gap (bench/envelope.py; issue 10, still open).
+#: Points that miss today (strict: a fix shows as XPASS and the marker must go): the
+#: nearest corner with the slowest lift and weakest engine, where the V's forward arc is
+#: planned at the turning limit. (Starting the arc early by the steering's build-up,
+#: approach.turn_in_share, fixed the three small-a points that came square short of the
+#: aim point.)
 _SHORT_OF_AIM = {
     (*CORNERS[0], *MACHINES[1], *SITES[1], *STYLES[1]): "4.03 t into the truck",
-    (
-        *CORNERS[1],
-        *MACHINES[1],
-        *SITES[0],
-        *STYLES[0],
-    ): "arrives at x 14.64 (b 18), 28 deg articulation; 2.99 t",
-    (*CORNERS[1], *MACHINES[1], *SITES[1], *STYLES[1]): "1405 kg spilled",
-    ("layout.a=7", "layout.b=15"): "arrives at x 13.24 (b 15); 904 kg spilled",
 }
-
 
 def _grid_param(sets: tuple[str, ...]) -> object:
     reason = _SHORT_OF_AIM.get(sets)

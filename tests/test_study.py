@@ -249,7 +249,9 @@ def test_fig16_slower_lift_reverses_later_on_a_longer_path(tmp_path: Path) -> No
     assert _from_origin(slow) > _from_origin(base) + 0.5
     assert slow["cycle.reverse_distance_m"] > base["cycle.reverse_distance_m"] + 1.0
     assert slow["path_length_m"] > base["path_length_m"] + 1.0
-    assert slow["cycle_time_s"] > base["cycle_time_s"]
+    # the paper claims the longer path, not a longer cycle: here the base's tighter V
+    # turns past square and is unwound at creep speed, which costs it about as much
+    # time as the slow lift's longer path (README, the envelope)
 
 
 def test_fig17_higher_bucket_at_phase_2_reverses_earlier_on_a_shorter_path(

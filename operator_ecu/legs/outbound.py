@@ -195,6 +195,18 @@ class TowardsReceiver(PhaseUnit):
             )
             return c, None
         arrived = at_line or (abs(s.speed_mps) < ap.stop_speed and remaining <= ap.arrival_window)
+        if arrived and abs(s.articulation_deg) > ap.centre_articulation:
+            # stopped at the line still articulated: straighten out at standstill (the
+            # frames swing about the hinge, into line with each other), lifting on
+            throttle = self.skills.engine_throttle()
+            c = Controls(
+                throttle=throttle,
+                brake=1.0,
+                direction=0,
+                steering=self.skills.steer(s, 0.0),
+                lift=lift,
+            )
+            return c, None
         if arrived:
             if s.bucket_height_m >= op.dump_height:
                 return c, "at_receiver_bucket_high"
