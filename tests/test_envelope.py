@@ -82,6 +82,7 @@ _SHORT_OF_AIM = {
     (*CORNERS[0], *MACHINES[1], *SITES[1], *STYLES[1]): "4.03 t into the truck",
 }
 
+
 def _grid_param(sets: tuple[str, ...]) -> object:
     reason = _SHORT_OF_AIM.get(sets)
     if reason is None:
