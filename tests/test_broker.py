@@ -362,7 +362,8 @@ def test_clients_reconnect_when_the_broker_restarts(sock: Path) -> None:
 
 
 def test_sigkill_of_loaderbus_hub_leaves_no_broker(sock: Path) -> None:
-    cmd = [sys.executable, "-m", "loaderbus.cli", "hub", "--name", str(sock)]
+    # -c: the same flag its clients name the bus with (an alias of --name)
+    cmd = [sys.executable, "-m", "loaderbus.cli", "hub", "-c", str(sock)]
     with running(cmd, env=python_env()) as proc:
         until(lambda: listening(sock), 30.0)
         children = _children(proc.pid)

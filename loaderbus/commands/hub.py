@@ -32,9 +32,12 @@ DESCRIPTION = (
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--name",
+        "-c",
+        "--channel",
+        dest="name",
         default=DEFAULT_NAME,
-        help=f"the bus: a name in your runtime directory or a socket path "
-        f"(default: {DEFAULT_NAME})",
+        help=f"the bus: a name in your runtime directory or a socket path, what the "
+        f"clients give as -c (default: {DEFAULT_NAME})",
     )
     net = parser.add_argument_group(
         "the network (opt-in)",
