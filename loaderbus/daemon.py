@@ -47,6 +47,19 @@ def split_sets(
     return own, site
 
 
+def add_set_argument(
+    group: argparse._ActionsContainer,
+    dest: str = "sets",
+    help: str = "override a parameter (repeatable); sections of the workplace (layout, "
+    "receiver, pile, start, or any with a 'workplace.' prefix) go to the workplace",
+) -> None:
+    """``--set SECTION.KEY=VALUE`` (repeatable, into ``dest``), routed by
+    :func:`split_sets`."""
+    group.add_argument(
+        "--set", dest=dest, action="append", default=[], metavar="SECTION.KEY=VALUE", help=help
+    )
+
+
 def add_runtime_arguments(parser: argparse.ArgumentParser, default_schedule: str) -> None:
     """The daemon options both ECU command lines share (besides the bus flags)."""
     add_interlock_argument(parser)
@@ -86,15 +99,7 @@ def add_runtime_arguments(parser: argparse.ArgumentParser, default_schedule: str
         metavar="FILE",
         help="workplace file (default: the packaged dbc/workplace.toml)",
     )
-    g.add_argument(
-        "--set",
-        dest="sets",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override a parameter (repeatable); sections of the workplace (layout, "
-        "receiver, pile, start, or any with a 'workplace.' prefix) go to the workplace",
-    )
+    add_set_argument(g)
     g.add_argument(
         "--start-hub",
         action="store_true",

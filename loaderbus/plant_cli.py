@@ -66,13 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--json", action="store_true", help="print JSON instead of a table")
     # the configuration options also after the sub-command (plant-ecu bench --set ...)
-    bench.add_argument(
-        "--set",
-        dest="bench_sets",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override a parameter (repeatable), as before the sub-command",
+    daemon.add_set_argument(
+        bench, "bench_sets", "override a parameter (repeatable), as before the sub-command"
     )
     bench.add_argument("--machine", default=argparse.SUPPRESS, metavar="FILE", help="machine file")
     bench.add_argument(
@@ -88,12 +83,19 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def plant_values(
+    machine_path: str | None, workplace_path: str | None, sets: Sequence[str]
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The plain machine and workplace values plant-ecu runs with: the files (default:
+    the packaged ones) and the routed ``--set`` items, checked."""
+    own, site = daemon.split_sets(sets, load_values(workplace_path))
+    return load_machine(machine_path, own), load_values(workplace_path, site)
+
+
 def load_config(args: argparse.Namespace) -> tuple[dict[str, Any], Workplace]:
     """Machine values and workplace from the files and the routed ``--set`` items."""
-    site_values = load_values(args.workplace)
-    own, site = daemon.split_sets(args.sets, site_values)
-    machine = load_machine(args.machine, own)
-    return machine, Workplace.from_values(load_values(args.workplace, site))
+    machine, site = plant_values(args.machine, args.workplace, args.sets)
+    return machine, Workplace.from_values(site)
 
 
 def run_bench(machine: dict[str, Any], workplace: Workplace, as_json: bool) -> int:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import can
 import pytest
-from helpers.processes import alive, python_env, running
+from helpers.processes import alive, python_env, running, wait_until
 
 from bus.transports import BusSpec, close_bus, open_bus, wire
 from bus.transports.broker import BrokerError, BrokerProcess, listening, runtime_dir, socket_path
@@ -46,13 +46,6 @@ def spec(path: Path) -> BusSpec:
 
 def frame(i: int) -> can.Message:
     return can.Message(arbitration_id=0x18FF0000 | (i & 0xFF), data=i.to_bytes(4, "little"))
-
-
-def until(predicate: object, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():  # type: ignore[operator]
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.01)
 
 
 def drain(bus: can.BusABC, n: int, timeout: float = 10.0) -> list[can.Message]:
@@ -344,7 +337,8 @@ def test_clients_reconnect_when_the_broker_restarts(sock: Path) -> None:
         first.process.wait()
         assert b.recv(0.3) is None  # gone: nothing arrives, nothing raises
         a.send(frame(2))  # dropped and counted while the broker is away
-        until(lambda: (a.dropped + b.dropped >= 0 and not b.connected) or True)
+        assert a.dropped >= 1
+        wait_until(lambda: b.recv(0.05) is None and not b.connected, 10.0, "b to see it gone")
         second = BrokerProcess(sock).start()
         deadline = time.monotonic() + 20.0
         got = None
@@ -365,12 +359,12 @@ def test_sigkill_of_loaderbus_hub_leaves_no_broker(sock: Path) -> None:
     # -c: the same flag its clients name the bus with (an alias of --name)
     cmd = [sys.executable, "-m", "loaderbus.cli", "hub", "-c", str(sock)]
     with running(cmd, env=python_env()) as proc:
-        until(lambda: listening(sock), 30.0)
+        wait_until(lambda: listening(sock), 30.0)
         children = _children(proc.pid)
         assert children, "loaderbus hub started no broker"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
-        until(lambda: not any(alive(pid) for pid in children), 10.0)
+        wait_until(lambda: not any(alive(pid) for pid in children), 10.0)
     assert not listening(sock)
 
 

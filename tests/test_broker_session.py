@@ -7,23 +7,15 @@ from __future__ import annotations
 import os
 import signal
 import sys
-import time
 from pathlib import Path
 
-from helpers.processes import alive, descendants, python_env, running
+from helpers.processes import alive, descendants, python_env, running, wait_until
 
 from bus.mcaplog.reader import load_log
 from bus.transports.broker import BrokerProcess, listening, runtime_dir
 from bus.transports.lbus import LoaderbusBus
 from dbc import contract
 from loaderbus.summary import format_summary, summarize
-
-
-def _wait(predicate: object, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():  # type: ignore[operator]
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.05)
 
 
 def test_a_session_survives_a_broker_restart(tmp_path: Path) -> None:
@@ -47,7 +39,9 @@ def test_a_session_survives_a_broker_restart(tmp_path: Path) -> None:
                 [*operator, "--cycles", "1", "--ready-file", str(ready["op"])], env=env
             ) as op_proc,
         ):
-            _wait(lambda: ready["log"].exists() and ready["op"].exists(), 60, "logger, operator")
+            wait_until(
+                lambda: ready["log"].exists() and ready["op"].exists(), 60, "logger, operator"
+            )
             plant_argv = [*plant, "--duration", "300", "--lockstep-timeout", "60"]
             with running([*plant_argv, "--ready-file", str(ready["plant"])], env=env) as pl:
                 ticks = 0
@@ -60,13 +54,13 @@ def test_a_session_survives_a_broker_restart(tmp_path: Path) -> None:
                         ticks += msg.arbitration_id == tick_id
                     return ticks >= n
 
-                _wait(lambda: ticked(300), 120, "300 ticks")  # six simulated seconds in
+                wait_until(lambda: ticked(300), 120, "300 ticks")  # six simulated seconds in
                 assert broker.process is not None
                 broker.process.kill()  # SIGKILL: the bus is gone at once
                 broker.process.wait()
                 second = BrokerProcess(sock).start()
-                _wait(lambda: ticked(ticks + 100), 120, "ticks after the restart")
-                _wait(lambda: op_proc.poll() is not None, 240, "the operator's cycle")
+                wait_until(lambda: ticked(ticks + 100), 120, "ticks after the restart")
+                wait_until(lambda: op_proc.poll() is not None, 240, "the operator's cycle")
                 assert op_proc.returncode == 0, op_proc.communicate()[1]
                 pl.send_signal(signal.SIGTERM)
                 pl.wait(30)
@@ -97,14 +91,14 @@ def test_sigkill_of_loaderbus_run_leaves_nothing_running(tmp_path: Path) -> None
     cmd = [sys.executable, "-m", "loaderbus.cli", "run", "--cycles", "2", "-q", "--out", str(out)]
     before = {p.pid for p in descendants()}
     with running(cmd, env=python_env()) as proc:
-        _wait(lambda: (out / ".plant-ecu.ready").exists(), 120, "the session to start")
+        wait_until(lambda: (out / ".plant-ecu.ready").exists(), 120, "the session to start")
         mine = [p.pid for p in descendants() if p.pid not in before and p.pid != proc.pid]
         assert len(mine) >= 4, mine  # broker, logger, operator, plant
         sockets = list(runtime_dir().glob(f"run-{proc.pid}-*.sock"))
         assert sockets and all(listening(s) for s in sockets)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
-        _wait(lambda: not any(alive(pid) for pid in mine), 20, "every child to end")
+        wait_until(lambda: not any(alive(pid) for pid in mine), 20, "every child to end")
     assert not any(s.exists() for s in sockets)  # the broker cleaned its socket up
     # the logger stopped in order: its file is finalised, not just cut off
     assert load_log(out / "bus.mcap").complete
@@ -114,7 +108,7 @@ def test_ctrl_c_stops_a_run_in_order_with_one_line(tmp_path: Path) -> None:
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "loaderbus.cli", "run", "--cycles", "2", "-q", "--out", str(out)]
     with running(cmd, env=python_env()) as proc:
-        _wait(lambda: (out / ".plant-ecu.ready").exists(), 120, "the session to start")
+        wait_until(lambda: (out / ".plant-ecu.ready").exists(), 120, "the session to start")
         # a terminal's Ctrl-C goes to the whole foreground process group; the children
         # run in their own sessions, so only loaderbus run gets it
         os.killpg(os.getpgid(proc.pid), signal.SIGINT)
@@ -131,7 +125,7 @@ def test_a_dead_logger_stops_the_run_and_is_named(tmp_path: Path) -> None:
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "loaderbus.cli", "run", "--cycles", "4", "-q", "--out", str(out)]
     with running(cmd, env=python_env()) as proc:
-        _wait(lambda: (out / ".plant-ecu.ready").exists(), 120, "the session to start")
+        wait_until(lambda: (out / ".plant-ecu.ready").exists(), 120, "the session to start")
         logger = next(
             p for p in descendants() if "loaderbus.cli" in p.cmdline and " log " in p.cmdline
         )

@@ -9,12 +9,11 @@ import socket
 import ssl
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import can
 import pytest
-from helpers.processes import python_env, run, running
+from helpers.processes import python_env, run, running, wait_until
 
 from bus.transports import port_accepts
 from bus.transports.broker import listening
@@ -46,18 +45,11 @@ def _hub(tls: dict[str, Path], port: int) -> list[str]:
     ]  # fmt: skip
 
 
-def _wait(pred: object, timeout: float = 30.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():  # type: ignore[operator]
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
-
-
 def test_a_client_with_the_token_over_tls_is_on_the_bus(
     tls: dict[str, Path], free_port: int
 ) -> None:
     with running(_hub(tls, free_port), env=python_env()) as proc:
-        _wait(lambda: listening(tls["sock"]) and port_accepts("127.0.0.1", free_port))
+        wait_until(lambda: listening(tls["sock"]) and port_accepts("127.0.0.1", free_port))
         local = LoaderbusBus(str(tls["sock"]))
         remote = LoaderbusBus(
             f"tls://127.0.0.1:{free_port}", token_file=str(tls["token"]), ca_file=str(tls["cert"])
@@ -82,7 +74,7 @@ def test_without_the_token_or_without_tls_nothing_gets_through(
     wrong = tmp_path / "wrong"
     wrong.write_text("not-the-secret-at-all-but-long-enough")
     with running(_hub(tls, free_port), env=python_env()) as proc:
-        _wait(lambda: listening(tls["sock"]) and port_accepts("127.0.0.1", free_port))
+        wait_until(lambda: listening(tls["sock"]) and port_accepts("127.0.0.1", free_port))
         local = LoaderbusBus(str(tls["sock"]))
         try:
             with pytest.raises(can.CanInitializationError):

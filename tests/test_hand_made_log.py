@@ -8,21 +8,13 @@ from __future__ import annotations
 
 import signal
 import sys
-import time
 from pathlib import Path
 
-from helpers.processes import python_env, run, running
+from helpers.processes import python_env, run, running, wait_until
 
 from bus.transports.broker import BrokerProcess
 
 PLANT_SET = "chassis.operating_mass=27000"  # the packaged machine: 24 800 kg
-
-
-def _wait(predicate: object, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():  # type: ignore[operator]
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.05)
 
 
 def _record_by_hand(tmp_path: Path) -> Path:
@@ -40,7 +32,7 @@ def _record_by_hand(tmp_path: Path) -> Path:
             running([*logger, "--ready-file", str(ready["log"])], env=env) as log_proc,
             running([*operator, "--duration", "6", "--ready-file", str(ready["op"])]) as op,
         ):
-            _wait(lambda: all(r.exists() for r in ready.values()), 60, "logger, operator")
+            wait_until(lambda: all(r.exists() for r in ready.values()), 60, "logger, operator")
             # the operator leaves after 6 s; the plant waits 1 s for it, then ticks alone
             argv = [*plant, "--duration", "9", "--lockstep-timeout", "1", "--set", PLANT_SET]
             result = run(argv, timeout=240, env=env)

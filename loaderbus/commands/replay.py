@@ -41,7 +41,6 @@ from bus.transports import (
 )
 from bus.transports.hub import HubError
 from dbc.errors import EXIT_SIGINT, BadInput
-from dbc.workplace import load_values
 from loaderbus.command import (
     OneLineParser,
     Stop,
@@ -50,9 +49,9 @@ from loaderbus.command import (
     stop_on_signals,
     trusted_dbc,
 )
-from loaderbus.daemon import split_sets
+from loaderbus.daemon import add_set_argument
+from loaderbus.plant_cli import plant_values
 from loaderbus.replay import load_frames, replay, select_frames, verify
-from plant_ecu.params import load_machine
 
 log = logging.getLogger(__name__)
 
@@ -82,14 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--machine", metavar="FILE", help="machine file")
     g.add_argument("--workplace", metavar="FILE", help="workplace file")
-    g.add_argument(
-        "--set",
-        dest="sets",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override a parameter (repeatable), routed as plant-ecu routes it",
-    )
+    add_set_argument(g, help="override a parameter (repeatable), routed as plant-ecu routes it")
     parser.add_argument(
         "--node",
         action="append",
@@ -149,11 +141,8 @@ def plant_config(args: argparse.Namespace) -> dict[str, Any] | None:
     if args.machine is None and args.workplace is None and not args.sets:
         return None
     try:
-        own, site = split_sets(args.sets, load_values(args.workplace))
-        return {
-            "plant": load_machine(args.machine, own),
-            "workplace": load_values(args.workplace, site),
-        }
+        machine, site = plant_values(args.machine, args.workplace, args.sets)
+        return {"plant": machine, "workplace": site}
     except ValueError as exc:
         raise exc if isinstance(exc, BadInput) else BadInput(str(exc)) from exc
 

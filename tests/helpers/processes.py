@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -206,3 +206,17 @@ def run(
                 f"stdout:\n{out}\nstderr:\n{err}"
             ) from None
         return subprocess.CompletedProcess(list(args), proc.returncode, out, err)
+
+
+def wait_until(
+    predicate: Callable[[], object],
+    timeout: float = 30.0,
+    what: str = "the condition",
+    poll: float = 0.05,
+) -> None:
+    """Poll ``predicate`` until it is true; AssertionError ``timed out waiting for WHAT``
+    after ``timeout`` seconds (tests wait on events with deadlines, never fixed sleeps)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(poll)
