@@ -90,14 +90,16 @@ class Context:
         ap = self.p.approach
         stop = ap.stop_distance
         line = stop + self.p.knowledge.hinge_to_front_axle + ap.final_straight
-        return Leg.make(False, self.workplace.a, self.b_k, stop, line, self.r_min)
+        margin = self.p.perception.limit_margin
+        return Leg.make(False, self.workplace.a, self.b_k, stop, line, self.r_min, margin)
 
     def return_leg(self) -> Leg:
         """Receiver to bank (mirrored), square on the bank line where phase 10 begins."""
         k = self.p.knowledge
         r = self.p.return_
         stop = k.bucket_reach + r.retard_distance
-        return Leg.make(True, self.b_k, self.workplace.a, stop, stop, self.r_min)
+        margin = self.p.perception.limit_margin
+        return Leg.make(True, self.b_k, self.workplace.a, stop, stop, self.r_min, margin)
 
     def edge_height(self, s: MachineState, tilt_deg: float = 0.0) -> float:
         """Height of the bucket's cutting edge as the operator judges it from the bucket

@@ -79,20 +79,26 @@ def forward_limited(a: float, b: float, r_min: float) -> tuple[float, float, flo
     return r_a, r_b, alpha
 
 
-def plan_v(a: float, b: float, r_min: float) -> tuple[float, float, float, float, bool]:
+def plan_v(
+    a: float, b: float, r_min: float, limit_margin: float = 1.0
+) -> tuple[float, float, float, float, bool]:
     """The V the operator plans from the bank line ``z = a`` to the square point on
     ``x = b``: ``(r_a, r_b, alpha, aim_x, limited)``.
 
     The paper's Eq. 5-7 path (aim at O while reversing) when its forward arc ``r_b`` is at
-    least ``r_min``; otherwise (``limited``) the Eq. 1-2 path with the forward arc at the
-    turning limit (:func:`forward_limited`), whose shared tangent no longer passes
-    through O: the operator then aims, while reversing, at the point ``(aim_x, 0)`` where
-    that tangent crosses the receiver line (for Eq. 5-7, ``aim_x = 0``: O itself).
+    least ``limit_margin * r_min``; otherwise (``limited``) the Eq. 1-2 path with the
+    forward arc at the turning limit (:func:`forward_limited`), whose shared tangent no
+    longer passes through O: the operator then aims, while reversing, at the point
+    ``(aim_x, 0)`` where that tangent crosses the receiver line (for Eq. 5-7,
+    ``aim_x = 0``: O itself). The margin: an Eq. 5-7 V whose forward arc is barely
+    drivable leaves almost no room for a reversing turn that lags (its reversing arc is
+    driven open-loop, then the bearing line), while the limited V's reversing arc is
+    planned again from wherever the machine is.
     """
     limited = a <= 0.0
     if not limited:
         r_a, r_b, alpha = aim_at_origin(a, b)
-        limited = r_b < r_min
+        limited = r_b < r_min * limit_margin
     if not limited:
         return r_a, r_b, alpha, 0.0, False
     r_a, r_b, alpha = forward_limited(a, b, r_min)

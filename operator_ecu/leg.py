@@ -49,8 +49,9 @@ class Leg:
         stop: float,
         line: float = 0.0,
         r_min: float = 0.0,
+        limit_margin: float = 1.0,
     ) -> Leg:
-        r_a, r_b, alpha, aim_x, limited = geometry.plan_v(a - line, b, r_min)
+        r_a, r_b, alpha, aim_x, limited = geometry.plan_v(a - line, b, r_min, limit_margin)
         return cls(mirrored, a, b, stop, r_a, r_b, line, alpha, aim_x, limited)
 
     @property

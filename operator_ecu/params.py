@@ -90,6 +90,7 @@ class KnowledgeParams(Section):
 @dataclass(frozen=True)
 class PerceptionParams(Section):
     radius_margin: float = param("1")
+    limit_margin: float = param("1")
     aim_tolerance: float = param("deg")
     bearing_gain: float = param("deg/deg")
     engine_stopped_speed: float = param("rpm")
