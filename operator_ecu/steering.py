@@ -112,7 +112,7 @@ class Steering:
         if leg.mirrored:
             x, z, th_front = leg.pose(seen)
             return self._return_articulation(
-                leg, course, seen, x, z - self.stop_line(leg, seen), th_front, dt
+                leg, course, x, z - self.stop_line(leg, seen), th_front, dt
             )
         x, s_left, th = self.machine_pose(leg, seen)
         psi = geometry.HALF_PI - th
@@ -216,14 +216,7 @@ class Steering:
         return math.copysign(min(math.degrees(g), self.gamma_max), psi)
 
     def _return_articulation(
-        self,
-        leg: Leg,
-        course: Course,
-        seen: MachineState,
-        x: float,
-        zr: float,
-        th: float,
-        dt: float,
+        self, leg: Leg, course: Course, x: float, zr: float, th: float, dt: float
     ) -> float:
         """Leg-frame articulation (deg) towards the bank (phase 9), front frame heading."""
         ap = self.p.approach

@@ -195,9 +195,11 @@ class TowardsReceiver(PhaseUnit):
             )
             return c, None
         arrived = at_line or (abs(s.speed_mps) < ap.stop_speed and remaining <= ap.arrival_window)
-        if arrived and abs(s.articulation_deg) > ap.centre_articulation:
-            # stopped at the line still articulated: straighten out at standstill (the
-            # frames swing about the hinge, into line with each other), lifting on
+        # stopped at the line still articulated: straighten out at standstill (the frames
+        # swing about the hinge, into line with each other), lifting on; never finer than
+        # the steering's own deadband (the lever would not move)
+        tolerated = max(ap.centre_articulation, self.p.style.steering_deadband)
+        if arrived and abs(s.articulation_deg) > tolerated:
             throttle = self.skills.engine_throttle()
             c = Controls(
                 throttle=throttle,
