@@ -10,13 +10,14 @@ per core), then reports:
   a core its session used (below 1 where the machine is shared or the worker waits);
 - the sessions' simulated seconds per wall second.
 
+Budget 5: at least 200 variants per minute.
+
 Usage: ``.venv/bin/python bench/study.py [--variants 12] [--jobs N] [--json out.json]``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -26,8 +27,12 @@ import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 
+from budget import Budget, add_json_argument, report
+
 from loaderbus.study import driver, spec
 from loaderbus.study.executors import PoolExecutor
+
+VARIANTS_PER_MIN = 200.0  # budget 5
 
 
 def grid(n: int) -> str:
@@ -46,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--variants", type=int, default=12)
     p.add_argument("--jobs", type=int, default=None)
-    p.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    add_json_argument(p)
     args = p.parse_args(argv)
     study = spec.parse(tomllib.loads(grid(args.variants)), source="bench", default_name="bench")
     pool = PoolExecutor(args.jobs)
@@ -88,8 +93,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{out['sim_s_per_wall_s_median']:.1f} x real time; "
         f"load average {out['load_average_1min']:.1f}"
     )
-    if args.json is not None:
-        args.json.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
+    budgets = [
+        Budget("5", "study, single-cycle variants per minute", out["variants_per_min"],
+               VARIANTS_PER_MIN, "variants/min", "higher",
+               note=f"{pool.workers} workers on {os.cpu_count()} cores"),
+    ]  # fmt: skip
+    report("study", budgets, out, args.json)
     return 0
 
 

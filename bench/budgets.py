@@ -1,0 +1,111 @@
+"""Every performance budget in one table (``make bench``; README, "Performance").
+
+Runs each benchmark below as its own process with ``--json``, in this order, then prints
+one table: each budget's figure against its limit, measured in this run, met or by how
+much it falls short. Writes the table and every benchmark's figures to
+``runs/bench/budgets.json``. Nothing here asserts a speed; the exit code is 1 only when a
+benchmark itself failed.
+
+    .venv/bin/python bench/budgets.py            # the full lengths (about 20 minutes)
+    .venv/bin/python bench/budgets.py --quick    # shortened runs (about 3 minutes)
+    .venv/bin/python bench/budgets.py --only realtime --only memory
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "runs" / "bench" / "budgets.json"
+
+#: benchmark: (its full-length arguments, its --quick arguments)
+BENCHES: dict[str, tuple[list[str], list[str]]] = {
+    "plant_step": (["--seconds", "60"], ["--seconds", "10"]),
+    "cosim_speed": (["--cycles", "1"], ["--cycles", "1"]),
+    "run_speed": (["--cycles", "2", "--ticks", "2000"], ["--cycles", "1", "--ticks", "1000"]),
+    "study": (["--variants", "24"], ["--variants", "8"]),
+    "realtime": (["--seconds", "300"], ["--seconds", "30"]),
+    "logger": ([], ["--frames", "50000", "--seconds", "3", "--repeat", "2"]),
+    "replay_timing": (["--sim-s", "60"], ["--sim-s", "10"]),
+    "memory": (["--sim-s", "3600"], ["--sim-s", "300"]),
+}
+
+
+def run_bench(name: str, args: list[str], tmp: Path) -> tuple[dict[str, Any] | None, str]:
+    out = tmp / f"{name}.json"
+    argv = [sys.executable, str(ROOT / "bench" / f"{name}.py"), *args, "--json", str(out)]
+    print(f"== {name}: {' '.join(argv[1:-2])}", flush=True)
+    t0 = time.perf_counter()
+    proc = subprocess.run(argv, cwd=ROOT, stdin=subprocess.DEVNULL)
+    took = time.perf_counter() - t0
+    if proc.returncode != 0 or not out.exists():
+        return None, f"failed with exit code {proc.returncode} after {took:.0f} s"
+    doc = json.loads(out.read_text(encoding="utf-8"))
+    doc["took_s"] = took
+    return doc, ""
+
+
+def _value(row: dict[str, Any]) -> str:
+    v = row["value"]
+    return "n/a" if v is None else f"{v:.4g}"
+
+
+def table(docs: dict[str, dict[str, Any] | None], errors: dict[str, str]) -> list[str]:
+    rows: list[list[str]] = [["#", "budget", "measured", "limit", "", "note"]]
+    for name, doc in docs.items():
+        if doc is None:
+            rows.append(["", name, "-", "-", "FAILED", errors[name]])
+            continue
+        for b in doc["budgets"]:
+            op = ">=" if b["better"] == "higher" else "<="
+            met = {True: "met", False: "NOT MET", None: "n/a"}[b["met"]]
+            if b["met"] is False and b["value"]:
+                value, limit = b["value"], b["limit"]
+                factor = limit / value if b["better"] == "higher" else value / limit
+                met += f" ({factor:.1f}x)"
+            rows.append([b["number"], b["what"], f"{_value(b)} {b['unit']}",
+                         f"{op} {b['limit']:g}", met, b["note"]])  # fmt: skip
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.insert(1, "-" * len(lines[0]))
+    return lines
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="shortened runs")
+    p.add_argument("--only", action="append", choices=sorted(BENCHES), help="only these")
+    p.add_argument("--out", type=Path, default=OUT, help=f"JSON output (default {OUT})")
+    args = p.parse_args(argv)
+    chosen = [n for n in BENCHES if not args.only or n in args.only]
+    docs: dict[str, dict[str, Any] | None] = {}
+    errors: dict[str, str] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in chosen:
+            full, quick = BENCHES[name]
+            docs[name], errors[name] = run_bench(name, quick if args.quick else full, Path(tmp))
+    lines = table(docs, errors)
+    print()
+    print(f"performance budgets ({'quick' if args.quick else 'full'} run, "
+          f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}):")  # fmt: skip
+    print("\n".join(lines))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(
+        json.dumps({"quick": args.quick, "table": lines, "benches": docs}, indent=1) + "\n",
+        encoding="utf-8",
+    )
+    print(f"(figures in {args.out})")
+    return 1 if any(d is None for d in docs.values()) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,180 @@
+"""Real-time timing at the 20 ms tick, judged from the bus (budget 6).
+
+The plant and operator ECUs run as separate processes in real time (``--schedule
+realtime``) over a broker this benchmark starts; this process listens on the same bus
+and stamps each SIM_TICK on arrival (monotonic clock). Per tick k: the period error
+(arrival_k - arrival_k-1 - T) and the lateness (arrival_k - t0 - k T, t0 the earliest
+offset seen); a miss is a tick more than one period late, or one that never came.
+Twice: on an idle machine, then with both cores loaded by two busy processes at normal
+priority. Prints p50, p99, max and misses of each.
+
+Budget 6: period error p99 at most 1 ms idle and 2 ms loaded; no miss in 5 minutes idle
+(the full run; ``--seconds`` shorter than 300 says so in its figures).
+
+    .venv/bin/python bench/realtime.py [--seconds 300] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import can
+from budget import Budget, add_json_argument, report
+
+from bus.transports.broker import BrokerProcess
+from dbc import contract
+
+IDLE_P99_MS, LOADED_P99_MS, FULL_S = 1.0, 2.0, 300.0
+BUSY = "while True:\n    pass\n"
+
+
+@contextmanager
+def processes(argvs: Sequence[list[str]]) -> Iterator[list[subprocess.Popen[bytes]]]:
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        for argv in argvs:
+            procs.append(
+                subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+            )
+        yield procs
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def _wait_for(path: Path, procs: Sequence[subprocess.Popen[bytes]], timeout_s: float) -> None:
+    end = time.monotonic() + timeout_s
+    while not path.exists():
+        for p in procs:
+            if p.poll() is not None:
+                raise RuntimeError(f"{p.args[2]} exited with {p.returncode} before it was ready")
+        if time.monotonic() > end:
+            raise RuntimeError(f"no {path.name} after {timeout_s} s")
+        time.sleep(0.02)
+
+
+def _pct(xs: Sequence[float], q: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
+
+
+def measure(seconds: float, load: bool, tmp: Path) -> dict[str, Any]:
+    db = contract.load_database()
+    sim_tick = db.get_message_by_name(contract.SIM_TICK)
+    period_s = contract.tick_period_s(db)
+    sock = tmp / f"rt-{int(load)}.sock"
+    py = sys.executable
+    bus_args = ["-i", "loaderbus", "-c", str(sock), "--schedule", "realtime"]
+    with BrokerProcess(sock):
+        listen = can.Bus(interface="loaderbus", channel=str(sock))
+        try:
+            op_ready, plant_ready = tmp / f"op-{int(load)}", tmp / f"plant-{int(load)}"
+            ecus = [
+                [py, "-m", "loaderbus.operator_cli", *bus_args, "--cycles", "6",
+                 "--ready-file", str(op_ready)],
+                [py, "-m", "loaderbus.plant_cli", *bus_args, "--duration", str(seconds + 5),
+                 "--ready-file", str(plant_ready)],
+            ]  # fmt: skip
+            hogs = [[py, "-c", BUSY] for _ in range(os.cpu_count() or 2)] if load else []
+            with processes(ecus) as procs, processes(hogs):
+                _wait_for(op_ready, procs, 30)
+                _wait_for(plant_ready, procs, 30)
+                arrivals: dict[int, int] = {}
+                end = time.monotonic() + seconds + 1.0  # one second to settle
+                settle = time.monotonic() + 1.0
+                while time.monotonic() < end:
+                    m = listen.recv(0.5)
+                    if m is None or m.arbitration_id != sim_tick.frame_id:
+                        continue
+                    t = time.monotonic_ns()
+                    if t < settle * 1e9:
+                        continue
+                    k = int(sim_tick.decode(m.data, decode_choices=False)["TickNumber"])
+                    arrivals.setdefault(k, t)
+        finally:
+            listen.shutdown()
+    return _figures(arrivals, period_s, seconds, load)
+
+
+def _figures(
+    arrivals: dict[int, int], period_s: float, seconds: float, load: bool
+) -> dict[str, Any]:
+    ks = sorted(arrivals)
+    if len(ks) < 10:
+        raise RuntimeError(f"only {len(ks)} SIM_TICK frames arrived")
+    # (the tick number wraps after 2**24 ticks, 93 hours: never within a run)
+    t_ns = period_s * 1e9
+    ticks = [(k, arrivals[k]) for k in ks]
+    ticks.sort(key=lambda kt: kt[1])
+    period_err, missing = [], 0
+    for (k0, t0), (k1, t1) in itertools.pairwise(ticks):
+        step = k1 - k0
+        if step <= 0:
+            continue  # out of order on the bus: counted by the lateness below
+        missing += step - 1
+        period_err.append(((t1 - t0) / step - t_ns) / 1e6)
+    offsets = [t - k * t_ns for k, t in ticks]
+    base = min(offsets)
+    late_ms = [(o - base) / 1e6 for o in offsets]
+    misses = missing + sum(1 for x in late_ms if x > period_s * 1e3)
+    abs_err = [abs(x) for x in period_err]
+    return {
+        "loaded": load,
+        "seconds": seconds,
+        "full_length": seconds >= FULL_S,
+        "ticks": len(ticks),
+        "period_error_p50_ms": _pct(abs_err, 0.5),
+        "period_error_p99_ms": _pct(abs_err, 0.99),
+        "period_error_max_ms": max(abs_err),
+        "lateness_p99_ms": _pct(late_ms, 0.99),
+        "lateness_max_ms": max(late_ms),
+        "misses": misses,
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=FULL_S, help="seconds per run")
+    add_json_argument(p)
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        idle = measure(args.seconds, False, Path(tmp))
+        loaded = measure(args.seconds, True, Path(tmp))
+    for name, f in (("idle", idle), ("both cores loaded", loaded)):
+        print(
+            f"{name:<18} {f['ticks']:6d} ticks  period error p50 {f['period_error_p50_ms']:.3f} "
+            f"p99 {f['period_error_p99_ms']:.3f} max {f['period_error_max_ms']:.3f} ms  "
+            f"lateness max {f['lateness_max_ms']:.2f} ms  misses {f['misses']}"
+        )
+    short = "" if idle["full_length"] else f"over {args.seconds:g} s, not the full 300 s"
+    budgets = [
+        Budget("6a", "real time idle, period error p99", idle["period_error_p99_ms"],
+               IDLE_P99_MS, "ms", "lower"),
+        Budget("6b", "real time, both cores loaded, period error p99",
+               loaded["period_error_p99_ms"], LOADED_P99_MS, "ms", "lower"),
+        Budget("6c", "real time idle, missed deadlines", float(idle["misses"]), 0.0,
+               "ticks", "lower", note=short),
+    ]  # fmt: skip
+    report("realtime", budgets, {"idle": idle, "loaded": loaded}, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
