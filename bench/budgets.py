@@ -33,7 +33,7 @@ BENCHES: dict[str, tuple[list[str], list[str]]] = {
     "cosim_speed": (["--cycles", "1"], ["--cycles", "1"]),
     "run_speed": (["--cycles", "2", "--ticks", "2000"], ["--cycles", "1", "--ticks", "1000"]),
     "study": (["--variants", "24"], ["--variants", "8"]),
-    "realtime": (["--seconds", "300"], ["--seconds", "30"]),
+    "realtime": (["--seconds", "300"], ["--seconds", "30", "--other-seconds", "20"]),
     "logger": ([], ["--frames", "50000", "--seconds", "3", "--repeat", "2"]),
     "replay_timing": (["--sim-s", "60"], ["--sim-s", "10"]),
     "memory": (["--sim-s", "3600"], ["--sim-s", "300"]),

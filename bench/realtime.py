@@ -5,13 +5,18 @@ realtime``) over a broker this benchmark starts; this process listens on the sam
 and stamps each SIM_TICK on arrival (monotonic clock). Per tick k: the period error
 (arrival_k - arrival_k-1 - T) and the lateness (arrival_k - t0 - k T, t0 the earliest
 offset seen); a miss is a tick more than one period late, or one that never came.
-Twice: on an idle machine, then with both cores loaded by two busy processes at normal
-priority. Prints p50, p99, max and misses of each.
+On an idle machine (``--seconds``), then (``--other-seconds`` each) with both cores
+loaded by two busy processes at normal priority, and both again with the ECUs and the
+broker at ``--rt-priority 10`` (SCHED_FIFO,
+how a hardware-in-the-loop rig runs them; this process, the instrument, then listens at
+the same priority, as a CAN interface stamps frames in hardware; skipped where this user
+may not). Prints p50, p99,
+max and misses of each.
 
 Budget 6: period error p99 at most 1 ms idle and 2 ms loaded; no miss in 5 minutes idle
 (the full run; ``--seconds`` shorter than 300 says so in its figures).
 
-    .venv/bin/python bench/realtime.py [--seconds 300] [--json PATH]
+    .venv/bin/python bench/realtime.py [--seconds 300] [--other-seconds 60] [--json PATH]
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -31,10 +37,12 @@ from typing import Any
 import can
 from budget import Budget, add_json_argument, report
 
+from bus.priority import set_realtime_priority
 from bus.transports.broker import BrokerProcess
 from dbc import contract
 
 IDLE_P99_MS, LOADED_P99_MS, FULL_S = 1.0, 2.0, 300.0
+RT_PRIORITY = 10
 BUSY = "while True:\n    pass\n"
 
 
@@ -70,22 +78,49 @@ def _wait_for(path: Path, procs: Sequence[subprocess.Popen[bytes]], timeout_s: f
         time.sleep(0.02)
 
 
+@contextmanager
+def instrument_priority(rt: int) -> Iterator[None]:
+    """This process (the instrument that stamps the frames) at ``rt`` while it listens,
+    as a rig's CAN interface stamps in hardware; back to the normal scheduler after."""
+    if not rt:
+        yield
+        return
+    set_realtime_priority(rt)
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def may_use_fifo() -> bool:
+    """Whether this user may run processes under SCHED_FIFO (root, CAP_SYS_NICE, rtprio)."""
+    try:
+        soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    except (AttributeError, ValueError):
+        return False
+    return os.geteuid() == 0 or soft >= RT_PRIORITY
+
+
 def _pct(xs: Sequence[float], q: float) -> float:
     s = sorted(xs)
     return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
-def measure(seconds: float, load: bool, tmp: Path) -> dict[str, Any]:
+def measure(seconds: float, load: bool, tmp: Path, rt: int = 0) -> dict[str, Any]:
     db = contract.load_database()
     sim_tick = db.get_message_by_name(contract.SIM_TICK)
     period_s = contract.tick_period_s(db)
-    sock = tmp / f"rt-{int(load)}.sock"
+    run = f"{int(load)}-{rt}"
+    sock = tmp / f"rt-{run}.sock"
     py = sys.executable
     bus_args = ["-i", "loaderbus", "-c", str(sock), "--schedule", "realtime"]
-    with BrokerProcess(sock):
+    if rt:
+        bus_args += ["--rt-priority", str(rt)]
+    broker_options = ["--rt-priority", str(rt)] if rt else []
+    with BrokerProcess(sock, options=broker_options), instrument_priority(rt):
         listen = can.Bus(interface="loaderbus", channel=str(sock))
         try:
-            op_ready, plant_ready = tmp / f"op-{int(load)}", tmp / f"plant-{int(load)}"
+            op_ready, plant_ready = tmp / f"op-{run}", tmp / f"plant-{run}"
             ecus = [
                 [py, "-m", "loaderbus.operator_cli", *bus_args, "--cycles", "6",
                  "--ready-file", str(op_ready)],
@@ -110,7 +145,7 @@ def measure(seconds: float, load: bool, tmp: Path) -> dict[str, Any]:
                     arrivals.setdefault(k, t)
         finally:
             listen.shutdown()
-    return _figures(arrivals, period_s, seconds, load)
+    return {**_figures(arrivals, period_s, seconds, load), "rt_priority": rt}
 
 
 def _figures(
@@ -151,28 +186,46 @@ def _figures(
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=FULL_S, help="seconds per run")
+    p.add_argument("--seconds", type=float, default=FULL_S, help="seconds of the idle run")
+    p.add_argument("--other-seconds", type=float, default=60.0, help="seconds of each other run")
     add_json_argument(p)
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         idle = measure(args.seconds, False, Path(tmp))
-        loaded = measure(args.seconds, True, Path(tmp))
-    for name, f in (("idle", idle), ("both cores loaded", loaded)):
+        loaded = measure(args.other_seconds, True, Path(tmp))
+        fifo = may_use_fifo()
+        idle_rt = measure(args.other_seconds, False, Path(tmp), RT_PRIORITY) if fifo else None
+        rt = measure(args.other_seconds, True, Path(tmp), RT_PRIORITY) if fifo else None
+    runs = [("idle", idle), ("both cores loaded", loaded)]
+    if idle_rt is not None and rt is not None:
+        runs.append((f"idle, --rt-priority {RT_PRIORITY}", idle_rt))
+        runs.append((f"loaded, --rt-priority {RT_PRIORITY}", rt))
+    for name, f in runs:
         print(
-            f"{name:<18} {f['ticks']:6d} ticks  period error p50 {f['period_error_p50_ms']:.3f} "
+            f"{name:<28} {f['ticks']:6d} ticks  period error p50 {f['period_error_p50_ms']:.3f} "
             f"p99 {f['period_error_p99_ms']:.3f} max {f['period_error_max_ms']:.3f} ms  "
             f"lateness max {f['lateness_max_ms']:.2f} ms  misses {f['misses']}"
         )
     short = "" if idle["full_length"] else f"over {args.seconds:g} s, not the full 300 s"
     budgets = [
         Budget("6a", "real time idle, period error p99", idle["period_error_p99_ms"],
-               IDLE_P99_MS, "ms", "lower"),
+               IDLE_P99_MS, "ms", "lower", note="the normal scheduler"),
+        Budget("6a", "real time idle, period error p99",
+               None if idle_rt is None else idle_rt["period_error_p99_ms"], IDLE_P99_MS, "ms",
+               "lower", note=f"--rt-priority {RT_PRIORITY}"
+               + ("" if idle_rt is not None else ": not permitted here")),
         Budget("6b", "real time, both cores loaded, period error p99",
-               loaded["period_error_p99_ms"], LOADED_P99_MS, "ms", "lower"),
+               loaded["period_error_p99_ms"], LOADED_P99_MS, "ms", "lower",
+               note="the normal scheduler"),
+        Budget("6b", "real time, both cores loaded, period error p99",
+               None if rt is None else rt["period_error_p99_ms"], LOADED_P99_MS, "ms", "lower",
+               note=f"--rt-priority {RT_PRIORITY}"
+               + ("" if rt is not None else ": not permitted here")),
         Budget("6c", "real time idle, missed deadlines", float(idle["misses"]), 0.0,
                "ticks", "lower", note=short),
     ]  # fmt: skip
-    report("realtime", budgets, {"idle": idle, "loaded": loaded}, args.json)
+    figures = {"idle": idle, "loaded": loaded, "idle_rt": idle_rt, "loaded_rt": rt}
+    report("realtime", budgets, figures, args.json)
     return 0
 
 

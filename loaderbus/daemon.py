@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterable, Sequence
 import can
 
 from bus.ecu import EcuRunner, Mode, serve
+from bus.priority import MAX_PRIORITY, MIN_PRIORITY, PriorityError, set_realtime_priority
 from bus.transports import BusSpec, add_interlock_argument, check_interlock
 from dbc.errors import LinkError
 from loaderbus.command import error_line, stop_on_signals
@@ -111,12 +112,35 @@ def add_runtime_arguments(parser: argparse.ArgumentParser, default_schedule: str
         metavar="PATH",
         help="create PATH once the bus is open (for orchestrators that start in order)",
     )
+    g.add_argument(
+        "--rt-priority",
+        type=rt_priority_argument,
+        default=0,
+        metavar="N",
+        help="run under SCHED_FIFO at priority N (1-99), as a hardware-in-the-loop rig "
+        "runs its ECUs: with --schedule realtime the ticks keep their deadlines while "
+        "other processes load the cores; needs root or CAP_SYS_NICE (default: the "
+        "normal scheduler)",
+    )
     g.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv)")
     g.add_argument(
         "--log-level",
         choices=["DEBUG", "INFO", "WARNING", "ERROR"],
         help="log level (overrides -v; default WARNING); logs go to stderr",
     )
+
+
+def rt_priority_argument(text: str) -> int:
+    """argparse type of ``--rt-priority``: a SCHED_FIFO priority, 1..99."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not MIN_PRIORITY <= value <= MAX_PRIORITY:
+        raise argparse.ArgumentTypeError(
+            f"a SCHED_FIFO priority is {MIN_PRIORITY}..{MAX_PRIORITY}, got {value}"
+        )
+    return value
 
 
 def add_fmu_arguments(parser: argparse.ArgumentParser, role: str) -> None:
@@ -166,6 +190,12 @@ def run_daemon(
     (``PROG: bus lost: hub at ws://... closed the connection``), never a traceback.
     """
     check_interlock(spec, args.physical_bus, sends)
+    if args.rt_priority:
+        try:
+            set_realtime_priority(args.rt_priority)
+        except PriorityError as e:
+            print(f"{prog}: error: {e}", file=sys.stderr)
+            return 1
     with stop_on_signals() as stop:
         try:
             serve(

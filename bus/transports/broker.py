@@ -41,6 +41,7 @@ from pathlib import Path
 
 from bus.frames import fields_problem
 from bus.lifecycle import ChildError, ChildProcess, die_with_parent, module_argv
+from bus.priority import set_realtime_priority
 from bus.transports import wire
 from dbc.errors import LinkError
 
@@ -396,6 +397,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--max-clients", type=int, default=MAX_CLIENTS)
     p.add_argument("--max-backlog", type=int, default=MAX_BACKLOG, help="bytes")
     p.add_argument("--stall-time", type=float, default=STALL_TIME_S, metavar="S")
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="forward under SCHED_FIFO at priority N (1-99), beside ECUs run so",
+    )
     p.add_argument("-v", "--verbose", action="count", default=0)
     return p.parse_args(argv)
 
@@ -409,6 +417,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(levelname)s broker: %(message)s",
     )
     try:
+        if args.rt_priority:
+            set_realtime_priority(args.rt_priority)
         path = socket_path(args.socket)
         broker = Broker(
             path,

@@ -13,6 +13,7 @@ from bus.transports.gateway import MIN_TOKEN, GatewayProcess, parse_address, rea
 from bus.transports.hub import DEFAULT_PORT, Hub, HubError
 from dbc.errors import BadInput
 from loaderbus.command import OneLineParser, run_command, stop_on_signals
+from loaderbus.daemon import rt_priority_argument
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +56,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help=f"the shared secret (at least {MIN_TOKEN} bytes) clients must present",
     )
+    parser.add_argument(
+        "--rt-priority",
+        type=rt_priority_argument,
+        default=0,
+        metavar="N",
+        help="run the broker under SCHED_FIFO at priority N (1-99), beside ECUs started "
+        "with the same flag, so that frames keep their timing while other processes load "
+        "the cores; needs root or CAP_SYS_NICE",
+    )
     remote = parser.add_argument_group("python-can-remote hub (--remote)")
     remote.add_argument(
         "--remote",
@@ -83,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
             path = socket_path(args.name)
         except ValueError as exc:
             raise BadInput(f"--name: {exc}") from exc
-        server = BrokerProcess(path, output=sys.stderr.fileno(), options=["-v"])
+        rt = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+        server = BrokerProcess(path, output=sys.stderr.fileno(), options=["-v", *rt])
         where = f"{path} (-i loaderbus -c {args.name})"
     gateway = _gateway(args, server)
     with stop_on_signals() as stop:

@@ -1,0 +1,71 @@
+"""``--rt-priority``: an ECU under SCHED_FIFO, as a hardware-in-the-loop rig runs it
+(bus.priority, loaderbus.daemon)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+from helpers.processes import run, running, wait_until
+
+from bus import priority
+
+
+def test_a_priority_outside_1_to_99_is_refused() -> None:
+    for bad in (0, 100, -3):
+        with pytest.raises(ValueError, match=r"1\.\.99"):
+            priority.set_realtime_priority(bad)
+
+
+def test_a_refused_priority_says_what_would_allow_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(pid: int, policy: int, param: os.sched_param) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    with pytest.raises(priority.PriorityError, match="CAP_SYS_NICE") as err:
+        priority.set_realtime_priority(10)
+    assert "ulimit -r" in str(err.value)
+
+
+@pytest.mark.parametrize("value", ["0", "100", "high"])
+def test_the_command_line_refuses_a_bad_priority_before_anything_starts(value: str) -> None:
+    res = run([sys.executable, "-m", "loaderbus.plant_cli", "--rt-priority", value], timeout=60)
+    assert res.returncode == 2
+    assert "--rt-priority" in res.stderr and "Traceback" not in res.stderr
+
+
+@pytest.mark.skipif(
+    not hasattr(os, "sched_setscheduler") or os.geteuid() != 0,
+    reason="SCHED_FIFO needs root or CAP_SYS_NICE",
+)
+@pytest.mark.parametrize("module", ["loaderbus.plant_cli", "loaderbus.operator_cli"])
+def test_an_ecu_runs_its_ticks_under_sched_fifo(module: str, tmp_path: Path) -> None:
+    ready = tmp_path / "ready"
+    argv = [sys.executable, "-m", module, "-i", "virtual", "-c", "rt-test",
+            "--schedule", "realtime", "--rt-priority", "7", "--ready-file", str(ready)]  # fmt: skip
+    with running(argv) as proc:
+        wait_until(lambda: ready.exists() or proc.poll() is not None, 60, "the ECU to start")
+        assert proc.poll() is None, proc.communicate()
+        assert os.sched_getscheduler(proc.pid) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO
+        assert priority.realtime_priority(proc.pid) == 7
+    assert priority.realtime_priority(os.getpid()) == 0  # the test itself untouched
+
+
+@pytest.mark.skipif(
+    not hasattr(os, "sched_setscheduler") or os.geteuid() != 0,
+    reason="SCHED_FIFO needs root or CAP_SYS_NICE",
+)
+def test_what_a_prioritised_process_starts_runs_under_the_normal_scheduler() -> None:
+    code = (
+        "import os, subprocess, sys\n"
+        "from bus.priority import set_realtime_priority, realtime_priority\n"
+        "set_realtime_priority(5)\n"
+        "probe = 'import os; print(os.sched_getscheduler(0))'\n"
+        "child = subprocess.run([sys.executable, '-c', probe], capture_output=True, text=True)\n"
+        "print(realtime_priority(), child.stdout.strip())\n"
+    )
+    res = run([sys.executable, "-c", code], timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == ["5", str(os.SCHED_OTHER)]
