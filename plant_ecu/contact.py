@@ -34,6 +34,10 @@ from plant_ecu.machine import MachineParams
 
 Kind = Literal["NONE", "RECEIVER", "PILE"]
 
+#: Added to the bucket's reach in the cheap "far from the receiver" test (m): never lets a
+#: rounding difference skip a check that would have found a contact.
+BUCKET_REACH_MARGIN = 0.05
+
 
 @dataclass(slots=True)
 class ContactOut:
@@ -54,6 +58,7 @@ class Contact:
         "_body_y",
         "_bucket_half_width",
         "_bucket_points",
+        "_bucket_reach_sq",
         "_edge",
         "_half_width",
         "_heel",
@@ -85,6 +90,10 @@ class Contact:
         self._heel = (bk.heel_d, bk.heel_y)
         self._bucket_half_width = 0.5 * bk.width
         self._bucket_points = (self._edge, self._heel, (0.0, 0.0))
+        # every checked bucket point lies within this of the pin, seen from above (plus a
+        # margin that keeps the cheap test below on the safe side of rounding)
+        reach = max(math.hypot(d, y) for d, y in self._bucket_points) + self._bucket_half_width
+        self._bucket_reach_sq = (reach + BUCKET_REACH_MARGIN) ** 2
         # reach of every checked point from the hinge (for the cheap "near" tests)
         front = self._l_f + linkage.pivot_d + linkage.length
         front += max(math.hypot(d, y) for d, y in self._bucket_points)
@@ -203,6 +212,13 @@ class Contact:
             for px, pz in body:
                 if site.over_receiver(px, pz):
                     return True
+        # the bucket's outline lies within its reach of the pin: when that disc misses the
+        # footprint, no point is over the body and no segment crosses a board
+        pin_x, pin_z = pose.x - arm.pin_d * ct, pose.z - arm.pin_d * st
+        dx = max(site.rx_min - pin_x, pin_x - site.rx_max, 0.0)
+        dz = max(site.rz_min - pin_z, pin_z, 0.0)
+        if dx * dx + dz * dz > self._bucket_reach_sq:
+            return False
         bw = self._bucket_half_width
         floor = site.receiver_floor
         for side in (1.0, -1.0):
