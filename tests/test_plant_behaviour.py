@@ -376,7 +376,18 @@ def test_driving_the_body_into_the_pile_is_a_collision(
     s = wl.state()
     assert s.collision == "PILE"
     assert s.faults["VEHICLE"][0].spn == int(Dtc.MACHINE_IN_PILE)
-    assert s.speed_mps == 0.0
+    # a step that would enter is undone: the machine creeps in by less than one step's
+    # travel (a few mm over a few ticks at a 5 ms step), then stands, full throttle or not
+    x_hit = s.x_m
+    for _ in range(5):
+        wl.step(C(throttle=1.0, direction=1, kickdown=True), 0.02)
+    at_rest = wl.state()
+    assert abs(at_rest.x_m - x_hit) < 0.02
+    for _ in range(25):
+        wl.step(C(throttle=1.0, direction=1, kickdown=True), 0.02)
+        s = wl.state()
+        assert s.collision == "PILE"
+        assert s.speed_mps == 0.0 and s.x_m == at_rest.x_m
 
 
 # ---------------------------------------------------------------- numerics
