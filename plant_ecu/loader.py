@@ -1,6 +1,6 @@
 """The assembled wheel loader: the subsystems, and the wiring that couples them.
 
-Every internal step ``dt`` (``[numerics] dt``, 1 ms by default) runs the wiring list of
+Every internal step ``dt`` (``[numerics] dt``, 5 ms by default) runs the wiring list of
 :meth:`WheelLoader._substep`: one subsystem per line, in step order, each taking the
 controls and the records of the subsystems before it and returning its own record
 (reused from step to step: read it, do not keep it). In short: transmission ->
