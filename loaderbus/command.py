@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
+import faulthandler
 import logging
 import math
 import os
@@ -80,11 +81,17 @@ class Stop(threading.Event):
 def stop_on_signals(
     stop: Stop | None = None,
     signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT),
+    *,
+    exit_after_s: float | None = None,
 ) -> Iterator[Stop]:
     """``with stop_on_signals() as stop:`` SIGTERM and SIGINT set ``stop`` inside the block.
 
     The handlers that were installed before are restored on leaving it (also on an
     error), so a library caller (a test, ``loaderbus run``) keeps its own.
+    ``exit_after_s``: a service's bound on stopping. When the block has not been left
+    that long after the first signal, every thread's stack goes to stderr (where the
+    stop hung) and the process exits with code 1, so that a parent's death (SIGTERM by
+    ``PR_SET_PDEATHSIG``) never leaves it running.
     """
     event = stop if stop is not None else Stop()
     if threading.current_thread() is not threading.main_thread():
@@ -92,15 +99,19 @@ def stop_on_signals(
         return
 
     def _handler(signum: int, _frame: object) -> None:
-        log.info("signal %d: stopping", signum)
         if event.signum is None:
             event.signum = signum
+            if exit_after_s is not None:
+                faulthandler.dump_traceback_later(exit_after_s, exit=True)
         event.set()
+        log.info("signal %d: stopping", signum)
 
     previous = {s: signal.signal(s, _handler) for s in signals}
     try:
         yield event
     finally:
+        if exit_after_s is not None:
+            faulthandler.cancel_dump_traceback_later()
         for s, handler in previous.items():
             signal.signal(s, handler)
 

@@ -48,6 +48,11 @@ def split_sets(
     return own, site
 
 
+#: Wall-clock seconds an ECU may take to stop after a signal (send its last frames, close
+#: the bus); after that it prints where it hung and exits 1, never outliving its parent.
+STOP_BOUND_S = 10.0
+
+
 def add_set_argument(
     group: argparse._ActionsContainer,
     dest: str = "sets",
@@ -196,7 +201,7 @@ def run_daemon(
         except PriorityError as e:
             print(f"{prog}: error: {e}", file=sys.stderr)
             return 1
-    with stop_on_signals() as stop:
+    with stop_on_signals(exit_after_s=STOP_BOUND_S) as stop:
         try:
             serve(
                 spec,

@@ -337,3 +337,25 @@ def test_stop_on_signals_sets_the_event_and_restores_the_handlers() -> None:
         assert signal.getsignal(signal.SIGTERM) is mine  # restored after an error too
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+HANGS_ON_STOP = """
+import sys, time
+from loaderbus.command import stop_on_signals
+with stop_on_signals(exit_after_s=float(sys.argv[1])) as stop:
+    print("ready", flush=True)
+    stop.wait(60)
+    time.sleep(60)  # a stop that hangs (sleep resumes after the handler ran)
+print("left the block", flush=True)
+"""
+
+
+def test_a_service_whose_stop_hangs_says_where_and_exits() -> None:
+    with running([sys.executable, "-c", HANGS_ON_STOP, "1.0"]) as proc:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 1
+    assert "left the block" not in out
+    # every thread's stack, the main one in the sleep that hung (line 7 of the script)
+    assert "most recent call first" in err and 'File "<string>", line 7' in err

@@ -40,6 +40,9 @@ log = logging.getLogger(__name__)
 
 #: Wall-clock seconds spent, after a stop signal, logging frames already received.
 DRAIN_S = 0.5
+#: Wall-clock seconds a stop signal may take to finalise the file and close the bus;
+#: after that the logger prints where it hung and exits (the file is recoverable).
+STOP_BOUND_S = 10.0
 
 
 #: One line for ``loaderbus --help``.
@@ -125,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     db_text = None if args.dbc is None else read_dbc(args.dbc, "--dbc")
     _check_output(args)
     spec = spec_from_args(args)
-    with stop_on_signals() as stop, contextlib.ExitStack() as resources:
+    with stop_on_signals(exit_after_s=STOP_BOUND_S) as stop, contextlib.ExitStack() as resources:
         if args.start_hub:
             hub = start_server(spec)
             if hub is not None:
