@@ -155,7 +155,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=5.0, help="seconds of live traffic")
     add_json_argument(p)
     args = p.parse_args(argv)
-    frames = session_frames(args.frames / FRAMES_PER_SIM_S)[: args.frames]
+    # as received from one bus: no in-process channel name (BLF wants a small number)
+    frames = [
+        can.Message(timestamp=f.timestamp, arbitration_id=f.arbitration_id,
+                    is_extended_id=f.is_extended_id, dlc=f.dlc, data=f.data)
+        for f in session_frames(args.frames / FRAMES_PER_SIM_S)[: args.frames]
+    ]  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         same = same_frames(frames, tmp, args.repeat)
@@ -171,7 +176,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"logged {lv['logged']} of {lv['sent']} ({lv['lost']} lost) = {lv['logged_fps']:.0f} f/s"
     )
     print(f"mcap -> Rerun recording: {rerun_fps:.0f} frames/s")
-    live_note = f"{lv['lost']} lost; the sender offered {lv['sender_fps']:.0f} f/s"
+    live_note = (
+        f"took in {lv['logged_fps']:.0f} f/s, {lv['lost']} of {lv['sent']} lost "
+        f"(0 counts when any is lost); the sender offered {lv['sender_fps']:.0f} f/s"
+    )
     budgets = [
         Budget("7a", "logger .mcap against can.Logger .blf, same frames",
                same[".mcap"] / same[".blf"], 1.0, "x the BLF rate", "higher",
