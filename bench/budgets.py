@@ -9,6 +9,7 @@ benchmark itself failed.
     .venv/bin/python bench/budgets.py            # the full lengths (about 20 minutes)
     .venv/bin/python bench/budgets.py --quick    # shortened runs (about 3 minutes)
     .venv/bin/python bench/budgets.py --only realtime --only memory
+    .venv/bin/python bench/budgets.py --readme README.md   # and the table into the README
 """
 
 from __future__ import annotations
@@ -80,11 +81,31 @@ def table(docs: dict[str, dict[str, Any] | None], errors: dict[str, str]) -> lis
     return lines
 
 
+BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
+
+
+def write_readme(path: Path, block: list[str]) -> None:
+    """Replace what stands between the markers in ``path`` with ``block``."""
+    text = path.read_text(encoding="utf-8")
+    start, end = text.find(BEGIN), text.find(END)
+    if start < 0 or end < start:
+        raise SystemExit(f"{path}: no {BEGIN} ... {END} markers")
+    body = "\n".join(block)
+    path.write_text(text[: start + len(BEGIN)] + "\n" + body + "\n" + text[end:], encoding="utf-8")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="shortened runs")
     p.add_argument("--only", action="append", choices=sorted(BENCHES), help="only these")
     p.add_argument("--out", type=Path, default=OUT, help=f"JSON output (default {OUT})")
+    p.add_argument(
+        "--readme",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="also put the table between the bench:begin/end markers of this file",
+    )
     args = p.parse_args(argv)
     chosen = [n for n in BENCHES if not args.only or n in args.only]
     docs: dict[str, dict[str, Any] | None] = {}
@@ -104,6 +125,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         encoding="utf-8",
     )
     print(f"(figures in {args.out})")
+    if args.readme is not None:
+        kind = "quick" if args.quick else "full"
+        head = f"`make bench`, {kind} run, {time.strftime('%Y-%m-%d')}:"
+        write_readme(args.readme, [head, "", "```", *lines, "```"])
     return 1 if any(d is None for d in docs.values()) else 0
 
 

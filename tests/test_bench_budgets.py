@@ -53,3 +53,17 @@ def test_the_table_shows_shortfalls_and_failed_benchmarks() -> None:
 def test_every_benchmark_in_the_table_exists_and_takes_json(name: str) -> None:
     source = (BENCH / f"{name}.py").read_text(encoding="utf-8")
     assert "add_json_argument" in source and "report(" in source
+
+
+def test_the_table_goes_between_the_readme_markers_and_nowhere_else(tmp_path: Path) -> None:
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\nbefore\n{budgets.BEGIN}\nold table\n{budgets.END}\nafter\n")
+    budgets.write_readme(readme, ["```", "new table", "```"])
+    text = readme.read_text()
+    assert "old table" not in text and "new table" in text
+    assert text.startswith("# x\nbefore\n") and text.endswith(f"{budgets.END}\nafter\n")
+    budgets.write_readme(readme, ["again"])  # idempotent: the markers stay
+    assert readme.read_text().count(budgets.BEGIN) == 1 and "new table" not in readme.read_text()
+    (tmp_path / "bare.md").write_text("no markers\n")
+    with pytest.raises(SystemExit, match="markers"):
+        budgets.write_readme(tmp_path / "bare.md", ["x"])
