@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from budget import Budget, add_json_argument, report
+from budget import Budget, add_json_argument, percentile, report
 
 from loaderbus import scenario
 from loaderbus.cosim import CoSimulation, run_cosim
@@ -40,11 +40,6 @@ def _timed(fn: Callable[..., Any], into: list[float]) -> Callable[..., Any]:
         return out
 
     return wrapper
-
-
-def _p(values: Sequence[float], q: float) -> float:
-    s = sorted(values)
-    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -92,8 +87,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         figures[name] = {
             "ticks": len(us),
             "mean_us": statistics.fmean(us),
-            "p50_us": _p(us, 0.5),
-            "p99_us": _p(us, 0.99),
+            "p50_us": percentile(us, 0.5),
+            "p99_us": percentile(us, 0.99),
             "max_us": max(us),
         }
         f = figures[name]

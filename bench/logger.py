@@ -27,13 +27,13 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import can
 from budget import Budget, add_json_argument, report
-from logger_throughput import session_frames
+from logger_throughput import best_of, session_frames
 
 from bus.mcaplog.reader import iter_frames, load_log
 from bus.transports.broker import BrokerProcess
@@ -68,15 +68,6 @@ t1 = time.perf_counter()
 print(sent, t1 - t0, flush=True)
 bus.shutdown()
 """
-
-
-def best_of(repeat: int, fn: Callable[[], Any]) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def write_all(frames: Sequence[can.Message], path: Path) -> None:

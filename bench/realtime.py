@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import can
-from budget import Budget, add_json_argument, report
+from budget import Budget, add_json_argument, percentile, report
 
 from bus.priority import set_realtime_priority
 from bus.transports.broker import BrokerProcess
@@ -99,11 +99,6 @@ def may_use_fifo() -> bool:
     except (AttributeError, ValueError):
         return False
     return os.geteuid() == 0 or soft >= RT_PRIORITY
-
-
-def _pct(xs: Sequence[float], q: float) -> float:
-    s = sorted(xs)
-    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
 def measure(seconds: float, load: bool, tmp: Path, rt: int = 0) -> dict[str, Any]:
@@ -175,10 +170,10 @@ def _figures(
         "seconds": seconds,
         "full_length": seconds >= FULL_S,
         "ticks": len(ticks),
-        "period_error_p50_ms": _pct(abs_err, 0.5),
-        "period_error_p99_ms": _pct(abs_err, 0.99),
+        "period_error_p50_ms": percentile(abs_err, 0.5),
+        "period_error_p99_ms": percentile(abs_err, 0.99),
         "period_error_max_ms": max(abs_err),
-        "lateness_p99_ms": _pct(late_ms, 0.99),
+        "lateness_p99_ms": percentile(late_ms, 0.99),
         "lateness_max_ms": max(late_ms),
         "misses": misses,
     }

@@ -22,7 +22,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from budget import Budget, add_json_argument, report
+from budget import Budget, add_json_argument, percentile, report
 from logger_throughput import session_frames
 
 from bus.mcaplog.reader import iter_frames
@@ -48,11 +48,6 @@ with open(sys.argv[2], "w") as f:
     f.write("\n".join(map(str, stamps)))
 print(len(stamps), flush=True)
 """
-
-
-def _pct(xs: Sequence[float], q: float) -> float:
-    s = sorted(xs)
-    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -102,8 +97,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     figures = {
         "frames": len(stamps),
         "speed": args.speed,
-        "error_p50_ms": _pct(err_ms, 0.5),
-        "error_p99_ms": _pct(err_ms, 0.99),
+        "error_p50_ms": percentile(err_ms, 0.5),
+        "error_p99_ms": percentile(err_ms, 0.99),
         "error_max_ms": max(err_ms),
     }
     print(
