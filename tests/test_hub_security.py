@@ -319,6 +319,7 @@ def test_connection_count_is_bounded(free_port: int) -> None:
 
 def test_a_stalled_client_is_dropped_and_stalls_nobody(free_port: int) -> None:
     n = 20_000
+    LEAD = 2_000  # below 10 x the --max-backlog of 500
     with Hub(port=free_port, options=["--max-backlog", "500", "--stall-time", "0.5"]) as hub:
         stalled = RawClient(free_port, rcvbuf=4096)
         try:
@@ -337,6 +338,15 @@ def test_a_stalled_client_is_dropped_and_stalls_nobody(free_port: int) -> None:
                 reader = threading.Thread(target=read)
                 reader.start()
                 for i in range(n):
+                    # never more than LEAD frames ahead of the reader: a reader that keeps
+                    # taking frames is not one to drop, however slow python-can-remote's
+                    # byte-wise client is beside this sender (ten times the backlog bound
+                    # behind, the hub drops it at once); the stalled one gets all n queued
+                    if i - len(seen) > LEAD:
+                        deadline = time.monotonic() + 60.0
+                        while i - len(seen) > LEAD // 2:
+                            assert reader.is_alive() and time.monotonic() < deadline, "reader"
+                            time.sleep(0.001)
                     a.send(can.Message(arbitration_id=0x18FF0000, data=i.to_bytes(4, "little")))
                 reader.join()
                 assert seen == list(range(n))  # the reader got everything, in order
