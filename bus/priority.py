@@ -11,6 +11,7 @@ throttling), so a stuck ECU cannot take a machine down.
 
 from __future__ import annotations
 
+import argparse
 import os
 
 #: Lowest and highest SCHED_FIFO priority Linux accepts.
@@ -41,6 +42,19 @@ def set_realtime_priority(priority: int, pid: int = 0) -> None:
             "CAP_SYS_NICE (setcap cap_sys_nice+ep on the interpreter) or an rtprio limit "
             "(ulimit -r, /etc/security/limits.conf) of at least that"
         ) from e
+
+
+def priority_argument(text: str) -> int:
+    """argparse type of ``--rt-priority``: a SCHED_FIFO priority, 1..99."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not MIN_PRIORITY <= value <= MAX_PRIORITY:
+        raise argparse.ArgumentTypeError(
+            f"a SCHED_FIFO priority is {MIN_PRIORITY}..{MAX_PRIORITY}, got {value}"
+        )
+    return value
 
 
 def realtime_priority(pid: int = 0) -> int:

@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterable, Sequence
 import can
 
 from bus.ecu import EcuRunner, Mode, serve
-from bus.priority import MAX_PRIORITY, MIN_PRIORITY, PriorityError, set_realtime_priority
+from bus.priority import PriorityError, priority_argument, set_realtime_priority
 from bus.transports import BusSpec, add_interlock_argument, check_interlock
 from dbc.errors import LinkError
 from loaderbus.command import error_line, stop_on_signals
@@ -119,7 +119,7 @@ def add_runtime_arguments(parser: argparse.ArgumentParser, default_schedule: str
     )
     g.add_argument(
         "--rt-priority",
-        type=rt_priority_argument,
+        type=priority_argument,
         default=0,
         metavar="N",
         help="run under SCHED_FIFO at priority N (1-99), as a hardware-in-the-loop rig "
@@ -133,19 +133,6 @@ def add_runtime_arguments(parser: argparse.ArgumentParser, default_schedule: str
         choices=["DEBUG", "INFO", "WARNING", "ERROR"],
         help="log level (overrides -v; default WARNING); logs go to stderr",
     )
-
-
-def rt_priority_argument(text: str) -> int:
-    """argparse type of ``--rt-priority``: a SCHED_FIFO priority, 1..99."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if not MIN_PRIORITY <= value <= MAX_PRIORITY:
-        raise argparse.ArgumentTypeError(
-            f"a SCHED_FIFO priority is {MIN_PRIORITY}..{MAX_PRIORITY}, got {value}"
-        )
-    return value
 
 
 def add_fmu_arguments(parser: argparse.ArgumentParser, role: str) -> None:

@@ -69,3 +69,18 @@ def test_what_a_prioritised_process_starts_runs_under_the_normal_scheduler() -> 
     res = run([sys.executable, "-c", code], timeout=60)
     assert res.returncode == 0, res.stderr
     assert res.stdout.split() == ["5", str(os.SCHED_OTHER)]
+
+
+def test_the_hub_refuses_a_priority_it_cannot_give_a_remote_hub() -> None:
+    res = run(
+        [sys.executable, "-m", "loaderbus.cli", "hub", "--remote", "--rt-priority", "5"],
+        timeout=60,
+    )
+    assert res.returncode == 2
+    assert "--rt-priority" in res.stderr and "--remote" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def test_the_broker_refuses_a_bad_priority_as_the_ecus_do() -> None:
+    res = run([sys.executable, "-m", "bus.transports.broker", "--rt-priority", "0"], timeout=60)
+    assert res.returncode == 2 and "--rt-priority" in res.stderr

@@ -41,7 +41,7 @@ from pathlib import Path
 
 from bus.frames import fields_problem
 from bus.lifecycle import ChildError, ChildProcess, die_with_parent, module_argv
-from bus.priority import set_realtime_priority
+from bus.priority import priority_argument, set_realtime_priority
 from bus.transports import wire
 from dbc.errors import LinkError
 
@@ -399,7 +399,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--stall-time", type=float, default=STALL_TIME_S, metavar="S")
     p.add_argument(
         "--rt-priority",
-        type=int,
+        type=priority_argument,
         default=0,
         metavar="N",
         help="forward under SCHED_FIFO at priority N (1-99), beside ECUs run so",

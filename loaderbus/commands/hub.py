@@ -8,12 +8,12 @@ import sys
 from pathlib import Path
 
 from bus.lifecycle import ChildProcess
+from bus.priority import priority_argument
 from bus.transports.broker import DEFAULT_NAME, BrokerProcess, socket_path
 from bus.transports.gateway import MIN_TOKEN, GatewayProcess, parse_address, read_token
 from bus.transports.hub import DEFAULT_PORT, Hub, HubError
 from dbc.errors import BadInput
 from loaderbus.command import OneLineParser, run_command, stop_on_signals
-from loaderbus.daemon import rt_priority_argument
 
 log = logging.getLogger(__name__)
 
@@ -58,12 +58,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--rt-priority",
-        type=rt_priority_argument,
+        type=priority_argument,
         default=0,
         metavar="N",
         help="run the broker under SCHED_FIFO at priority N (1-99), beside ECUs started "
         "with the same flag, so that frames keep their timing while other processes load "
-        "the cores; needs root or CAP_SYS_NICE",
+        "the cores; needs root or CAP_SYS_NICE (the broker only, not --remote)",
     )
     remote = parser.add_argument_group("python-can-remote hub (--remote)")
     remote.add_argument(
@@ -86,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
     """Start the bus, wait for SIGTERM/SIGINT or its death; exit code."""
     server: ChildProcess
     if args.remote or args.host is not None or args.port is not None:
+        if args.rt_priority:
+            raise BadInput("--rt-priority is for the loaderbus broker, not a --remote hub")
         hub = Hub(args.host or "127.0.0.1", args.port or DEFAULT_PORT, stderr=sys.stderr.fileno())
         server, where = hub, f"{hub.channel} (-i remote -c {hub.channel})"
     else:
