@@ -19,6 +19,7 @@ import can
 import pytest
 from helpers.processes import alive, python_env, running, wait_until
 
+from bus.frames import fields_problem
 from bus.transports import BusSpec, close_bus, open_bus, wire
 from bus.transports.broker import BrokerError, BrokerProcess, listening, runtime_dir, socket_path
 from bus.transports.lbus import LoaderbusBus
@@ -171,6 +172,27 @@ def test_bad_frames_are_dropped_for_their_sender_alone(broker: BrokerProcess, so
         attacker.close()
         close_bus(a)
         close_bus(b)
+
+
+def test_the_record_check_is_the_frame_rules_verdict() -> None:
+    """wire.record_problem (the broker's and the clients' check, a table lookup) refuses
+    exactly what bus.frames' rules refuse, over every shape a record can have."""
+    ids = (0, 0x7FF, 0x800, (1 << 29) - 1, 1 << 29, 0xFFFFFFFF)
+    stamps = (0.0, -1.5, 1e300, float("inf"), float("-inf"), float("nan"))
+    checked = 0
+    for flags in range(256):
+        for dlc in (0, 1, 7, 8, 9, 12, 15, 16, 63, 64, 65, 255):
+            for n in (0, 1, 7, 8, 9, 12, 13, 16, 48, 64):
+                for arb, ts in zip(ids, stamps, strict=True):
+                    body = struct.pack("<IBBd", arb, flags, dlc, ts) + bytes(n)
+                    record = struct.pack("<HB", len(body) + 1, wire.FRAME) + body
+                    problem = wire.record_problem(record, 0, len(record))
+                    bits = tuple(bool(flags & b) for b in (1, 2, 4, 8, 16, 32))
+                    expected = fields_problem(arb, bits, dlc, bytes(n), ts)  # type: ignore[arg-type]
+                    expected = expected if flags < 64 else "unknown flags"
+                    assert (problem is None) == (expected is None), (arb, flags, dlc, n, ts)
+                    checked += problem is None
+    assert checked > 100  # the good shapes are among them
 
 
 @pytest.mark.parametrize(

@@ -9,7 +9,7 @@ where a mesh of peers would not. The broker:
   reachable from this machine and this user only; a network listener is opt-in
   (``--listen``, TLS and a shared token; see :mod:`bus.transports.gateway`);
 - reads records (:mod:`bus.transports.wire`) without ever allocating from a length it
-  was not checked against, checks every frame (:func:`bus.frames.fields_problem`), drops
+  was not checked against, checks every frame (:func:`bus.transports.wire.record_problem`), drops
   a bad one and counts it for its sender alone, and ends the connection of a client
   that breaks the format;
 - never blocks: what a client cannot take yet waits in its own buffer; a client whose
@@ -27,11 +27,10 @@ import argparse
 import contextlib
 import logging
 import os
-import selectors
+import select
 import signal
 import socket
 import stat
-import struct
 import sys
 import threading
 import time
@@ -39,13 +38,14 @@ from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
-from bus.frames import fields_problem
 from bus.lifecycle import ChildError, ChildProcess, die_with_parent, module_argv
 from bus.priority import priority_argument, set_realtime_priority
 from bus.transports import wire
 from dbc.errors import LinkError
 
 log = logging.getLogger(__name__)
+
+_READ_EVENTS = select.EPOLLIN | select.EPOLLHUP | select.EPOLLERR
 
 #: Clients served at a time.
 MAX_CLIENTS = 64
@@ -62,7 +62,6 @@ WATCH_INTERVAL_S = 0.1
 READ_SIZE = 64 * 1024
 #: Name of the default bus.
 DEFAULT_NAME = "default"
-_RID = struct.Struct("<IBBd")
 
 
 class BrokerError(LinkError):
@@ -113,6 +112,7 @@ def listening(path: Path) -> bool:
 class _Client:
     __slots__ = (
         "accepted",
+        "fd",
         "inbuf",
         "last_taken",
         "name",
@@ -126,6 +126,7 @@ class _Client:
 
     def __init__(self, sock: socket.socket, number: int) -> None:
         self.sock = sock
+        self.fd = sock.fileno()
         self.number = number
         self.name = f"client {number}"
         self.inbuf = bytearray()
@@ -158,9 +159,10 @@ class Broker:
         self._clients: dict[socket.socket, _Client] = {}
         self._rx = bytearray(READ_SIZE)
         self._rxview = memoryview(self._rx)
-        self._sel = selectors.DefaultSelector()
+        self._by_fd: dict[int, _Client] = {}
+        self._poll = select.epoll()
         self._listener = self._bind(path)
-        self._sel.register(self._listener, selectors.EVENT_READ)
+        self._poll.register(self._listener.fileno(), select.EPOLLIN)
 
     def _bind(self, path: Path) -> socket.socket:
         if path.exists() or path.is_symlink():
@@ -182,18 +184,20 @@ class Broker:
     # ------------------------------------------------------------------ the loop
     def serve(self, stop: threading.Event) -> None:
         next_watch = 0.0
+        listener = self._listener.fileno()
+        by_fd = self._by_fd
         try:
             while not stop.is_set():
-                for key, events in self._sel.select(timeout=0.2):
-                    if key.fileobj is self._listener:
+                for fd, events in self._poll.poll(0.2):
+                    if fd == listener:
                         self._accept()
                         continue
-                    client = key.data
-                    if client.sock not in self._clients:  # dropped earlier in this batch
+                    client = by_fd.get(fd)
+                    if client is None:  # dropped earlier in this batch
                         continue
-                    if events & selectors.EVENT_READ:
+                    if events & _READ_EVENTS:
                         self._read(client)
-                    if events & selectors.EVENT_WRITE and client.sock in self._clients:
+                    if events & select.EPOLLOUT and fd in by_fd:
                         self._write(client)
                 now = time.monotonic()
                 if now >= next_watch:  # housekeeping a few times a second, not per frame
@@ -215,7 +219,8 @@ class Broker:
         self._numbers += 1
         client = _Client(sock, self._numbers)
         self._clients[sock] = client
-        self._sel.register(sock, selectors.EVENT_READ, client)
+        self._by_fd[client.fd] = client
+        self._poll.register(client.fd, select.EPOLLIN)
 
     def _read(self, client: _Client) -> None:
         try:
@@ -229,44 +234,57 @@ class Broker:
             self._drop(client, None)
             return
         buf = client.inbuf
-        buf += self._rxview[:n]
         try:
-            used = self._records(client, buf)
+            if buf:  # the rest of a record read before: join them (rare)
+                buf += self._rxview[:n]
+                used = self._records(client, buf, len(buf))
+                del buf[:used]
+            else:  # the common case: whole records, taken from the read buffer itself
+                used = self._records(client, self._rx, n)
+                buf += self._rxview[used:n]
         except wire.ProtocolError as exc:
             self._drop(client, f"not the loaderbus protocol ({exc})")
-            return
-        del buf[:used]
 
-    def _records(self, client: _Client, buf: bytearray) -> int:
-        """Take every complete record of ``buf``; the bytes used."""
-        used = 0
-        out = bytearray()
-        for kind, start, end in wire.split(buf):
+    def _records(self, client: _Client, buf: bytearray, size: int) -> int:
+        """Take every complete record of ``buf[:size]`` and forward its good frames to
+        every other client; the bytes used."""
+        used = good = 0
+        out: bytearray | None = None  # None: every record so far is a good frame
+        for kind, start, end in wire.split(buf, size):
+            if kind == wire.FRAME and wire.record_problem(buf, start, end) is None:
+                if out is not None:
+                    out += buf[start:end]
+                used = end
+                good += 1
+                continue
+            if out is None:
+                out = bytearray(buf[:start])
             used = end
             if kind == wire.FRAME:
-                problem = _frame_problem(buf, start, end)
-                if problem is None:
-                    out += buf[start:end]
-                    client.accepted += 1
-                    self.frames += 1
-                else:
-                    self._reject(client, problem)
+                self._reject(client, wire.record_problem(buf, start, end) or "bad frame")
             elif kind == wire.HELLO and not client.welcomed:
-                if sum(c.welcomed for c in self._clients.values()) >= self.max_clients:
-                    raise wire.ProtocolError(f"{self.max_clients} clients served already")
-                client.name = bytes(buf[start + 4 : end]).decode("utf-8", "replace")
-                client.name += f" (client {client.number})"
-                client.welcomed = True
-                client.outbuf += wire.welcome(client.number)
-                self._write(client)
-                log.info("%s connected", client.name)
-        if out:
+                self._welcome(client, bytes(buf[start + 4 : end]))
+        if out is not None:
+            frames: bytes | bytearray | memoryview = out
+        else:  # all of it: sent as it was read
+            frames = self._rxview[:used] if buf is self._rx else bytes(buf[:used])
+        if good:
+            client.accepted += good
+            self.frames += good
             # a snapshot: a write that fails drops its client from the table
             for other in list(self._clients.values()):
-                if other is not client and other.sock in self._clients:
-                    other.outbuf += out
-                    self._write(other)
+                if other is not client and other.welcomed and other.sock in self._clients:
+                    self._forward(other, frames)
         return used
+
+    def _welcome(self, client: _Client, hello: bytes) -> None:
+        if sum(c.welcomed for c in self._clients.values()) >= self.max_clients:
+            raise wire.ProtocolError(f"{self.max_clients} clients served already")
+        client.name = hello.decode("utf-8", "replace") + f" (client {client.number})"
+        client.welcomed = True
+        client.outbuf += wire.welcome(client.number)
+        self._write(client)
+        log.info("%s connected", client.name)
 
     def _reject(self, client: _Client, problem: str) -> None:
         client.rejected[problem] += 1
@@ -274,6 +292,26 @@ class Broker:
         n = client.rejected[problem]
         if n in (1, 10, 100, 1000) or n % 10000 == 0:
             log.warning("%s: dropped %d frame(s): %s", client.name, n, problem)
+
+    def _forward(self, client: _Client, out: bytes | bytearray | memoryview) -> None:
+        """Queue ``out`` for ``client``: written at once when nothing waits before it
+        (the common case: no copy into its backlog), the rest kept in its backlog."""
+        if client.outbuf:
+            client.outbuf += out
+            self._write(client)
+            return
+        try:
+            sent = client.sock.send(out)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError as exc:
+            self._drop(client, f"write failed: {exc}")
+            return
+        if sent < len(out):
+            if sent:
+                client.last_taken = time.monotonic()
+            client.outbuf += memoryview(out)[sent:]
+            self._want_write(client, True)
 
     def _write(self, client: _Client) -> None:
         if not client.outbuf:
@@ -288,12 +326,14 @@ class Broker:
         if sent:
             del client.outbuf[:sent]
             client.last_taken = time.monotonic()
-        writing = bool(client.outbuf)
+        self._want_write(client, bool(client.outbuf))
+
+    def _want_write(self, client: _Client, writing: bool) -> None:
         if writing != client.writing:  # one epoll_ctl only when the interest changes
             client.writing = writing
-            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if writing else 0)
-            with contextlib.suppress(KeyError, ValueError):
-                self._sel.modify(client.sock, events, client)
+            events = select.EPOLLIN | (select.EPOLLOUT if writing else 0)
+            with contextlib.suppress(OSError, ValueError):
+                self._poll.modify(client.fd, events)
 
     def _watch(self, now: float) -> None:
         for client in list(self._clients.values()):
@@ -310,8 +350,9 @@ class Broker:
 
     def _drop(self, client: _Client, reason: str | None) -> None:
         self._clients.pop(client.sock, None)
-        with contextlib.suppress(KeyError, ValueError):
-            self._sel.unregister(client.sock)
+        self._by_fd.pop(client.fd, None)
+        with contextlib.suppress(OSError, ValueError):
+            self._poll.unregister(client.fd)
         with contextlib.suppress(OSError):
             client.sock.close()
         summary = ""
@@ -329,23 +370,12 @@ class Broker:
     def close(self) -> None:
         for client in list(self._clients.values()):
             self._drop(client, None)
-        with contextlib.suppress(KeyError, ValueError):
-            self._sel.unregister(self._listener)
+        with contextlib.suppress(OSError, ValueError):
+            self._poll.unregister(self._listener.fileno())
         self._listener.close()
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
-        self._sel.close()
-
-
-_FLAGS = tuple(tuple(bool(f & bit) for bit in (1, 2, 4, 8, 16, 32)) for f in range(64))
-
-
-def _frame_problem(buf: bytearray, start: int, end: int) -> str | None:
-    arb, flags, dlc, ts = _RID.unpack_from(buf, start + wire.HEAD_SIZE)
-    if flags >= 64:
-        return f"unknown flags {flags:#x}"
-    data = bytes(buf[start + wire.HEAD_SIZE + wire.FRAME_HEAD : end])
-    return fields_problem(arb, _FLAGS[flags], dlc, data, ts)
+        self._poll.close()
 
 
 class BrokerProcess(ChildProcess):

@@ -82,6 +82,8 @@ class LoaderbusBus(can.BusABC):
         self._rx = bytearray(READ_SIZE)
         self._rxview = memoryview(self._rx)
         self._sock: socket.socket | None = None
+        self._poller = select.poll()
+        self._behind = False  # the last read found several records (more may wait)
         self._retry_at = 0.0
         self._backoff = BACKOFF_FIRST_S
         super().__init__(channel=str(self.path), **kwargs)
@@ -133,12 +135,11 @@ class LoaderbusBus(can.BusABC):
             sock.close()
             raise
         sock.settimeout(None)  # blocking sends; receives poll with MSG_DONTWAIT
+        self._poller = select.poll()
+        self._poller.register(sock, select.POLLIN)
+        self._behind = True
         self._sock = sock
-        used = 0
-        for kind, start, end in wire.split(self._buf):
-            used = end
-            if kind == wire.FRAME:
-                self._take(self._buf, start, end)
+        used, _ = self._take(self._buf, len(self._buf))
         del self._buf[:used]
         self._backoff = BACKOFF_FIRST_S
 
@@ -170,18 +171,26 @@ class LoaderbusBus(can.BusABC):
         return True
 
     # ---------------------------------------------------------------- receiving
-    def _take(self, buf: bytearray, start: int, end: int) -> None:
-        msg, problem = wire.checked(buf, start, end)
-        if problem is not None:  # the broker checks every frame; this one is damaged
-            log.warning("dropped a frame from the broker: %s", problem)
-            return
-        if not self.preserve_timestamps:
-            msg.timestamp = time.time()
-        msg.channel = self.channel_info
-        msg.is_rx = True
-        self._pending.append(msg)
+    def _take(self, buf: bytearray, size: int) -> tuple[int, int]:
+        """Queue the frames of the complete records of ``buf[:size]``; the bytes used and
+        the records seen."""
+        used = records = 0
+        stamp = None if self.preserve_timestamps else time.time()
+        pending, channel = self._pending, self.channel_info
+        for kind, start, end in wire.split(buf, size):
+            used = end
+            records += 1
+            if kind != wire.FRAME:
+                continue
+            problem = wire.record_problem(buf, start, end)
+            if problem is None:
+                pending.append(wire.decode_frame(buf, start, end, timestamp=stamp, channel=channel))
+            else:  # the broker checks every frame; this one is damaged
+                log.warning("dropped a frame from the broker: %s", problem)
+        return used, records
 
-    def _read(self) -> None:
+    def _read(self) -> bool:
+        """Take what the socket holds; whether anything came."""
         assert self._sock is not None
         try:
             if self.tls is None:
@@ -189,36 +198,55 @@ class LoaderbusBus(can.BusABC):
             else:  # TLS: select said readable (or decrypted bytes wait in the SSL layer)
                 n = self._sock.recv_into(self._rx, READ_SIZE)
         except (BlockingIOError, InterruptedError, ssl.SSLWantReadError):
-            return
+            return False
         except OSError as exc:
             self._lost(exc)
-            return
+            return False
         if not n:
             self._lost(ConnectionResetError("closed by the broker"))
-            return
+            return False
         buf = self._buf
-        buf += self._rxview[:n]
-        used = 0
         try:
-            for kind, start, end in wire.split(buf):
-                used = end
-                if kind == wire.FRAME:
-                    self._take(buf, start, end)
+            if buf:  # the rest of a record read before: join them
+                buf += self._rxview[:n]
+                used, records = self._take(buf, len(buf))
+                del buf[:used]
+            else:  # the common case: whole records, taken from the read buffer itself
+                used, records = self._take(self._rx, n)
+                buf += self._rxview[used:n]
         except wire.ProtocolError as exc:
             self._lost(exc)
-            return
-        del buf[:used]
+            return False
+        self._behind = records > 1  # more than one waited: the reader is behind a burst
+        return True
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """:meth:`can.BusABC.recv`; without filters, the next frame at once (a frame
+        waiting is returned without the base class's filter loop around it)."""
+        if self._filters is None:
+            return self._recv_internal(timeout)[0]
+        return super().recv(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        pending = self._pending
+        if pending:
+            return pending.popleft(), False
         deadline = None if timeout is None else time.monotonic() + timeout
-        while not self._pending:
-            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+        left = timeout
+        while not pending:
             if self._sock is not None:
-                buffered = isinstance(self._sock, ssl.SSLSocket) and self._sock.pending()
-                if buffered or select.select([self._sock], [], [], left)[0]:
-                    self._read()
+                # after a read that found several frames, more may wait already: read
+                # first, and poll only when nothing does (one system call a read)
+                if self._behind and self.tls is None and (self._read() or self._sock is None):
                     continue
-                return None, False  # the timeout passed
+                self._behind = False
+                buffered = self.tls is not None and self._sock.pending()  # type: ignore[attr-defined]
+                if buffered or self._ready(left):
+                    self._read()
+                elif deadline is None or (left := deadline - time.monotonic()) <= 0.0:
+                    return None, False  # the timeout passed
+                continue
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
             if self._try_reconnect():
                 continue
             wait = max(0.0, self._retry_at - time.monotonic())
@@ -226,7 +254,11 @@ class LoaderbusBus(can.BusABC):
                 time.sleep(left)
                 return None, False
             time.sleep(wait)
-        return self._pending.popleft(), False
+        return pending.popleft(), False
+
+    def _ready(self, timeout: float | None) -> bool:
+        """Wait up to ``timeout`` s (None: for ever) for the socket to be readable."""
+        return bool(self._poller.poll(None if timeout is None else timeout * 1000.0))
 
     # ---------------------------------------------------------------- sending
     def send(self, msg: can.Message, timeout: float | None = None) -> None:

@@ -21,7 +21,13 @@ from collections.abc import Iterator
 
 import can
 
-from bus.frames import frame_problem
+from bus.frames import (
+    CLASSIC_MAX_DATA,
+    EXTENDED_ID_LIMIT,
+    FD_LENGTHS,
+    STANDARD_ID_LIMIT,
+    fields_problem,
+)
 
 VERSION = 1
 
@@ -37,6 +43,30 @@ MAX_BODY = FRAME_HEAD + 64
 MAX_RECORD = 1 + 256  # a HELLO may carry a name of up to 255 bytes
 
 _EXT, _RTR, _ERR, _FD, _BRS, _ESI = 0x01, 0x02, 0x04, 0x08, 0x10, 0x20
+
+
+def _flag_tuple(flags: int) -> tuple[bool, bool, bool, bool, bool, bool]:
+    return tuple(bool(flags & bit) for bit in (_EXT, _RTR, _ERR, _FD, _BRS, _ESI))  # type: ignore[return-value]
+
+
+def _shapes() -> frozenset[tuple[int, int, int]]:
+    """Every (flags, dlc, data length) a well-formed frame record can have: the rules of
+    :func:`bus.frames.fields_problem`, evaluated once for each candidate (a data length
+    an FD frame can have; a dlc equal to it or, for a remote frame, up to 8), so that a
+    record is checked by one set lookup, a fifth of the time a message check takes."""
+    global _SHAPES
+    if _SHAPES is None:
+        _SHAPES = frozenset(
+            (flags, dlc, n)
+            for flags in range(64)
+            for n in sorted(FD_LENGTHS)
+            for dlc in {n, *range(CLASSIC_MAX_DATA + 1)}
+            if fields_problem(0, _flag_tuple(flags), dlc, bytes(n), 0.0) is None
+        )
+    return _SHAPES
+
+
+_SHAPES: frozenset[tuple[int, int, int]] | None = None  # built at the first record
 
 
 class ProtocolError(ValueError):
@@ -72,11 +102,12 @@ def welcome(number: int) -> bytes:
     return encode(WELCOME, bytes([VERSION]) + struct.pack("<I", number & 0xFFFFFFFF))
 
 
-def split(buf: bytearray) -> Iterator[tuple[int, int, int]]:
-    """Complete records at the front of ``buf``: ``(kind, start, end)`` of each record
-    (start: its first byte; end: one past it). The caller deletes what it used.
-    Raises :class:`ProtocolError` for a length or kind no record can have."""
-    pos, n = 0, len(buf)
+def split(buf: bytes | bytearray, size: int | None = None) -> Iterator[tuple[int, int, int]]:
+    """Complete records at the front of ``buf`` (of its first ``size`` bytes):
+    ``(kind, start, end)`` of each record (start: its first byte; end: one past it). The
+    caller deletes what it used. Raises :class:`ProtocolError` for a length or kind no
+    record can have."""
+    pos, n = 0, len(buf) if size is None else size
     while n - pos >= HEAD_SIZE:
         length, kind = _HEAD.unpack_from(buf, pos)
         if not 1 <= length <= MAX_RECORD or kind not in KINDS:
@@ -90,11 +121,35 @@ def split(buf: bytearray) -> Iterator[tuple[int, int, int]]:
         pos = end
 
 
-def decode_frame(buf: bytes | bytearray, start: int, end: int) -> can.Message:
-    """The frame of a FRAME record ``buf[start:end]`` (unchecked: see :func:`checked`)."""
+def record_problem(buf: bytes | bytearray, start: int, end: int) -> str | None:
+    """Why the FRAME record ``buf[start:end]`` holds no frame a bus could carry, or None:
+    :func:`bus.frames.fields_problem`'s verdict, the common (good) case without
+    building a message."""
+    arb, flags, dlc, ts = _FRAME.unpack_from(buf, start + HEAD_SIZE)
+    n = end - start - HEAD_SIZE - FRAME_HEAD
+    limit = EXTENDED_ID_LIMIT if flags & _EXT else STANDARD_ID_LIMIT
+    # ts - ts is 0.0 for every finite timestamp, NaN for NaN and the infinities
+    if (flags, dlc, n) in (_SHAPES or _shapes()) and arb < limit and ts - ts == 0.0:
+        return None
+    if flags >= 64:
+        return f"unknown flags {flags:#x}"
+    data = bytes(buf[start + HEAD_SIZE + FRAME_HEAD : end])
+    return fields_problem(arb, _flag_tuple(flags), dlc, data, ts) or "malformed frame"
+
+
+def decode_frame(
+    buf: bytes | bytearray,
+    start: int,
+    end: int,
+    *,
+    timestamp: float | None = None,
+    channel: str | None = None,
+) -> can.Message:
+    """The frame of a FRAME record ``buf[start:end]`` (unchecked: see :func:`checked`),
+    stamped with the record's timestamp or ``timestamp``, received on ``channel``."""
     arb, flags, dlc, ts = _FRAME.unpack_from(buf, start + HEAD_SIZE)
     return can.Message(
-        timestamp=ts,
+        timestamp=ts if timestamp is None else timestamp,
         arbitration_id=arb,
         is_extended_id=bool(flags & _EXT),
         is_remote_frame=bool(flags & _RTR),
@@ -103,12 +158,13 @@ def decode_frame(buf: bytes | bytearray, start: int, end: int) -> can.Message:
         bitrate_switch=bool(flags & _BRS),
         error_state_indicator=bool(flags & _ESI),
         dlc=dlc,
-        data=bytes(buf[start + HEAD_SIZE + FRAME_HEAD : end]),
+        data=buf[start + HEAD_SIZE + FRAME_HEAD : end],
+        channel=channel,
         check=False,
     )
 
 
 def checked(buf: bytes | bytearray, start: int, end: int) -> tuple[can.Message, str | None]:
     """The frame of a FRAME record and why a bus could not carry it (None: it can)."""
-    msg = decode_frame(buf, start, end)
-    return msg, frame_problem(msg)
+    problem = record_problem(buf, start, end)
+    return decode_frame(buf, start, end), problem
