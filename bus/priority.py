@@ -62,3 +62,16 @@ def realtime_priority(pid: int = 0) -> int:
     if os.sched_getscheduler(pid) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) != os.SCHED_FIFO:
         return 0
     return int(os.sched_getparam(pid).sched_priority)
+
+
+def set_batch_scheduling(pid: int = 0) -> bool:
+    """Run ``pid`` (0: this process) under ``SCHED_BATCH`` (as ``chrt -b`` does): when
+    woken it does not preempt the process that woke it, so a burst of frames reaches it
+    in one read instead of one wake-up each. The bus broker runs so by default: on the
+    2-core VM its fan-out to four clients doubles (``bench/transports.py``), while a
+    woken broker still runs at once on an idle core. False where the policy is missing."""
+    policy = getattr(os, "SCHED_BATCH", None)
+    if policy is None or not hasattr(os, "sched_setscheduler"):
+        return False
+    os.sched_setscheduler(pid, policy | getattr(os, "SCHED_RESET_ON_FORK", 0), os.sched_param(0))
+    return True

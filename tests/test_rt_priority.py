@@ -11,6 +11,7 @@ import pytest
 from helpers.processes import run, running, wait_until
 
 from bus import priority
+from bus.transports.broker import BrokerProcess
 
 
 def test_a_priority_outside_1_to_99_is_refused() -> None:
@@ -84,3 +85,28 @@ def test_the_hub_refuses_a_priority_it_cannot_give_a_remote_hub() -> None:
 def test_the_broker_refuses_a_bad_priority_as_the_ecus_do() -> None:
     res = run([sys.executable, "-m", "bus.transports.broker", "--rt-priority", "0"], timeout=60)
     assert res.returncode == 2 and "--rt-priority" in res.stderr
+
+
+@pytest.mark.parametrize(
+    ("options", "policy"),
+    [((), "SCHED_BATCH"), (("--scheduling", "normal"), "SCHED_OTHER")],
+    ids=["default", "normal"],
+)
+def test_the_broker_forwards_under_the_policy_it_is_given(
+    options: tuple[str, ...], policy: str, tmp_path: Path
+) -> None:
+    """By default a woken broker does not preempt the sender that woke it (SCHED_BATCH),
+    so bursts reach it in one read; --scheduling normal keeps the fair scheduler's."""
+    with BrokerProcess(tmp_path / "b.sock", options=options) as broker:
+        assert broker.pid is not None
+        got = os.sched_getscheduler(broker.pid) & ~os.SCHED_RESET_ON_FORK
+        assert got == getattr(os, policy)
+
+
+@pytest.mark.skipif(
+    not hasattr(os, "sched_setscheduler") or os.geteuid() != 0,
+    reason="SCHED_FIFO needs root or CAP_SYS_NICE",
+)
+def test_the_broker_under_a_priority_forwards_under_sched_fifo(tmp_path: Path) -> None:
+    with BrokerProcess(tmp_path / "b.sock", options=("--rt-priority", "6")) as broker:
+        assert broker.pid is not None and priority.realtime_priority(broker.pid) == 6
