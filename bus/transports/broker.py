@@ -113,6 +113,7 @@ class _Client:
     __slots__ = (
         "accepted",
         "fd",
+        "gone",
         "inbuf",
         "last_taken",
         "name",
@@ -127,6 +128,7 @@ class _Client:
     def __init__(self, sock: socket.socket, number: int) -> None:
         self.sock = sock
         self.fd = sock.fileno()
+        self.gone = False  # dropped (a forward loop may still hold it)
         self.number = number
         self.name = f"client {number}"
         self.inbuf = bytearray()
@@ -160,6 +162,7 @@ class Broker:
         self._rx = bytearray(READ_SIZE)
         self._rxview = memoryview(self._rx)
         self._by_fd: dict[int, _Client] = {}
+        self._receivers: tuple[_Client, ...] = ()  # the welcomed clients, in order
         self._poll = select.epoll()
         self._listener = self._bind(path)
         self._poll.register(self._listener.fileno(), select.EPOLLIN)
@@ -271,17 +274,17 @@ class Broker:
         if good:
             client.accepted += good
             self.frames += good
-            # a snapshot: a write that fails drops its client from the table
-            for other in list(self._clients.values()):
-                if other is not client and other.welcomed and other.sock in self._clients:
+            for other in self._receivers:  # a snapshot: a failed write drops its client
+                if other is not client and not other.gone:
                     self._forward(other, frames)
         return used
 
     def _welcome(self, client: _Client, hello: bytes) -> None:
-        if sum(c.welcomed for c in self._clients.values()) >= self.max_clients:
+        if len(self._receivers) >= self.max_clients:
             raise wire.ProtocolError(f"{self.max_clients} clients served already")
         client.name = hello.decode("utf-8", "replace") + f" (client {client.number})"
         client.welcomed = True
+        self._receivers = (*self._receivers, client)
         client.outbuf += wire.welcome(client.number)
         self._write(client)
         log.info("%s connected", client.name)
@@ -349,6 +352,8 @@ class Broker:
                 self._drop(client, f"{backlog} bytes undelivered, none taken for {idle:.1f} s")
 
     def _drop(self, client: _Client, reason: str | None) -> None:
+        client.gone = True
+        self._receivers = tuple(c for c in self._receivers if c is not client)
         self._clients.pop(client.sock, None)
         self._by_fd.pop(client.fd, None)
         with contextlib.suppress(OSError, ValueError):
