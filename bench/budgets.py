@@ -8,7 +8,7 @@ benchmark itself failed.
 
     .venv/bin/python bench/budgets.py            # the full lengths (about 20 minutes)
     .venv/bin/python bench/budgets.py --quick    # shortened runs (about 3 minutes)
-    .venv/bin/python bench/budgets.py --only realtime --only memory
+    .venv/bin/python bench/budgets.py --only realtime --only memory   # the rest: as before
     .venv/bin/python bench/budgets.py --readme README.md   # and the table into the README
 """
 
@@ -38,6 +38,7 @@ BENCHES: dict[str, tuple[list[str], list[str]]] = {
     "logger": ([], ["--frames", "50000", "--seconds", "3", "--repeat", "2"]),
     "replay_timing": (["--sim-s", "60"], ["--sim-s", "10"]),
     "memory": (["--sim-s", "3600"], ["--sim-s", "300"]),
+    "transports": ([], ["--pings", "1000", "--burst", "20000"]),
 }
 
 
@@ -52,7 +53,20 @@ def run_bench(name: str, args: list[str], tmp: Path) -> tuple[dict[str, Any] | N
         return None, f"failed with exit code {proc.returncode} after {took:.0f} s"
     doc = json.loads(out.read_text(encoding="utf-8"))
     doc["took_s"] = took
+    doc["date"] = time.strftime("%Y-%m-%d")
     return doc, ""
+
+
+def previous_run(path: Path) -> tuple[bool, dict[str, dict[str, Any]]]:
+    """The earlier run written to ``path`` (whether it was quick, and its benchmarks), so
+    that ``--only`` re-measures some budgets and keeps the others' figures."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False, {}
+    made = time.strftime("%Y-%m-%d", time.localtime(path.stat().st_mtime))
+    benches = {k: {"date": made, **v} for k, v in doc.get("benches", {}).items() if v is not None}
+    return bool(doc.get("quick")), benches
 
 
 def _value(row: dict[str, Any]) -> str:
@@ -114,6 +128,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name in chosen:
             full, quick = BENCHES[name]
             docs[name], errors[name] = run_bench(name, quick if args.quick else full, Path(tmp))
+    kept: list[str] = []
+    if args.only:  # the budgets not re-measured keep the figures of the run before
+        was_quick, before = previous_run(args.out)
+        if was_quick == args.quick:
+            kept = [n for n in BENCHES if n not in docs and n in before]
+            docs = {n: docs.get(n) or before[n] for n in BENCHES if n in docs or n in kept}
     lines = table(docs, errors)
     print()
     print(f"performance budgets ({'quick' if args.quick else 'full'} run, "
@@ -128,6 +148,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.readme is not None:
         kind = "quick" if args.quick else "full"
         head = f"`make bench`, {kind} run, {time.strftime('%Y-%m-%d')}:"
+        if kept:
+            dates = ", ".join(sorted({str((docs[n] or {}).get("date")) for n in kept}))
+            today = time.strftime("%Y-%m-%d")
+            head = f"`make bench`, {kind} run; {', '.join(chosen)} measured {today}, "
+            head += f"the rest from the run of {dates}:"
         write_readme(args.readme, [head, "", "```", *lines, "```"])
     return 1 if any(d is None for d in docs.values()) else 0
 

@@ -11,9 +11,11 @@ there is one:
 - a stalled client: a fifth client that connects and never reads; do the four still
   get everything, and how fast (no client may stall the others).
 
-Usage: ``.venv/bin/python bench/transports.py [--pings 2000] [--burst 50000]``; prints a
-table and writes ``runs/bench/transports.json``. Run it on a quiet machine: the figures
-are wall-clock.
+Usage: ``.venv/bin/python bench/transports.py [--pings 2000] [--burst 50000] [--json PATH]``;
+prints a table and the transport issue's budgets for the default bus (T1 round trip at
+most 100 µs, T2 at least 50 000 frames/s to four clients, T3 the same with a stalled
+fifth client, nothing lost) and writes ``runs/bench/transports.json``. Run it on a quiet
+machine: the figures are wall-clock.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+from budget import Budget, add_json_argument, report
 
 from bus.transports.broker import BrokerProcess
 from bus.transports.hub import Hub, free_port
@@ -241,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--pings", type=int, default=2000)
     p.add_argument("--burst", type=int, default=50_000)
+    add_json_argument(p)
     args = p.parse_args(argv)
     rows = [
         measure("loaderbus broker (-i loaderbus)", broker, args.pings, args.burst),
@@ -264,6 +268,20 @@ def main(argv: list[str] | None = None) -> int:
         name = "zmq XSUB/XPUB proxy (raw, reference)"
         print(f"{name:36} {z['rtt_p50_us']:8.0f} {z['rtt_p99_us']:7.0f}")
     print("(round trip in µs; fan-out: the slowest of four receiving processes, frames/s)")
+    default = rows[0]
+    lost = default["fanout_lost"] + default["stalled_lost"]
+    budgets = [
+        Budget("T1", "bus round trip through python-can's API, p50", default["rtt_p50_us"],
+               100, "us", "lower", f"p99 {default['rtt_p99_us']:.0f} us"),
+        Budget("T2", "fan-out to four receiving processes, the slowest",
+               default["fanout_receive_fps_min"], 50_000, "frames/s", "higher",
+               f"{default['fanout_lost']} lost"),
+        Budget("T3", "the same beside a fifth client that never reads",
+               default["stalled_receive_fps_min"], 50_000, "frames/s", "higher",
+               f"{default['stalled_lost']} lost"),
+        Budget("T4", "frames lost in both fan-outs", lost, 0, "frames", "lower"),
+    ]  # fmt: skip
+    report("transports", budgets, {"rows": rows, "zmq": z}, args.json)
     out = ROOT / "runs" / "bench"
     out.mkdir(parents=True, exist_ok=True)
     (out / "transports.json").write_text(

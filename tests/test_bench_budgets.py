@@ -67,3 +67,27 @@ def test_the_table_goes_between_the_readme_markers_and_nowhere_else(tmp_path: Pa
     (tmp_path / "bare.md").write_text("no markers\n")
     with pytest.raises(SystemExit, match="markers"):
         budgets.write_readme(tmp_path / "bare.md", ["x"])
+
+
+def test_only_re_measures_its_budgets_and_keeps_the_others(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def row(number: str, value: float) -> dict[str, object]:
+        return {**asdict(budget.Budget(number, "x", value, 1.0, "u", "lower")), "met": value <= 1}
+
+    out, readme = tmp_path / "budgets.json", tmp_path / "README.md"
+    earlier = {"memory": {"budgets": [row("9", 0.5)]}, "transports": {"budgets": [row("T1", 7.0)]}}
+    out.write_text(json.dumps({"quick": False, "benches": earlier}))
+    readme.write_text(f"{budgets.BEGIN}\n{budgets.END}\n")
+    monkeypatch.setattr(
+        budgets, "run_bench", lambda name, args, tmp: ({"budgets": [row("T1", 0.25)]}, "")
+    )
+    assert budgets.main(["--only", "transports", "--out", str(out), "--readme", str(readme)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["benches"]["transports"]["budgets"][0]["value"] == 0.25  # re-measured
+    assert doc["benches"]["memory"]["budgets"][0]["value"] == 0.5  # kept from before
+    text = readme.read_text()
+    assert "transports measured" in text and "the rest from the run of" in text
+    # a quick run never borrows a full run's figures
+    assert budgets.main(["--only", "transports", "--quick", "--out", str(out)]) == 0
+    assert list(json.loads(out.read_text())["benches"]) == ["transports"]
