@@ -10,38 +10,34 @@ stdout was closed). After a signal a service (an ECU, ``vecu``, ``log``, ``hub``
 Bad input: a :class:`~dbc.errors.BadInput`, a missing or unreadable file (``OSError``),
 a file the MCAP reader rejects.
 
-:func:`stop_on_signals` turns SIGTERM and SIGINT into a :class:`Stop` event inside a
-``with`` block (restoring the handlers after it), and remembers which signal came, so a
-command can exit with 128 + its number.
+:func:`stop_on_signals` (:mod:`bus.stopping`, re-exported here) turns SIGTERM and SIGINT
+into a :class:`Stop` event inside a ``with`` block (restoring the handlers after it),
+and remembers which signal came, so a command can exit with 128 + its number.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import errno
-import faulthandler
 import logging
 import math
 import os
-import signal
 import sys
-import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
 
 from mcap.exceptions import McapError
 
 from bus.mcaplog.reader import LogFormatError, database_from_text
+from bus.stopping import Stop as Stop  # re-exported: every command's stop
+from bus.stopping import stop_on_signals as stop_on_signals
 from dbc import contract, files
 from dbc.errors import (
     EXIT_BAD_INPUT,
     EXIT_BROKEN_PIPE,
-    EXIT_OK,
     BadInput,
     LoaderbusError,
-    exit_code_for_signal,
     exit_code_of,
 )
 
@@ -63,57 +59,6 @@ class OneLineParser(argparse.ArgumentParser):
         if isinstance(value, float) and not math.isfinite(value):
             raise argparse.ArgumentError(action, f"{arg_string!r} is not a finite number")
         return value
-
-
-class Stop(threading.Event):
-    """A stop request: set by a signal (``signum``) or by the code itself."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.signum: int | None = None
-
-    def exit_code(self, default: int = EXIT_OK) -> int:
-        """128 + the signal that stopped us, else ``default``."""
-        return default if self.signum is None else exit_code_for_signal(self.signum)
-
-
-@contextlib.contextmanager
-def stop_on_signals(
-    stop: Stop | None = None,
-    signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT),
-    *,
-    exit_after_s: float | None = None,
-) -> Iterator[Stop]:
-    """``with stop_on_signals() as stop:`` SIGTERM and SIGINT set ``stop`` inside the block.
-
-    The handlers that were installed before are restored on leaving it (also on an
-    error), so a library caller (a test, ``loaderbus run``) keeps its own.
-    ``exit_after_s``: a service's bound on stopping. When the block has not been left
-    that long after the first signal, every thread's stack goes to stderr (where the
-    stop hung) and the process exits with code 1, so that a parent's death (SIGTERM by
-    ``PR_SET_PDEATHSIG``) never leaves it running.
-    """
-    event = stop if stop is not None else Stop()
-    if threading.current_thread() is not threading.main_thread():
-        yield event  # only the main thread may install handlers: a library caller's job
-        return
-
-    def _handler(signum: int, _frame: object) -> None:
-        if event.signum is None:
-            event.signum = signum
-            if exit_after_s is not None:
-                faulthandler.dump_traceback_later(exit_after_s, exit=True)
-        event.set()
-        log.info("signal %d: stopping", signum)
-
-    previous = {s: signal.signal(s, _handler) for s in signals}
-    try:
-        yield event
-    finally:
-        if exit_after_s is not None:
-            faulthandler.cancel_dump_traceback_later()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
 
 
 def read_dbc(path: str | os.PathLike[str], option: str) -> str:

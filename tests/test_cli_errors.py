@@ -17,16 +17,17 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from helpers.processes import python_env, running
+from helpers.processes import alive, python_env, running, wait_until
 from test_mcap_log import session_frames, write_log
 
 from bus.mcaplog.reader import iter_frames, load_log
+from bus.stopping import Stop
 from bus.transports import close_bus, open_bus
+from bus.transports.broker import BrokerProcess
 from bus.transports.hub import Hub
 from dbc.errors import EXIT_BROKEN_PIPE
 from dbc.parameters import ConfigError
@@ -331,12 +332,53 @@ def test_stop_on_signals_sets_the_event_and_restores_the_handlers() -> None:
         while not calls and time.monotonic() < deadline:
             time.sleep(0.01)
         assert calls == [signal.SIGTERM]
-        given = threading.Event()
+        given = Stop()
         with pytest.raises(RuntimeError), stop_on_signals(given):
             raise RuntimeError("boom")
         assert signal.getsignal(signal.SIGTERM) is mine  # restored after an error too
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+SIGNAL_STORM = """
+import signal
+from bus.stopping import stop_on_signals
+signal.signal(signal.SIGTERM, signal.SIG_IGN)  # what the block restores: the storm's tail
+with stop_on_signals() as stop:
+    print("ready", flush=True)
+    while not stop.is_set():
+        stop.wait(0.0001)  # in and out of the event's lock, as a service's loop is
+        stop.clear()
+print("stopped", flush=True)
+"""
+
+
+def test_a_storm_of_signals_never_deadlocks_the_stop() -> None:
+    """A parent's death sends several SIGTERMs (one per thread of the parent), and a
+    handler may run inside itself or inside the event's own lock: the stop must still
+    happen (the broker and the logger were once found asleep in Event.set inside
+    Event.set)."""
+    for _ in range(3):
+        with running([sys.executable, "-c", SIGNAL_STORM], env=python_env()) as proc:
+            assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+            for _ in range(200):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(proc.pid, signal.SIGTERM)
+            out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0 and out.strip() == "stopped"
+
+
+def test_a_broker_sent_many_sigterms_at_once_stops(tmp_path: Path) -> None:
+    broker = BrokerProcess(tmp_path / "b.sock").start()
+    try:
+        assert broker.pid is not None
+        for _ in range(50):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(broker.pid, signal.SIGTERM)
+        wait_until(lambda: not alive(broker.pid), 20, "the broker to stop")  # type: ignore[arg-type]
+        assert not (tmp_path / "b.sock").exists()  # it stopped in order
+    finally:
+        broker.stop()
 
 
 HANGS_ON_STOP = """

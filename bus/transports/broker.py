@@ -28,7 +28,6 @@ import contextlib
 import logging
 import os
 import select
-import signal
 import socket
 import stat
 import sys
@@ -40,6 +39,7 @@ from pathlib import Path
 
 from bus.lifecycle import ChildError, ChildProcess, die_with_parent, module_argv
 from bus.priority import priority_argument, set_batch_scheduling, set_realtime_priority
+from bus.stopping import stop_on_signals
 from bus.transports import wire
 from dbc.errors import LinkError
 
@@ -474,11 +474,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (BrokerError, ValueError, OSError) as exc:
         print(f"broker: {exc}", file=sys.stderr)
         return 1
-    stop = threading.Event()
-    for s in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(s, lambda *_: stop.set())
-    log.info("serving %s", path)
-    broker.serve(stop)
+    with stop_on_signals() as stop:  # a handler that takes no lock (bus.stopping)
+        log.info("serving %s", path)
+        broker.serve(stop)
     if broker.rejected:
         log.warning("dropped %d bad frame(s) in all", broker.rejected)
     return 0

@@ -20,7 +20,6 @@ import contextlib
 import hmac
 import logging
 import selectors
-import signal
 import socket
 import ssl
 import sys
@@ -29,6 +28,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bus.lifecycle import ChildError, ChildProcess, die_with_parent, module_argv
+from bus.stopping import stop_on_signals
 from bus.transports import wire
 from bus.transports.base import port_accepts
 from dbc.errors import BadInput, LinkError
@@ -237,11 +237,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (BadInput, OSError) as exc:
         print(f"gateway: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, BadInput) else 1
-    stop = threading.Event()
-    for s in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(s, lambda *_: stop.set())
-    log.info("listening on %s (TLS, token) for %s", args.listen, args.socket)
-    gateway.serve(stop)
+    with stop_on_signals() as stop:  # a handler that takes no lock (bus.stopping)
+        log.info("listening on %s (TLS, token) for %s", args.listen, args.socket)
+        gateway.serve(stop)
     return 0
 
 

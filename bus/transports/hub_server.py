@@ -35,7 +35,6 @@ import contextlib
 import hashlib
 import json
 import logging
-import signal
 import socket
 import struct
 import sys
@@ -53,6 +52,7 @@ from can_remote.websocket import BINARY, CLOSE, PING, PONG, TEXT, WebSocket, Web
 
 from bus.frames import frame_problem
 from bus.lifecycle import die_with_parent
+from bus.stopping import Stop, stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -528,22 +528,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         reason = exc.strerror or exc
         print(f"hub: cannot listen on {args.host}:{args.port}: {reason}", file=sys.stderr)
         return 1
-    stop = threading.Event()
-
-    def _stop(signum: int, _frame: object) -> None:
-        stop.set()
-        threading.Thread(target=server.shutdown, daemon=True).start()
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
-    log.info("listening on %s:%d", args.host, args.port)
-    try:
-        server.serve_forever(poll_interval=0.2)
-    finally:
-        server.server_close()
-        if server.rejected_frames:
-            log.warning("dropped %d bad frame(s) in all", server.rejected_frames)
+    # the handler takes no lock (bus.stopping); a thread turns the stop into a shutdown
+    with stop_on_signals() as stop:
+        threading.Thread(target=_shutdown_on, args=(stop, server), daemon=True).start()
+        log.info("listening on %s:%d", args.host, args.port)
+        try:
+            server.serve_forever(poll_interval=0.2)
+        finally:
+            server.server_close()
+            if server.rejected_frames:
+                log.warning("dropped %d bad frame(s) in all", server.rejected_frames)
     return 0
+
+
+def _shutdown_on(stop: Stop, server: HubServer) -> None:
+    stop.wait()
+    server.shutdown()
 
 
 if __name__ == "__main__":
