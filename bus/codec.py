@@ -38,7 +38,7 @@ import can
 from cantools.database.can import Database, Message, Signal
 
 from bus import e2e
-from dbc.contract import e2e_data_id, load_database
+from dbc.contract import e2e_data_id, frame_key, load_database, messages_by_key
 
 log = logging.getLogger(__name__)
 
@@ -492,8 +492,11 @@ class Parser:
                 raise ValueError(f"no message {n!r} in the DBC")
         self.max_counter_faults = max_counter_faults
         self._states = {n: _MessageState(codecs[n], stale_factor) for n in names}
-        self._by_id = {(s.codec.frame_id, s.codec.is_extended): s for s in self._states.values()}
-        self._known_ids = {(c.frame_id, c.is_extended) for c in codecs.values()}
+        # by frame_key: a J1939 frame is its message at any priority (dbc.contract)
+        self._known_ids = set(messages_by_key(self.db))
+        self._by_id = {
+            frame_key(s.codec.frame_id, s.codec.is_extended): s for s in self._states.values()
+        }
         self._unknown_ids: dict[int, int] = {}
         self._other = dict.fromkeys(("unknown_id", "ignored"), 0)
         self._now_ns = 0
@@ -512,7 +515,7 @@ class Parser:
         if msg.is_error_frame or msg.is_remote_frame:
             self._other["ignored"] += 1
             return None
-        key = (msg.arbitration_id, msg.is_extended_id)
+        key = frame_key(msg.arbitration_id, msg.is_extended_id)
         st = self._by_id.get(key)
         if st is None:
             if key in self._known_ids:

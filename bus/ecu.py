@@ -65,6 +65,7 @@ from bus.transports import (
     start_server,
 )
 from dbc import contract
+from dbc.contract import frame_key
 
 log = logging.getLogger(__name__)
 
@@ -451,13 +452,14 @@ class LockstepFollower(Cadence):
         self.jump: int | None = None  # a SIM_TICK ahead of the next, refused until confirmed
         self.buffer: list[can.Message] = []
         self._peer_codec = runner.packer.codec(runner.peer_name)
+        self._peer_key = frame_key(self._peer_codec.frame_id, self._peer_codec.is_extended)
 
     def holding(self) -> bool:
         return self.pending is not None
 
     def on_frame(self, msg: can.Message) -> None:
         r = self.r
-        if msg.arbitration_id != self._peer_codec.frame_id or not msg.is_extended_id:
+        if frame_key(msg.arbitration_id, msg.is_extended_id) != self._peer_key:
             self.buffer.append(msg)
             return
         number = tick_number_of(self._peer_codec, bytes(msg.data))

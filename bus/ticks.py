@@ -37,24 +37,21 @@ T = TypeVar("T")
 
 @lru_cache(maxsize=8)
 def master_frame_ids(db: Database) -> frozenset[tuple[int, bool]]:
-    """``(frame id, extended)`` of the master's side: every message of the DBC that the
+    """:func:`dbc.contract.message_key` of the master's side: every message of the DBC that the
     senders of SIM_TICK_ACK do not send (SIM_TICK among them; all of them for a DBC
     without SIM_TICK_ACK)."""
     ack = next((m for m in db.messages if m.name == contract.SIM_TICK_ACK), None)
     follower = set() if ack is None else set(ack.senders)
-    return frozenset(
-        (m.frame_id, bool(m.is_extended_frame))
-        for m in db.messages
-        if not set(m.senders) & follower
-    )
+    return frozenset(contract.message_key(m) for m in db.messages if not set(m.senders) & follower)
 
 
 def is_follower(db: Database, frame_ids: np.ndarray, extended: np.ndarray) -> np.ndarray:
     """Per frame (columns): on the follower's side, i.e. not a master-side message."""
     master = master_frame_ids(db)
+    keys = contract.frame_keys(frame_ids, extended)
     out = np.ones(len(frame_ids), dtype=bool)
-    for frame_id, ext in master:
-        out[(frame_ids == frame_id) & (extended == ext)] = False
+    for key, ext in master:
+        out[(keys == key) & (extended == ext)] = False
     return out
 
 
@@ -79,7 +76,7 @@ class TickAssigner(Generic[T]):
 
     def __init__(self, db: Database | None = None) -> None:
         db = db or contract.load_database()
-        self._tick_id = db.get_message_by_name(contract.SIM_TICK).frame_id
+        self._tick_key = contract.message_key(db.get_message_by_name(contract.SIM_TICK))
         self._ticks = Parser(db, messages=[contract.SIM_TICK])
         self._master = master_frame_ids(db)
         self.last: int | None = None  # the last SIM_TICK seen
@@ -87,7 +84,7 @@ class TickAssigner(Generic[T]):
 
     def tick_number(self, msg: can.Message) -> int | None:
         """The tick number of a SIM_TICK the codec accepts; None for any other frame."""
-        if msg.arbitration_id != self._tick_id or not msg.is_extended_id:
+        if contract.frame_key(msg.arbitration_id, msg.is_extended_id) != self._tick_key:
             return None
         if self._ticks.update(0, msg) is None:
             return None
@@ -101,7 +98,7 @@ class TickAssigner(Generic[T]):
             out = [(h.item, number if h.tick is None else h.tick) for h in self._held]
             self._held.clear()
             return out
-        follower = (msg.arbitration_id, bool(msg.is_extended_id)) not in self._master
+        follower = contract.frame_key(msg.arbitration_id, msg.is_extended_id) not in self._master
         tick = self.last if follower else None
         if follower and tick is not None and not self._held:
             return [(item, tick)]

@@ -1,13 +1,22 @@
 """The DBC contract, loaded once.
 
 All ids, scalings, senders, receivers and cycle times come from ``dbc/wheel_loader.dbc``.
+
+A frame is matched to its message by :func:`frame_key`: a 29-bit (J1939) identifier
+without its three priority bits, i.e. by PGN, destination and source address, as
+J1939-21 has receivers do; the priority is the sender's to choose (an engine ECU may
+send EEC1 at priority 6 rather than 3). A frame from another source address is another
+node's message, not ours. Every lookup from a frame to a message (the codec, the tick
+rule, the logger, the log reader, replay, the fault wrapper) goes through it.
 """
 
 from __future__ import annotations
 
+import weakref
 from functools import lru_cache
 
 import cantools
+import numpy as np
 from cantools.database.can import Database, Message
 
 import dbc
@@ -24,6 +33,55 @@ def load_database() -> Database:
     db = cantools.database.load_string(dbc.dbc_text(), database_format="dbc", strict=True)
     assert isinstance(db, Database)
     return db
+
+
+#: The bits of a 29-bit identifier that name a J1939 message: all but the priority.
+J1939_KEY_MASK = 0x03FFFFFF
+
+
+def frame_key(arbitration_id: int, is_extended: bool) -> tuple[int, bool]:
+    """What names a frame's message: ``(id, extended)``, an extended id without its
+    J1939 priority bits."""
+    ext = bool(is_extended)
+    return (arbitration_id & J1939_KEY_MASK if ext else arbitration_id, ext)
+
+
+def message_key(message: Message) -> tuple[int, bool]:
+    """:func:`frame_key` of a DBC message."""
+    return frame_key(message.frame_id, message.is_extended_frame)
+
+
+def frame_keys(arbitration_ids: np.ndarray, extended: np.ndarray) -> np.ndarray:
+    """:func:`frame_key`'s id, for columns of frames (the extended flag stays its own)."""
+    ids = np.asarray(arbitration_ids, dtype=np.int64)
+    return np.where(np.asarray(extended, dtype=bool), ids & J1939_KEY_MASK, ids)
+
+
+_BY_KEY: weakref.WeakKeyDictionary[Database, dict[tuple[int, bool], Message]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def messages_by_key(db: Database) -> dict[tuple[int, bool], Message]:
+    """Every message of ``db`` by :func:`message_key` (built once per database); a
+    database with two messages that differ only in priority is refused."""
+    table = _BY_KEY.get(db)
+    if table is None:
+        table = {}
+        for m in db.messages:
+            other = table.setdefault(message_key(m), m)
+            if other is not m:
+                raise ValueError(
+                    f"messages {other.name} and {m.name} differ only in J1939 priority "
+                    f"(0x{other.frame_id:X}, 0x{m.frame_id:X}): a receiver cannot tell them apart"
+                )
+        _BY_KEY[db] = table
+    return table
+
+
+def message_of_frame(db: Database, arbitration_id: int, is_extended: bool) -> Message | None:
+    """The message a frame carries (at any J1939 priority), None for an unknown id."""
+    return messages_by_key(db).get(frame_key(arbitration_id, is_extended))
 
 
 def messages_sent_by(*nodes: str, db: Database | None = None) -> list[Message]:

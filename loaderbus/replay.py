@@ -61,11 +61,8 @@ class LoggedFrames:
     complete: bool
 
     def message_name(self, msg: can.Message) -> str | None:
-        try:
-            m = self.db.get_message_by_frame_id(msg.arbitration_id)
-        except KeyError:
-            return None
-        return str(m.name) if m.is_extended_frame == msg.is_extended_id else None
+        m = contract.message_of_frame(self.db, msg.arbitration_id, msg.is_extended_id)
+        return None if m is None else str(m.name)
 
 
 def load_frames(path: str | Path, trust_dbc: str | None = None) -> LoggedFrames:
@@ -194,7 +191,7 @@ def split_ticks(logged: LoggedFrames) -> list[TickFrames]:
             group = ticks.setdefault(k, TickFrames(k))
             if logged.message_name(msg) == contract.SIM_TICK:
                 continue
-            if (msg.arbitration_id, bool(msg.is_extended_id)) in master:
+            if contract.frame_key(msg.arbitration_id, msg.is_extended_id) in master:
                 group.machine.append(msg)
             else:
                 group.operator.append(msg)
@@ -404,23 +401,23 @@ def _frozen_clock() -> int:
 
 
 def _describe(db: Database, msg: can.Message) -> str:
-    try:
-        return str(db.get_message_by_frame_id(msg.arbitration_id).name)
-    except KeyError:
-        return f"0x{msg.arbitration_id:X}"
+    m = contract.message_of_frame(db, msg.arbitration_id, msg.is_extended_id)
+    return f"0x{msg.arbitration_id:X}" if m is None else str(m.name)
 
 
 def _first_difference(
     db: Database, tick: int, logged: list[can.Message], replayed: list[can.Message]
 ) -> Divergence | None:
     for a, b in zip(logged, replayed, strict=False):
-        if a.arbitration_id != b.arbitration_id or a.is_extended_id != b.is_extended_id:
+        key = contract.frame_key(a.arbitration_id, a.is_extended_id)
+        if key != contract.frame_key(b.arbitration_id, b.is_extended_id):
             return Divergence(tick, _describe(db, a), None, _describe(db, a), _describe(db, b))
         if bytes(a.data) == bytes(b.data):
             continue
         name = _describe(db, a)
+        msg = contract.message_of_frame(db, a.arbitration_id, a.is_extended_id)
         try:
-            msg = db.get_message_by_frame_id(a.arbitration_id)
+            assert msg is not None
             va = _decode(msg, a.data)
             vb = _decode(msg, b.data)
         except Exception:
@@ -504,6 +501,7 @@ def _replay_ticks(
     """Step ``app`` through ``ticks`` on a private virtual bus, feeding it the logged
     operator frames; (ticks compared, frames compared, the first divergence)."""
     tick_msg = db.get_message_by_name(contract.SIM_TICK)
+    tick_key = contract.message_key(tick_msg)
     channel = f"loaderbus-verify-{next(_verify_runs)}-{tag}"
     buses: list[can.BusABC] = []
     compared = 0
@@ -524,7 +522,7 @@ def _replay_ticks(
                 msg = peer.recv(timeout=0.0)
                 if msg is None:
                     raise RuntimeError(f"the plant sent no SIM_TICK at tick {i}")
-                if msg.arbitration_id == tick_msg.frame_id:
+                if contract.frame_key(msg.arbitration_id, msg.is_extended_id) == tick_key:
                     number = int(_decode(tick_msg, msg.data)["TickNumber"])
                     if number == i:
                         break

@@ -61,7 +61,7 @@ from bus.mcaplog.schema import (
 )
 from bus.ticks import frame_ticks, is_follower, master_frame_ids
 from dbc import files
-from dbc.contract import SIM_TICK
+from dbc.contract import SIM_TICK, frame_key, frame_keys, message_key, messages_by_key
 from dbc.errors import BadInput
 
 log = logging.getLogger(__name__)
@@ -345,7 +345,7 @@ def decode_frames(
     tick_number = np.zeros(n, dtype=np.int64)
     operator_side = np.ones(n, dtype=bool)
 
-    by_id = {(m.frame_id, m.is_extended_frame): m for m in db.messages}
+    by_id = messages_by_key(db)
     tick_msg = _find(db, SIM_TICK)
     tick_ns = 0 if tick_msg is None or not tick_msg.cycle_time else tick_msg.cycle_time * 10**6
     master = master_frame_ids(db)
@@ -361,9 +361,10 @@ def decode_frames(
         dlc[i] = f.dlc
         rx[i] = f.is_rx
         channels.append("" if f.channel is None else str(f.channel))
-        msg = by_id.get((f.arbitration_id, f.is_extended_id))
+        key = frame_key(f.arbitration_id, f.is_extended_id)
+        msg = by_id.get(key)
         names.append("" if msg is None else msg.name)
-        if (f.arbitration_id, bool(f.is_extended_id)) in master:
+        if key in master:
             operator_side[i] = False
         if f.is_error_frame or f.is_remote_frame or msg is None:
             continue
@@ -420,10 +421,10 @@ def decode_columns(
     n = len(cols)
     messages = list(db.messages)
     index = np.full(n, -1, dtype=np.int64)  # message of each frame, -1: unknown id
-    for j, m in enumerate(messages):  # a later message of the same id wins, as in a dict
-        index[
-            (cols.arbitration_id == m.frame_id) & (cols.is_extended_id == m.is_extended_frame)
-        ] = j
+    keys = frame_keys(cols.arbitration_id, cols.is_extended_id)  # any J1939 priority
+    for j, m in enumerate(messages):
+        key, ext = message_key(m)
+        index[(keys == key) & (cols.is_extended_id == ext)] = j
     tick_msg = _find(db, SIM_TICK)
     tick_ns = 0 if tick_msg is None or not tick_msg.cycle_time else tick_msg.cycle_time * 10**6
     operator_side = is_follower(db, cols.arbitration_id, cols.is_extended_id)

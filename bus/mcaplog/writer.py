@@ -61,6 +61,7 @@ from bus.mcaplog.schema import (
     schema_bytes,
     timestamp_ns,
 )
+from dbc.contract import frame_key, messages_by_key
 from dbc.errors import RunError
 
 log = logging.getLogger(__name__)
@@ -172,8 +173,8 @@ class McapLogWriter(can.Listener):
         )
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._raw_channel, self._channels = self._register()
-        self._decoders = {
-            (m.frame_id, m.is_extended_frame): (m.name, DecodedJson(m)) for m in self.db.messages
+        self._decoders = {  # by frame_key: a J1939 frame at any priority
+            key: (m.name, DecodedJson(m)) for key, m in messages_by_key(self.db).items()
         }
         if previous is not None:
             self._copy_previous(*previous)
@@ -311,7 +312,7 @@ class McapLogWriter(can.Listener):
         self._sequence += 1
         self._writer.add_message(self._raw_channel, t_ns, raw, t_ns, seq)
         self.stats.frames += 1
-        decoder = self._decoders.get((msg.arbitration_id, msg.is_extended_id))
+        decoder = self._decoders.get(frame_key(msg.arbitration_id, msg.is_extended_id))
         if decoder is None:
             self.stats.unknown += 1
         elif not (msg.is_error_frame or msg.is_remote_frame):

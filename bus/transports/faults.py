@@ -89,7 +89,9 @@ class Fault:
             return False
         if not self.start_s <= t_s < self.end_s:
             return False
-        return not self.messages or msg.arbitration_id in self.messages
+        if not self.messages:
+            return True
+        return contract.frame_key(msg.arbitration_id, msg.is_extended_id)[0] in self.messages
 
 
 @dataclass
@@ -112,14 +114,16 @@ def _number(rule: Mapping[str, Any], key: str, default: float, lo: float, hi: fl
 
 
 def _frame_ids(names: Iterable[Any]) -> frozenset[int]:
+    """The ids a fault's ``messages`` name, without J1939 priority (a message is damaged
+    at whatever priority it is sent)."""
     db = contract.load_database()
     ids = set()
     for name in names:
         if isinstance(name, int) and not isinstance(name, bool):
-            ids.add(name)
+            ids.add(contract.frame_key(name, name > 0x7FF)[0])
             continue
         try:
-            ids.add(db.get_message_by_name(str(name)).frame_id)
+            ids.add(contract.message_key(db.get_message_by_name(str(name)))[0])
         except KeyError:
             raise FaultSpecError(f"fault messages: {name!r} is not a message of the DBC") from None
     return frozenset(ids)
@@ -250,7 +254,8 @@ class FaultyBus(can.BusABC):
         self._rng = random.Random(self.plan.seed)
         self._opened = time.monotonic()
         self._sim_s: float | None = None
-        self._tick_id = contract.load_database().get_message_by_name(contract.SIM_TICK).frame_id
+        tick = contract.load_database().get_message_by_name(contract.SIM_TICK)
+        self._tick_id, self._tick_key = tick.frame_id, contract.message_key(tick)
         self._held: list[tuple[float, int, can.Message]] = []  # delayed: (due, seq, msg)
         self._seq = itertools.count()
         self._reordered: can.Message | None = None
@@ -275,7 +280,8 @@ class FaultyBus(can.BusABC):
         return time.monotonic() - self._opened
 
     def _saw(self, msg: can.Message) -> None:
-        if msg.arbitration_id == self._tick_id and self.plan.clock == "bus":
+        key = contract.frame_key(msg.arbitration_id, msg.is_extended_id)
+        if key == self._tick_key and self.plan.clock == "bus":
             # SIM_TICK's SimTime: decode through the contract (no second table of its layout)
             try:
                 values = contract.load_database().decode_message(self._tick_id, bytes(msg.data))

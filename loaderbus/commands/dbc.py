@@ -158,7 +158,10 @@ def _signal_cells(s: SignalRow, sep: str = "|") -> list[str]:
 def _preamble(db: Database) -> str:
     return (
         f"{len(db.messages)} messages, J1939 29-bit identifiers, "
-        f"{bitrate(db) // 1000} kbit/s, tick {tick_period_s(db) * 1000:g} ms (SIM_TICK)."
+        f"{bitrate(db) // 1000} kbit/s, tick {tick_period_s(db) * 1000:g} ms (SIM_TICK). "
+        "Every receiver (the ECUs, the logger, replay) takes a message at any J1939 "
+        "priority: frames are matched by PGN, destination and source address "
+        "(`dbc.contract.frame_key`)."
     )
 
 

@@ -139,9 +139,11 @@ class VirtualEcu:
         self.bus = bus
         self.node = node
         self.db = db
-        self._own = {m.frame_id for m in contract.messages_sent_by(node, db=db)}
+        # its node's messages, at any J1939 priority (dbc.contract.frame_key)
+        self._own = {contract.message_key(m) for m in contract.messages_sent_by(node, db=db)}
         self._packer = Packer(db)
         self._tick = self._packer.codec(contract.SIM_TICK)
+        self._tick_key = contract.frame_key(self._tick.frame_id, self._tick.is_extended)
         self._period_ms = round(contract.tick_period_s(db) * 1000)
         self.stats = VecuStats()
         #: Frames the firmware sent that are not its node's, by id.
@@ -152,7 +154,8 @@ class VirtualEcu:
     def _send(self, frames: list[can.Message]) -> None:
         for msg in frames:
             problem = frame_problem(msg)
-            if problem is not None or msg.arbitration_id not in self._own:
+            own = contract.frame_key(msg.arbitration_id, msg.is_extended_id) in self._own
+            if problem is not None or not own:
                 if self.refused[msg.arbitration_id] == 0:
                     why = problem or f"not a frame of {self.node} in the DBC"
                     log.warning("firmware frame 0x%08x dropped: %s", msg.arbitration_id, why)
@@ -163,7 +166,7 @@ class VirtualEcu:
 
     def _on_frame(self, msg: can.Message) -> int | None:
         """Hand a frame to the firmware; the tick number when it is a SIM_TICK."""
-        if msg.arbitration_id == self._tick.frame_id and msg.is_extended_id:
+        if contract.frame_key(msg.arbitration_id, msg.is_extended_id) == self._tick_key:
             return tick_number_of(self._tick, bytes(msg.data))
         self.firmware.receive(msg)
         self.stats.received += 1
