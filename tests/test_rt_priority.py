@@ -8,10 +8,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers.processes import run, running, wait_until
+from helpers.processes import descendants, python_env, run, running, wait_until
 
 from bus import priority
-from bus.transports.broker import BrokerProcess
+from bus.transports.broker import BrokerProcess, listening
 
 
 def test_a_priority_outside_1_to_99_is_refused() -> None:
@@ -110,3 +110,19 @@ def test_the_broker_forwards_under_the_policy_it_is_given(
 def test_the_broker_under_a_priority_forwards_under_sched_fifo(tmp_path: Path) -> None:
     with BrokerProcess(tmp_path / "b.sock", options=("--rt-priority", "6")) as broker:
         assert broker.pid is not None and priority.realtime_priority(broker.pid) == 6
+
+
+@pytest.mark.parametrize(
+    ("scheduling", "policy"), [("batch", "SCHED_BATCH"), ("normal", "SCHED_OTHER")]
+)
+def test_loaderbus_hub_gives_its_broker_the_policy_asked_for(
+    scheduling: str, policy: str, tmp_path: Path
+) -> None:
+    sock = tmp_path / "hub.sock"
+    argv = [sys.executable, "-m", "loaderbus.cli", "hub", "--name", str(sock),
+            "--scheduling", scheduling]  # fmt: skip
+    with running(argv, env=python_env()) as proc:
+        wait_until(lambda: listening(sock) or proc.poll() is not None, 60, "the broker")
+        assert proc.poll() is None, proc.communicate()
+        (broker,) = [p for p in descendants(proc.pid) if "bus.transports.broker" in p.cmdline]
+        assert os.sched_getscheduler(broker.pid) & ~os.SCHED_RESET_ON_FORK == getattr(os, policy)

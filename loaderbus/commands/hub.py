@@ -65,6 +65,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "with the same flag, so that frames keep their timing while other processes load "
         "the cores; needs root or CAP_SYS_NICE (the broker only, not --remote)",
     )
+    parser.add_argument(
+        "--scheduling",
+        choices=("batch", "normal"),
+        default="batch",
+        help="the broker's scheduling policy: batch (default, SCHED_BATCH: a woken broker "
+        "does not preempt the sender, so bursts are forwarded in one read) or normal; "
+        "--rt-priority overrides both",
+    )
     remote = parser.add_argument_group("python-can-remote hub (--remote)")
     remote.add_argument(
         "--remote",
@@ -96,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise BadInput(f"--name: {exc}") from exc
         rt = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
-        server = BrokerProcess(path, output=sys.stderr.fileno(), options=["-v", *rt])
+        policy = ["--scheduling", args.scheduling]
+        server = BrokerProcess(path, output=sys.stderr.fileno(), options=["-v", *rt, *policy])
         where = f"{path} (-i loaderbus -c {args.name})"
     gateway = _gateway(args, server)
     with stop_on_signals() as stop:
