@@ -99,7 +99,10 @@ class TickInput:
 
     ``now_ns`` is the parser's time base (simulated in lock-step, monotonic in real
     time): pass it to ``rx.valid``. ``received`` counts the frames the parser accepted
-    per message since the previous tick.
+    per message since the previous tick. ``foreign`` counts the frames since then that
+    carried one of this ECU's own source addresses: another sender (an impostor, a
+    second operator, a node configured with our address), since a bus never hands a
+    node its own frames.
     """
 
     tick: int
@@ -107,6 +110,7 @@ class TickInput:
     now_ns: int
     rx: Parser
     received: Mapping[str, int]
+    foreign: int = 0
 
 
 class Application(Protocol):
@@ -144,6 +148,7 @@ class RunnerStats:
     ticks_refused: int = 0  # lock-step follower: SIM_TICKs that jumped ahead (forged)
     overruns: int = 0  # real time: ticks started more than one period late
     max_lateness_ns: int = 0  # real time: worst start delay after a deadline
+    foreign_frames: int = 0  # frames with one of our own source addresses, from another
 
 
 class EcuRunner:
@@ -180,6 +185,12 @@ class EcuRunner:
         self.own_name = contract.SIM_TICK if role is Role.MASTER else contract.SIM_TICK_ACK
         self.peer_name = contract.SIM_TICK_ACK if role is Role.MASTER else contract.SIM_TICK
         self.parser = Parser(self.db, messages=[*app.receives, self.peer_name])
+        own = [*contract.messages_sent_by(*app.nodes, db=self.db)]
+        own.append(self.db.get_message_by_name(self.own_name))
+        #: The J1939 source addresses this ECU sends from (the DBC's ids of its messages).
+        self.own_sources = frozenset(m.frame_id & 0xFF for m in own if m.is_extended_frame)
+        self._foreign = 0  # frames of our addresses from another sender, since the last tick
+        self._foreign_logged: set[int] = set()
         self.stats = RunnerStats()
         self.clock = clock
         self.received: Counter[str] = Counter()
@@ -250,7 +261,24 @@ class EcuRunner:
 
     def _on_frame(self, msg: can.Message) -> None:
         self.stats.frames_received += 1
+        if msg.is_extended_id and msg.arbitration_id & 0xFF in self.own_sources:
+            self._foreign_frame(msg)
         self.cadence.on_frame(msg)
+
+    def _foreign_frame(self, msg: can.Message) -> None:
+        """A frame from one of our own source addresses: a bus never hands a node its own
+        frames, so another sender has it (counted, handed to the application at the next
+        tick; the frame itself still goes to the parser, which may take it)."""
+        self._foreign += 1
+        self.stats.foreign_frames += 1
+        if msg.arbitration_id not in self._foreign_logged and len(self._foreign_logged) < 32:
+            self._foreign_logged.add(msg.arbitration_id)
+            log.warning(
+                "frame 0x%08X from source address 0x%02X, one of ours: another sender "
+                "(an impostor or a second node with our address)",
+                msg.arbitration_id,
+                msg.arbitration_id & 0xFF,
+            )
 
     def parse(self, t_ns: int, msg: can.Message) -> str | None:
         """Feed one frame to the parser; the accepted message's name (counted) or None."""
@@ -271,7 +299,8 @@ class EcuRunner:
         t_s = self.schedule.tick_time_s(k)
         received = dict(self.received)
         self.received.clear()
-        values = self.app.tick(TickInput(k, t_s, now_ns, self.parser, received))
+        foreign, self._foreign = self._foreign, 0
+        values = self.app.tick(TickInput(k, t_s, now_ns, self.parser, received, foreign))
         for name in self.schedule.due(k):
             signals = values.get(name)
             if signals is None:

@@ -117,6 +117,26 @@ class Dtc(IntEnum):
         "two senders of machine controls: safe state, neither obeyed",
     )
 
+    #: Plant: a frame with one of the machine's own source addresses (engine,
+    #: transmission, implement, vehicle, simulator) came from another sender: an impostor
+    #: or a second node with its address. Reported while such frames come and one
+    #: watchdog timeout after.
+    FOREIGN_SENDER_MACHINE = (
+        520202,
+        "RECEIVED_NETWORK_DATA_IN_ERROR",
+        "VEHICLE",
+        "another sender uses one of the machine's source addresses",
+    )
+    #: Operator side: a frame with the operator's own source address came from another
+    #: sender (a second operator, an impostor). Reported while such frames come and
+    #: ``supervision.foreign_hold`` after.
+    FOREIGN_SENDER_OPERATOR = (
+        520203,
+        "RECEIVED_NETWORK_DATA_IN_ERROR",
+        "OPERATOR",
+        "another sender uses the operator's source address",
+    )
+
     @property
     def fmi(self) -> int:
         """The FMI number (from the DBC's ``DTC1_FMI`` value table)."""

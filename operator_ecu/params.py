@@ -225,6 +225,7 @@ class SupervisionParams(Section):
     max_speed: float = param("m/s")
     position_margin: float = param("m")
     restart_hold: float = param("s")
+    foreign_hold: float = param("s")
 
 
 @dataclass(frozen=True)

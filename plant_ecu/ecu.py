@@ -151,6 +151,8 @@ class PlantApplication:
         self._second_until: int | None = None  # no controls are good before this
         self._second_seen: int | None = None
         self.second_controllers = 0
+        self._foreign_until: int | None = None  # Dtc.FOREIGN_SENDER_MACHINE until then
+        self.foreign_senders = 0  # episodes of frames from our addresses by another sender
 
     @property
     def done(self) -> bool:
@@ -177,7 +179,16 @@ class PlantApplication:
             return controls_from_values(inp.rx.values)
         return self.safe
 
+    def _note_foreign(self, inp: TickInput) -> None:
+        if inp.foreign:
+            if self._foreign_until is None:
+                self.foreign_senders += 1
+            self._foreign_until = inp.now_ns + self._hold_ns
+        elif self._foreign_until is not None and inp.now_ns >= self._foreign_until:
+            self._foreign_until = None
+
     def tick(self, inp: TickInput) -> FrameValues:
+        self._note_foreign(inp)
         if self._last_tick is not None:
             self.controls = self.take_controls(inp)
             for _ in range(inp.tick - self._last_tick):
@@ -191,6 +202,10 @@ class PlantApplication:
         """The model's state with the watchdog's fault added to DM1_VEHICLE."""
         state = self.loader.state()
         ours = []
+        if self._foreign_until is not None:
+            ours.append(
+                Dtc.FOREIGN_SENDER_MACHINE.fault(occurrences=min(self.foreign_senders, 126))
+            )
         if self._second_until is not None:
             ours.append(Dtc.SECOND_CONTROLLER.fault(occurrences=min(self.second_controllers, 126)))
         if self.watchdog.fault_active:
