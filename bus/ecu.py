@@ -77,6 +77,9 @@ FrameValues = Mapping[str, Mapping[str, Value]]
 RESEND_AFTER_NS = 1_000_000_000
 #: SIM_TICK / SIM_TICK_ACK carry the tick number in 24 bits.
 TICK_MODULO = 1 << 24
+#: A lock-step master takes SIM_TICK_ACK of its last this many ticks as its peer's answer
+#: (a slow peer catching up); an older one is a replay, ignored (RunnerStats.stale_acks).
+ACK_WINDOW = 3
 
 
 class Role(enum.Enum):
@@ -102,7 +105,10 @@ class TickInput:
     per message since the previous tick. ``foreign`` counts the frames since then that
     carried one of this ECU's own source addresses: another sender (an impostor, a
     second operator, a node configured with our address), since a bus never hands a
-    node its own frames.
+    node its own frames. ``answered``: the peer answered the previous tick (its
+    SIM_TICK_ACK of that tick came; always True outside a lock-step master), the
+    freshness that an alive counter cannot give: frames replayed in a loop carry old
+    tick numbers.
     """
 
     tick: int
@@ -111,6 +117,7 @@ class TickInput:
     rx: Parser
     received: Mapping[str, int]
     foreign: int = 0
+    answered: bool = True
 
 
 class Application(Protocol):
@@ -149,6 +156,7 @@ class RunnerStats:
     overruns: int = 0  # real time: ticks started more than one period late
     max_lateness_ns: int = 0  # real time: worst start delay after a deadline
     foreign_frames: int = 0  # frames with one of our own source addresses, from another
+    stale_acks: int = 0  # lock-step master: SIM_TICK_ACKs of ticks long past (a replay)
 
 
 class EcuRunner:
@@ -300,7 +308,9 @@ class EcuRunner:
         received = dict(self.received)
         self.received.clear()
         foreign, self._foreign = self._foreign, 0
-        values = self.app.tick(TickInput(k, t_s, now_ns, self.parser, received, foreign))
+        values = self.app.tick(
+            TickInput(k, t_s, now_ns, self.parser, received, foreign, self.cadence.answered)
+        )
         for name in self.schedule.due(k):
             signals = values.get(name)
             if signals is None:
@@ -329,6 +339,8 @@ class Cadence:
     """
 
     degraded = False
+    #: The peer answered the tick before the one about to run (lock-step master).
+    answered = True
 
     def __init__(
         self,
@@ -379,7 +391,10 @@ class LockstepMaster(Cadence):
 
     A silent peer: when no ACK arrives within ``lockstep_timeout`` (wall time) it logs a
     warning and keeps ticking at real-time pace without it (``degraded``), so that the
-    plant's watchdog can act; it waits again as soon as an ACK returns. Before the very
+    plant's watchdog can act; it waits again as soon as an ACK of one of the last
+    :data:`ACK_WINDOW` ticks returns (an older one is a replay: frames looped by an
+    impostor carry old tick numbers). A tick runs ``answered`` only when the ACK of the
+    tick before it came. Before the very
     first ACK it waits up to ``startup_timeout`` instead, repeating SIM_TICK every
     ``resend`` for a follower that connects late; later, after :data:`RESEND_AFTER_NS`
     without an ACK, it repeats SIM_TICK every ``resend`` too (a frame lost while the bus
@@ -397,6 +412,11 @@ class LockstepMaster(Cadence):
         return max(self.r.next_tick - 1, 0) * self.r.period_ns
 
     def on_peer(self, number: int) -> None:
+        sent = self.r.next_tick - 1  # the last tick run (and its SIM_TICK sent)
+        if sent < 0 or (sent - number) % TICK_MODULO >= ACK_WINDOW:
+            self.r.stats.stale_acks += 1
+            log.debug("ignoring SIM_TICK_ACK(%d): tick %d is the last one sent", number, sent)
+            return
         if not self.ever_acked:
             log.info("first SIM_TICK_ACK (tick %d): lock-step with the peer", number)
         self.ever_acked = True
@@ -405,6 +425,7 @@ class LockstepMaster(Cadence):
             self.degraded = False
         if self.awaiting is not None and number == self.awaiting % TICK_MODULO:
             self.awaiting = None
+            self.answered = True
         else:
             log.debug("ignoring SIM_TICK_ACK(%d) while waiting for %s", number, self.awaiting)
 
@@ -446,6 +467,7 @@ class LockstepMaster(Cadence):
         self.degraded = True
         self.r.stats.ack_timeouts += 1
         self.awaiting = None
+        self.answered = False
         return True
 
     def next_event_ns(self) -> int:
@@ -462,6 +484,7 @@ class LockstepMaster(Cadence):
     def after_tick(self, k: int, t_s: float) -> None:
         self.r.send_sim_tick(k)
         self.awaiting = k
+        self.answered = False  # until SIM_TICK_ACK(k) comes
         self.await_since_ns = self.r.clock()
         self.next_resend_ns = self.await_since_ns + self.resend_ns
 

@@ -7,15 +7,17 @@ period with ``WheelLoader.step(controls, T)`` (none at k = 0), and report the st
 
 Watchdog (:class:`ControlsWatchdog`, parameters in ``machine.toml`` section ``[ecu]``):
 controls are *good* at a tick when a new MACHINE_CONTROLS frame was accepted since the
-previous tick and both MACHINE_CONTROLS and BJM1 are valid (CRC, alive counter, not
-stale). When no good controls arrived for longer than ``ecu.watchdog_timeout`` the
-machine goes to its safe state (throttle to idle, neutral, service brakes at
-``ecu.safe_brake``, steering, lift and tilt levers neutral so the hydraulics hold) and
-reports ``Dtc.CONTROLS_LOST`` in DM1_VEHICLE. It leaves the safe state only on fresh
-controls: ``ecu.fresh_frames`` new MACHINE_CONTROLS frames accepted with a good CRC and
-an advancing alive counter (no outstanding counter fault in the parser) while both
-messages stay valid. Before the first controls ever arrive the machine holds the same
-safe controls without a fault, and takes the first good controls at once.
+previous tick, both MACHINE_CONTROLS and BJM1 are valid (CRC, alive counter, not stale)
+and, in lock-step, the operator answered the previous tick (its SIM_TICK_ACK: frames an
+impostor replays in a loop keep CRCs and counters good, not tick numbers). When no good
+controls arrived for longer than ``ecu.watchdog_timeout`` the machine goes to its safe
+state (throttle to idle, neutral, service brakes at ``ecu.safe_brake``, steering, lift
+and tilt levers neutral so the hydraulics hold) and reports ``Dtc.CONTROLS_LOST`` in
+DM1_VEHICLE. It leaves the safe state only on fresh controls: ``ecu.fresh_frames`` new
+MACHINE_CONTROLS frames accepted with a good CRC and an advancing alive counter (no
+outstanding counter fault in the parser) while both messages stay valid. Before the
+first controls ever arrive the machine holds the same safe controls without a fault, and
+takes the first good controls at once.
 
 One controller: when MACHINE_CONTROLS arrives twice with one alive counter and different
 data (a second sender following the counter: an impostor, a second operator), no
@@ -160,7 +162,9 @@ class PlantApplication:
 
     def take_controls(self, inp: TickInput) -> Controls:
         """The controls to apply from this tick on (the watchdog decides)."""
-        valid = inp.rx.all_valid(inp.now_ns, CONTROL_MESSAGES)
+        # fresh only for a tick the operator answered (lock-step: frames replayed in a
+        # loop keep their CRCs and counters good, not their tick numbers)
+        valid = inp.answered and inp.rx.all_valid(inp.now_ns, CONTROL_MESSAGES)
         seen = inp.rx.second_sender_ns("MACHINE_CONTROLS")
         if seen is not None and seen != self._second_seen:  # two senders, seen anew
             if self._second_until is None:
