@@ -393,3 +393,41 @@ def test_sigkill_of_loaderbus_hub_leaves_no_broker(sock: Path) -> None:
 def _children(pid: int) -> list[int]:
     out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True)
     return [int(p) for p in out.stdout.split()]
+
+
+def test_recv_keeps_its_timeout_while_a_record_trickles_in(tmp_path: Path) -> None:
+    """A record that comes a byte at a time wakes recv often; each wake must not start
+    the timeout again (a trickling peer would hold recv(0.3) for as long as it likes)."""
+    path = tmp_path / "trickle.sock"
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(str(path))
+    server.listen(1)
+    done = threading.Event()
+    record = wire.encode_frame(frame(1))
+
+    def trickle() -> None:
+        conn, _ = server.accept()
+        with conn:
+            conn.recv(300)  # the client's HELLO
+            conn.sendall(wire.welcome(1))
+            for byte in record:  # one byte every 50 ms: the record takes over a second
+                if done.wait(0.05):
+                    return
+                conn.sendall(bytes([byte]))
+            done.wait(10)
+
+    thread = threading.Thread(target=trickle, daemon=True)
+    thread.start()
+    bus = LoaderbusBus(str(path), reconnect=False)
+    try:
+        t0 = time.monotonic()
+        got = bus.recv(0.3)
+        took = time.monotonic() - t0
+        assert got is None  # the record was not complete within the timeout
+        assert took < 0.3 + 0.5  # and recv returned near it, not when the record completed
+        assert bus.recv(5.0) is not None  # the record itself arrives whole
+    finally:
+        done.set()
+        bus.shutdown()
+        thread.join(10)
+        server.close()

@@ -231,8 +231,8 @@ class LoaderbusBus(can.BusABC):
         pending = self._pending
         if pending:
             return pending.popleft(), False
-        deadline = None if timeout is None else time.monotonic() + timeout
-        left = timeout
+        left = None if timeout is None else max(0.0, timeout)  # a negative one: a poll
+        deadline = None if left is None else time.monotonic() + left
         while not pending:
             if self._sock is not None:
                 # after a read that found several frames, more may wait already: read
@@ -242,8 +242,11 @@ class LoaderbusBus(can.BusABC):
                 self._behind = False
                 buffered = self.tls is not None and self._sock.pending()  # type: ignore[attr-defined]
                 if buffered or self._ready(left):
-                    self._read()
-                elif deadline is None or (left := deadline - time.monotonic()) <= 0.0:
+                    self._read()  # may end in the middle of a record: then wait on
+                if pending or deadline is None:
+                    continue
+                left = deadline - time.monotonic()
+                if left <= 0.0:
                     return None, False  # the timeout passed
                 continue
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
