@@ -147,6 +147,34 @@ class Dtc(IntEnum):
         return Fault(spn=int(self), fmi=self.fmi, occurrences=occurrences)
 
 
+class HeldFault:
+    """A trouble code reported while its condition is seen and ``hold`` after the last
+    sighting (``now`` and ``hold`` in one unit of the caller's: ns or s); ``episodes``
+    counts how often it began, DM1's occurrence count."""
+
+    def __init__(self, dtc: Dtc, hold: float) -> None:
+        self.dtc = dtc
+        self.hold = hold
+        self.episodes = 0
+        self._until: float | None = None
+
+    def update(self, now: float, seen: bool) -> None:
+        if seen:
+            if self._until is None:
+                self.episodes += 1
+            self._until = now + self.hold
+        elif self._until is not None and now >= self._until:
+            self._until = None
+
+    @property
+    def active(self) -> bool:
+        return self._until is not None
+
+    def fault(self) -> Fault | None:
+        """The DM1 fault while active, else None."""
+        return self.dtc.fault(occurrences=min(self.episodes, 126)) if self.active else None
+
+
 @lru_cache(maxsize=4)
 def _fmi_table(db: Database) -> dict[str, int]:
     msg = next(m for m in db.messages if m.name.startswith("DM1_"))

@@ -35,7 +35,7 @@ from cantools.database.can import Database
 
 from bus.ecu import FrameValues, TickInput
 from dbc import contract
-from dbc.diagnostics import Dtc, Fault
+from dbc.diagnostics import Dtc, Fault, HeldFault
 from dbc.signals import (
     controls_to_messages,
     machine_nodes,
@@ -131,8 +131,8 @@ class OperatorApplication:
         self.restarts = 0
         self._cycles_before = 0
         self._hold_until: float | None = None
-        self._foreign_until: float | None = None  # Dtc.FOREIGN_SENDER_OPERATOR until then
-        self.foreign_senders = 0
+        #: frames from the operator's address by another sender (a second operator)
+        self.foreign = HeldFault(Dtc.FOREIGN_SENDER_OPERATOR, self.supervision.foreign_hold)
         self._last: tuple[float, float, float] | None = None  # t, x, z of the last state
 
     @property
@@ -174,24 +174,14 @@ class OperatorApplication:
 
     def faults(self) -> list[Fault]:
         out = []
-        if self._foreign_until is not None:
-            out.append(
-                Dtc.FOREIGN_SENDER_OPERATOR.fault(occurrences=min(self.foreign_senders, 126))
-            )
+        if (foreign := self.foreign.fault()) is not None:
+            out.append(foreign)
         if self._hold_until is not None:
             out.append(Dtc.MACHINE_RESTARTED.fault(occurrences=min(self.restarts, 126)))
         return out + self.state.faults()
 
-    def _note_foreign(self, inp: TickInput) -> None:
-        if inp.foreign:
-            if self._foreign_until is None:
-                self.foreign_senders += 1
-            self._foreign_until = inp.t_s + self.supervision.foreign_hold
-        elif self._foreign_until is not None and inp.t_s >= self._foreign_until:
-            self._foreign_until = None
-
     def tick(self, inp: TickInput) -> FrameValues:
-        self._note_foreign(inp)
+        self.foreign.update(inp.t_s, inp.foreign > 0)
         valid = inp.rx.all_valid(inp.now_ns, self.receives)
         self.state.update(valid, inp.t_s)
         if valid:

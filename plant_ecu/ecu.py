@@ -34,7 +34,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from bus.ecu import FrameValues, TickInput
-from dbc.diagnostics import Dtc, Fault
+from dbc.diagnostics import Dtc, Fault, HeldFault
 from dbc.signals import CONTROL_MESSAGES, controls_from_values, machine_nodes, state_to_messages
 from dbc.vectors import Controls, MachineState
 from dbc.workplace import Workplace
@@ -153,8 +153,8 @@ class PlantApplication:
         self._second_until: int | None = None  # no controls are good before this
         self._second_seen: int | None = None
         self.second_controllers = 0
-        self._foreign_until: int | None = None  # Dtc.FOREIGN_SENDER_MACHINE until then
-        self.foreign_senders = 0  # episodes of frames from our addresses by another sender
+        #: frames from the machine's addresses by another sender, reported a timeout after
+        self.foreign = HeldFault(Dtc.FOREIGN_SENDER_MACHINE, self._hold_ns)
 
     @property
     def done(self) -> bool:
@@ -183,16 +183,13 @@ class PlantApplication:
             return controls_from_values(inp.rx.values)
         return self.safe
 
-    def _note_foreign(self, inp: TickInput) -> None:
-        if inp.foreign:
-            if self._foreign_until is None:
-                self.foreign_senders += 1
-            self._foreign_until = inp.now_ns + self._hold_ns
-        elif self._foreign_until is not None and inp.now_ns >= self._foreign_until:
-            self._foreign_until = None
+    @property
+    def foreign_senders(self) -> int:
+        """Episodes of another sender using one of the machine's source addresses."""
+        return self.foreign.episodes
 
     def tick(self, inp: TickInput) -> FrameValues:
-        self._note_foreign(inp)
+        self.foreign.update(inp.now_ns, inp.foreign > 0)
         if self._last_tick is not None:
             self.controls = self.take_controls(inp)
             for _ in range(inp.tick - self._last_tick):
@@ -206,10 +203,8 @@ class PlantApplication:
         """The model's state with the watchdog's fault added to DM1_VEHICLE."""
         state = self.loader.state()
         ours = []
-        if self._foreign_until is not None:
-            ours.append(
-                Dtc.FOREIGN_SENDER_MACHINE.fault(occurrences=min(self.foreign_senders, 126))
-            )
+        if (foreign := self.foreign.fault()) is not None:
+            ours.append(foreign)
         if self._second_until is not None:
             ours.append(Dtc.SECOND_CONTROLLER.fault(occurrences=min(self.second_controllers, 126)))
         if self.watchdog.fault_active:

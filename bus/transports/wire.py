@@ -3,7 +3,7 @@
 Every record is a little-endian ``u16`` length (of what follows), a ``u8`` kind and a
 body. Nothing is ever allocated from a length before it is checked against
 :data:`MAX_RECORD` (the longest record there is: a CAN FD frame), and a frame record is
-checked by :func:`bus.frames.frame_problem` rules before it is taken::
+checked by :func:`record_problem` (the rules of :mod:`bus.frames`) before it is taken::
 
     FRAME    u32 arbitration id | u8 flags | u8 dlc | f64 timestamp | data (0-64 bytes)
     HELLO    u8 version | utf-8 name of the client (for the broker's log)   client -> broker
@@ -145,7 +145,7 @@ def decode_frame(
     timestamp: float | None = None,
     channel: str | None = None,
 ) -> can.Message:
-    """The frame of a FRAME record ``buf[start:end]`` (unchecked: see :func:`checked`),
+    """The frame of a FRAME record ``buf[start:end]`` (unchecked: see :func:`record_problem`),
     stamped with the record's timestamp or ``timestamp``, received on ``channel``."""
     arb, flags, dlc, ts = _FRAME.unpack_from(buf, start + HEAD_SIZE)
     return can.Message(
@@ -162,9 +162,3 @@ def decode_frame(
         channel=channel,
         check=False,
     )
-
-
-def checked(buf: bytes | bytearray, start: int, end: int) -> tuple[can.Message, str | None]:
-    """The frame of a FRAME record and why a bus could not carry it (None: it can)."""
-    problem = record_problem(buf, start, end)
-    return decode_frame(buf, start, end), problem
