@@ -116,3 +116,26 @@ def e2e_data_id(message: Message) -> int | None:
         return None
     attr = message.dbc.attributes.get("E2EDataId")
     return None if attr is None else int(attr.value)
+
+
+def node_attribute(node: str, name: str, db: Database | None = None) -> int:
+    """An integer attribute of a DBC node (``NmStationAddress``, ``NmJ1939Function``...),
+    its definition's default where the node sets none."""
+    db = db or load_database()
+    assert db.dbc is not None
+    found = next((n for n in db.nodes if n.name == node), None)
+    if found is None:
+        raise KeyError(f"no node {node!r} in the DBC")
+    attrs = found.dbc.attributes if found.dbc is not None else {}
+    if name in attrs:
+        return int(attrs[name].value)
+    definition = db.dbc.attribute_definitions.get(name)
+    if definition is None or definition.default_value is None:
+        raise KeyError(f"node {node}: no attribute {name!r} and no default in the DBC")
+    return int(definition.default_value)
+
+
+def source_address(node: str, db: Database | None = None) -> int:
+    """A node's J1939 source address: its ``NmStationAddress`` (the last byte of every
+    29-bit id it sends; ``tests/test_dbc.py`` holds the two equal)."""
+    return node_attribute(node, "NmStationAddress", db)

@@ -60,9 +60,7 @@ def ids(messages: list[Message]) -> list[str]:
 
 
 def station_address(node: str) -> int:
-    n = next(n for n in DB.nodes if n.name == node)
-    assert n.dbc is not None
-    return int(n.dbc.attributes["NmStationAddress"].value)
+    return contract.source_address(node, DB)
 
 
 def is_proprietary(m: Message) -> bool:
@@ -122,6 +120,16 @@ def test_j1939_identifier(m: Message) -> None:
 def test_station_addresses_are_unique() -> None:
     addresses = [station_address(n.name) for n in DB.nodes]
     assert len(set(addresses)) == len(addresses)
+
+
+def test_each_node_states_its_source_address_and_name_in_its_comment() -> None:
+    """The preferred-address table's entry is said where a firmware engineer reads it."""
+    for n in DB.nodes:
+        sa = station_address(n.name)
+        assert f"Source address 0x{sa:02X}" in (n.comment or ""), n.name
+        assert f"identity number {contract.node_attribute(n.name, 'NmJ1939IdentityNumber', DB)}" in (
+            n.comment or ""
+        ), n.name
 
 
 def test_pgn_per_sender_is_unique() -> None:

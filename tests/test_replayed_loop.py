@@ -23,7 +23,7 @@ from plant_ecu.params import load_machine
 
 DB = contract.load_database()
 PERIOD_NS = round(contract.tick_period_s(DB) * 1e9)
-OPERATOR_SA = 0x33
+OPERATOR_SA = contract.source_address("OPERATOR", DB)
 _channels = itertools.count()
 
 
