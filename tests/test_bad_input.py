@@ -165,7 +165,8 @@ def _bad_files(tmp: Path) -> dict[str, Path]:
     files["not UTF-8"].write_bytes("caf\xe9 = 1\n".encode("latin-1"))
     files["an empty file"].write_bytes(b"")
     text = dbc.dbc_text()
-    files["a truncated DBC"].write_text(text[: len(text) // 2])
+    # cut inside a quoted string, so that the half left is never a whole DBC by chance
+    files["a truncated DBC"].write_text(text[: text.index('"', len(text) // 2) + 5])
     files["a truncated MCAP header"].write_bytes(GOLDEN.read_bytes()[:40])
     return files
 
