@@ -38,7 +38,7 @@ import can
 from cantools.database.can import Database, Message, Signal
 
 from bus import e2e
-from dbc.contract import e2e_data_id, frame_key, load_database, messages_by_key
+from dbc.contract import e2e_data_id, frame_key, is_multipacket, load_database, messages_by_key
 
 log = logging.getLogger(__name__)
 
@@ -227,6 +227,9 @@ class MessageCodec:
     padding: int
     has_big_endian: bool
     index: Mapping[str, int] = field(default_factory=dict)
+    #: May arrive longer than ``length`` (a J1939 group carried by TP: DM1); the DBC
+    #: defines its first ``length`` bytes.
+    multipacket: bool = False
 
     @classmethod
     def from_message(cls, msg: Message) -> MessageCodec:
@@ -264,6 +267,7 @@ class MessageCodec:
             padding=full & ~covered,
             has_big_endian=any(sc.big_endian for sc in data),
             index={sc.name: i for i, sc in enumerate(data)},
+            multipacket=is_multipacket(msg),
         )
 
     @property
@@ -291,6 +295,13 @@ class MessageCodec:
 
     def decode_values(self, raws: Iterable[int]) -> dict[str, Value]:
         return {sc.name: sc.to_phys(raw) for sc, raw in zip(self.signals, raws, strict=True)}
+
+
+class Reassembled(can.Message):
+    """A group reassembled from the J1939 transport protocol (:mod:`bus.j1939`), longer
+    than a frame: the one kind of long payload a :class:`Parser` takes, for a message
+    that may be multi-packet (:attr:`MessageCodec.multipacket`); a frame that long
+    from a bus is still a bad length."""
 
 
 @lru_cache(maxsize=8)
@@ -437,6 +448,7 @@ class _MessageState:
         "faults",
         "last_data",
         "last_ns",
+        "payload",
         "raws",
         "second_sender_ns",
         "second_senders",
@@ -456,6 +468,7 @@ class _MessageState:
         self.stale_noted = False
         self.unavailable: set[str] = set()  # signals the last frame gave no value
         self.last_data: bytes | None = None  # the last frame whose CRC was good
+        self.payload: bytes | None = None  # the last accepted, when longer than a frame
         self.second_sender_ns: int | None = None  # when two senders were last seen
         self.second_senders = 0
         self.counts = dict.fromkeys(PARSER_KINDS, 0)
@@ -525,18 +538,14 @@ class Parser:
             return None
         codec = st.codec
         data = msg.data
+        payload = None
         if msg.dlc != codec.length or len(data) != codec.length:
-            st.counts["bad_length"] += 1
-            self._once(
-                codec.name,
-                "bad_length",
-                "%s: frame of %d bytes (dlc %d), expected %d; ignored",
-                codec.name,
-                len(data),
-                msg.dlc,
-                codec.length,
-            )
-            return None
+            if codec.multipacket and len(data) > codec.length and isinstance(msg, Reassembled):
+                payload = bytes(data)  # reassembled from TP: the DBC defines the head
+                data = data[: codec.length]
+            else:
+                self._bad_length(st, msg)
+                return None
         self._note_stale(st, t_ns)
         self._now_ns = t_ns
         if codec.data_id is not None and not self._check_e2e(st, data):
@@ -550,10 +559,24 @@ class Parser:
                 st.unavailable.discard(sc.name)
         st.raws = raws
         st.cache = None
+        st.payload = payload
         st.last_ns = t_ns
         st.stale_noted = False
         st.counts["accepted"] += 1
         return codec.name
+
+    def _bad_length(self, st: _MessageState, msg: can.Message) -> None:
+        codec = st.codec
+        st.counts["bad_length"] += 1
+        self._once(
+            codec.name,
+            "bad_length",
+            "%s: frame of %d bytes (dlc %d), expected %d; ignored",
+            codec.name,
+            len(msg.data),
+            msg.dlc,
+            codec.length,
+        )
 
     def _unavailable(self, st: _MessageState, i: int, sc: SignalCodec, raw: int) -> None:
         """One parameter the frame does not give (J1939: a value is unavailable, never
@@ -700,6 +723,12 @@ class Parser:
             if not self.valid(n, t_ns):
                 result = False  # go on: every stale one gets counted
         return result
+
+    def payload(self, name: str) -> bytes | None:
+        """The whole payload of the last accepted ``name`` when it came longer than its
+        DBC frame (a multi-packet group reassembled from TP, e.g. a DM1 with several
+        DTCs; :meth:`values` decode its first frame), else None."""
+        return self._state(name).payload
 
     def last_seen_ns(self, name: str) -> int | None:
         """Simulated time of the last good frame of ``name``, None before the first."""

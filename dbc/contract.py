@@ -35,6 +35,10 @@ def load_database() -> Database:
     return db
 
 
+#: J1939 groups of variable length that travel by the transport protocol when longer than
+#: one frame: DM1 (PGN 65226, J1939-73). The DBC defines their first 8 bytes.
+MULTIPACKET_PGNS = frozenset({65226})
+
 #: The bits of a 29-bit identifier that name a J1939 message: all but the priority.
 J1939_KEY_MASK = 0x03FFFFFF
 
@@ -82,6 +86,17 @@ def messages_by_key(db: Database) -> dict[tuple[int, bool], Message]:
 def message_of_frame(db: Database, arbitration_id: int, is_extended: bool) -> Message | None:
     """The message a frame carries (at any J1939 priority), None for an unknown id."""
     return messages_by_key(db).get(frame_key(arbitration_id, is_extended))
+
+
+def pgn_of_id(frame_id: int) -> int:
+    """The J1939 PGN of a 29-bit identifier (a PDU1 group without its destination)."""
+    pf = (frame_id >> 16) & 0xFF
+    return ((frame_id >> 24) & 0x3) << 16 | pf << 8 | ((frame_id >> 8) & 0xFF if pf >= 240 else 0)
+
+
+def is_multipacket(message: Message) -> bool:
+    """A message that may be longer than its DBC frame (:data:`MULTIPACKET_PGNS`)."""
+    return bool(message.is_extended_frame) and pgn_of_id(message.frame_id) in MULTIPACKET_PGNS
 
 
 def messages_sent_by(*nodes: str, db: Database | None = None) -> list[Message]:

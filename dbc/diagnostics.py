@@ -240,9 +240,24 @@ def fault(dtc: Dtc, occurrences: int = 1) -> Fault:
 
 SignalValues = dict[str, float | int | str]
 
+#: J1939-73's DM1 group; a DM1 of two or more DTCs is longer than a frame and goes by TP.
+DM1_PGN = 65226
+#: Bytes of a DM1 payload: 2 of lamps, then 4 per DTC.
+DM1_HEAD_BYTES = 2
+DM1_DTC_BYTES = 4
 
-def dm1_values(faults: Sequence[Fault]) -> SignalValues:
-    """DM1 signals for a node's active faults: the first one (amber lamp on), or none.
+
+class Dm1Values(dict[str, float | int | str]):
+    """DM1 signals (the first DTC, as the DBC's frame defines it) that also carry every
+    active fault: the runtime sends a DM1 of two or more DTCs by BAM
+    (:func:`dm1_payload`)."""
+
+    faults: tuple[Fault, ...] = ()
+
+
+def dm1_values(faults: Sequence[Fault]) -> Dm1Values:
+    """DM1 signals for a node's active faults: the first one (amber lamp on), or none;
+    all of them in ``.faults``.
 
     No fault: SPN 0, FMI 0, occurrence count 0, every lamp off.
     """
@@ -252,27 +267,65 @@ def dm1_values(faults: Sequence[Fault]) -> SignalValues:
         fmi, occurrences, amber = first.fmi, min(max(first.occurrences, 0), 126), "ON"
     else:
         low, high, fmi, occurrences, amber = 0, 0, 0, 0, "OFF"
-    return {
-        "ProtectLampStatus": "OFF",
-        "AmberWarningLampStatus": amber,
-        "RedStopLampStatus": "OFF",
-        "MalfunctionIndicatorLampStatus": "OFF",
-        "DTC1_SPN_Low": low,
-        "DTC1_FMI": fmi,
-        "DTC1_SPN_High": high,
-        "DTC1_OccurrenceCount": occurrences,
-        "DTC1_SPN_ConversionMethod": 0,
-    }
+    out = Dm1Values(
+        ProtectLampStatus="OFF",
+        AmberWarningLampStatus=amber,
+        RedStopLampStatus="OFF",
+        MalfunctionIndicatorLampStatus="OFF",
+        DTC1_SPN_Low=low,
+        DTC1_FMI=fmi,
+        DTC1_SPN_High=high,
+        DTC1_OccurrenceCount=occurrences,
+        DTC1_SPN_ConversionMethod=0,
+    )
+    out.faults = tuple(faults)
+    return out
 
 
-def dm1_faults(v: Mapping[str, Any]) -> list[Fault]:
-    """The active fault a DM1 message carries ([] for SPN 0)."""
+def _dm1_layout(db: Database | None) -> Any:
+    return next(m for m in (db or load_database()).messages if m.name.startswith("DM1_"))
+
+
+def dm1_payload(faults: Sequence[Fault], db: Database | None = None) -> bytes:
+    """The DM1 payload of ``faults`` as TP carries it: the lamps (2 bytes; the second,
+    flash, not available) and 4 bytes per DTC, each laid out as the DBC's DTC1."""
+    msg = _dm1_layout(db)
+    out = bytearray()
+    for i, f in enumerate(faults):
+        frame = msg.encode(dm1_values([f]), scaling=True, strict=False)
+        if i == 0:
+            out += bytes([frame[0], 0xFF])
+        out += frame[DM1_HEAD_BYTES : DM1_HEAD_BYTES + DM1_DTC_BYTES]
+    return bytes(out)
+
+
+def dm1_faults(v: Mapping[str, Any], payload: bytes | None = None) -> list[Fault]:
+    """The active faults a DM1 message carries ([] for SPN 0): the first from its
+    signals ``v``, or every one of a ``payload`` reassembled from TP."""
+    if payload is not None and len(payload) > 8:
+        return _payload_faults(payload)
     spn = join_spn(int(v["DTC1_SPN_Low"]), int(v["DTC1_SPN_High"]))
     if spn == 0:
         return []
     fmi = v["DTC1_FMI"]
     number = fmi_number(fmi) if isinstance(fmi, str) else int(fmi)
     return [Fault(spn=spn, fmi=number, occurrences=int(v["DTC1_OccurrenceCount"]))]
+
+
+def _payload_faults(payload: bytes) -> list[Fault]:
+    msg = _dm1_layout(None)
+    out = []
+    n = (len(payload) - DM1_HEAD_BYTES) // DM1_DTC_BYTES
+    for i in range(n):
+        start = DM1_HEAD_BYTES + i * DM1_DTC_BYTES
+        frame = payload[:DM1_HEAD_BYTES] + payload[start : start + DM1_DTC_BYTES] + b"\xff\xff"
+        v = msg.decode(frame, decode_choices=False, scaling=True)
+        spn = join_spn(int(v["DTC1_SPN_Low"]), int(v["DTC1_SPN_High"]))
+        if spn != NO_FAULT_SPN:
+            out.append(
+                Fault(spn=spn, fmi=int(v["DTC1_FMI"]), occurrences=int(v["DTC1_OccurrenceCount"]))
+            )
+    return out
 
 
 @lru_cache(maxsize=1)

@@ -46,6 +46,8 @@ from dbc.vectors import Controls, MachineState, OperatorStatus
 
 SignalValues = dict[str, float | int | str]
 ValuesOf = Callable[[str], Mapping[str, Any]]
+#: The whole payload of a message that came longer than its frame (``parser.payload``).
+PayloadOf = Callable[[str], bytes | None]
 Kind = Literal["value", "integer", "angle", "magnitude", "name", "choice", "gear"]
 
 
@@ -359,16 +361,18 @@ def state_to_messages(s: MachineState, t_s: float = 0.0) -> dict[str, SignalValu
     return out
 
 
-def state_from_values(values: ValuesOf) -> MachineState:
+def state_from_values(values: ValuesOf, payload: PayloadOf | None = None) -> MachineState:
     """The machine's state from its frames (``values = parser.values``); faults hold the
-    nodes whose DM1 reports one."""
+    nodes whose DM1 reports one: every DTC of a DM1 that came by TP when ``payload``
+    (``parser.payload``) is given, else the first."""
     fields: dict[str, Any] = {}
     for carrier in STATE:
         if carrier.primary:
             fields[carrier.field] = carrier.decode(values(carrier.message)[carrier.signal])
     faults: dict[str, list[Fault]] = {}
     for node in machine_nodes():
-        active = dm1_faults(values(dm1_message_of(node)))
+        name = dm1_message_of(node)
+        active = dm1_faults(values(name), None if payload is None else payload(name))
         if active:
             faults[node] = active
     return MachineState(**fields, faults=faults)
@@ -386,10 +390,16 @@ def status_to_messages(st: OperatorStatus, faults: list[Fault]) -> dict[str, Sig
     return out
 
 
-def status_from_values(values: ValuesOf) -> tuple[OperatorStatus, list[Fault]]:
-    """The operator's status and active fault from OPERATOR_STATUS and its DM1."""
+def status_from_values(
+    values: ValuesOf, payload: PayloadOf | None = None
+) -> tuple[OperatorStatus, list[Fault]]:
+    """The operator's status and active faults from OPERATOR_STATUS and its DM1 (every
+    DTC of one that came by TP when ``payload`` is given)."""
     fields = {c.field: c.decode(values(c.message)[c.signal]) for c in STATUS}
-    faults = [f for node in operator_nodes() for f in dm1_faults(values(dm1_message_of(node)))]
+    faults = []
+    for node in operator_nodes():
+        name = dm1_message_of(node)
+        faults += dm1_faults(values(name), None if payload is None else payload(name))
     return OperatorStatus(**fields), faults
 
 

@@ -185,7 +185,7 @@ class OperatorApplication:
         valid = inp.rx.all_valid(inp.now_ns, self.receives)
         self.state.update(valid, inp.t_s)
         if valid:
-            state = state_from_values(inp.rx.values)
+            state = state_from_values(inp.rx.values, inp.rx.payload)
             why = self._restarted(inp.t_s, state)
             if why is not None:
                 self._start_again(inp.t_s, why)

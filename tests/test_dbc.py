@@ -127,8 +127,9 @@ def test_each_node_states_its_source_address_and_name_in_its_comment() -> None:
     for n in DB.nodes:
         sa = station_address(n.name)
         assert f"Source address 0x{sa:02X}" in (n.comment or ""), n.name
-        assert f"identity number {contract.node_attribute(n.name, 'NmJ1939IdentityNumber', DB)}" in (
-            n.comment or ""
+        assert (
+            f"identity number {contract.node_attribute(n.name, 'NmJ1939IdentityNumber', DB)}"
+            in (n.comment or "")
         ), n.name
 
 
