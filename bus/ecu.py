@@ -53,6 +53,7 @@ import can
 from cantools.database.can import Database
 
 from bus.codec import Packer, Parser
+from bus.j1939 import NETWORK_PGNS, NetworkLayer
 from bus.schedule import Schedule
 from bus.ticks import tick_number_of
 from bus.transports import (
@@ -77,6 +78,10 @@ FrameValues = Mapping[str, Mapping[str, Value]]
 RESEND_AFTER_NS = 1_000_000_000
 #: SIM_TICK / SIM_TICK_ACK carry the tick number in 24 bits.
 TICK_MODULO = 1 << 24
+#: PDU formats of the J1939 network-management groups (claim, request, ACK, TP): a frame
+#: with one goes to the :class:`~bus.j1939.NetworkLayer`, not to the parser.
+_NETWORK_PF = frozenset((pgn >> 8) & 0xFF for pgn in NETWORK_PGNS)
+
 #: A lock-step master takes SIM_TICK_ACK of its last this many ticks as its peer's answer
 #: (a slow peer catching up); an older one is a replay, ignored (RunnerStats.stale_acks).
 ACK_WINDOW = 3
@@ -197,6 +202,13 @@ class EcuRunner:
         own.append(self.db.get_message_by_name(self.own_name))
         #: The J1939 source addresses this ECU sends from (the DBC's ids of its messages).
         self.own_sources = frozenset(m.frame_id & 0xFF for m in own if m.is_extended_frame)
+        #: J1939 network management of the nodes this ECU sends for (address claim,
+        #: requests, BAM): the application's and the handshake's sender.
+        self.network = NetworkLayer(
+            dict.fromkeys([*app.nodes, *(n for m in own for n in m.senders)]), db=self.db
+        )
+        self._claimed = False
+        self._last_values: dict[str, Mapping[str, Value]] = {}  # what a Request re-sends
         self._foreign = 0  # frames of our addresses from another sender, since the last tick
         self._foreign_logged: set[int] = set()
         self.stats = RunnerStats()
@@ -230,6 +242,10 @@ class EcuRunner:
         """Receive frames for at most ``timeout_s`` (0: only what is queued) and run the
         next tick if it is ready then. Returns True when a tick ran (at most one)."""
         end_ns = self.clock() + int(timeout_s * 1e9)
+        if not self._claimed:
+            self._claimed = True
+            for frame in self.network.claims(self._net_time_s()):
+                self._send(frame)
         while True:
             self._drain()
             if self.cadence.ready():
@@ -269,9 +285,36 @@ class EcuRunner:
 
     def _on_frame(self, msg: can.Message) -> None:
         self.stats.frames_received += 1
-        if msg.is_extended_id and msg.arbitration_id & 0xFF in self.own_sources:
-            self._foreign_frame(msg)
+        if msg.is_extended_id:
+            if msg.arbitration_id & 0xFF in self.own_sources:
+                self._foreign_frame(msg)
+            if (msg.arbitration_id >> 16) & 0xFF in _NETWORK_PF:
+                self._network_frame(msg)
+                return
         self.cadence.on_frame(msg)
+
+    def _net_time_s(self) -> float:
+        """The time network management works in: the tick about to run's simulated time
+        in lock-step, the monotonic clock in real time."""
+        if self.mode is Mode.LOCKSTEP:
+            return self.schedule.tick_time_s(self.next_tick)
+        return self.clock() / 1e9
+
+    def _network_frame(self, msg: can.Message) -> None:
+        """A J1939 network-management frame: answered at once (a claim defended, a
+        Request answered or NACKed); a BAM completed goes to the parser as its message."""
+        t_s = self._net_time_s()
+        ev = self.network.on_frame(msg, t_s)
+        for frame in ev.send:
+            self._send(frame)
+        for name in ev.resend:
+            last = self._last_values.get(name)
+            if last is not None:
+                self.send_values(name, last, t_s)
+        for source, pgn, payload in ev.received:
+            whole = self.network.delivered(source, pgn, payload, t_s)
+            if whole is not None:
+                self.cadence.on_frame(whole)
 
     def _foreign_frame(self, msg: can.Message) -> None:
         """A frame from one of our own source addresses: a bus never hands a node its own
@@ -316,6 +359,9 @@ class EcuRunner:
             if signals is None:
                 raise RuntimeError(f"application gave no values for {name}, due at tick {k}")
             self.send_values(name, signals, t_s)
+        for frame in self.network.due(t_s):
+            self._send(frame)
+        self.network.expire(self._net_time_s() if self.mode is Mode.REALTIME else t_s)
         self.last_run = k
         self.stats.ticks += 1
         self.cadence.after_tick(k, t_s)
@@ -325,7 +371,12 @@ class EcuRunner:
         self.send_values(self.own_name, {"TickNumber": k % TICK_MODULO, "SimTime": t_s}, t_s)
 
     def send_values(self, name: str, signals: Mapping[str, Value], t_s: float) -> None:
-        self.bus.send(self.packer.pack(name, signals, timestamp=t_s))
+        self._last_values[name] = signals
+        for frame in self.network.frames_of(self.packer, name, signals, t_s):
+            self._send(frame)
+
+    def _send(self, frame: can.Message) -> None:
+        self.bus.send(frame)
         self.stats.frames_sent += 1
 
 

@@ -7,8 +7,10 @@ and ``SIM_TICK_ACK(k)``. So, in the order a bus delivers them:
 - a frame of a message of the **master's side** (every message of the DBC that the
   senders of ``SIM_TICK_ACK`` do not send) belongs to the first ``SIM_TICK`` at or after
   it (after the last tick of a log: the tick after it);
-- every other frame (the follower's, and frames of ids the DBC does not know) belongs
-  to the last ``SIM_TICK`` at or before it (before the first tick: the first).
+- so does a frame of an id the DBC does not know from one of the master side's J1939
+  source addresses (its network management: address claims, BAM packets);
+- every other frame (the follower's, and other frames of ids the DBC does not know)
+  belongs to the last ``SIM_TICK`` at or before it (before the first tick: the first).
 
 Only a ``SIM_TICK`` the codec accepts (length, CRC, counter) counts as a tick; any other
 is a master-side frame. Without any ``SIM_TICK`` every frame's tick is -1. Both views
@@ -45,13 +47,37 @@ def master_frame_ids(db: Database) -> frozenset[tuple[int, bool]]:
     return frozenset(contract.message_key(m) for m in db.messages if not set(m.senders) & follower)
 
 
+@lru_cache(maxsize=8)
+def master_sources(db: Database) -> frozenset[int]:
+    """The J1939 source addresses of the master's side (of its 29-bit messages)."""
+    return frozenset(key & 0xFF for key, ext in master_frame_ids(db) if ext)
+
+
+def is_master_frame(db: Database, arbitration_id: int, is_extended: bool) -> bool:
+    """A frame of the master's side: one of its messages, or a frame of an id the DBC
+    does not know from one of its source addresses (network management)."""
+    key = contract.frame_key(arbitration_id, is_extended)
+    if key in master_frame_ids(db):
+        return True
+    if not is_extended or key in contract.messages_by_key(db):
+        return False
+    return arbitration_id & 0xFF in master_sources(db)
+
+
 def is_follower(db: Database, frame_ids: np.ndarray, extended: np.ndarray) -> np.ndarray:
-    """Per frame (columns): on the follower's side, i.e. not a master-side message."""
+    """Per frame (columns): on the follower's side, i.e. not a master-side frame."""
     master = master_frame_ids(db)
-    keys = contract.frame_keys(frame_ids, extended)
+    ext = np.asarray(extended, dtype=bool)
+    keys = contract.frame_keys(frame_ids, ext)
     out = np.ones(len(frame_ids), dtype=bool)
-    for key, ext in master:
-        out[(keys == key) & (extended == ext)] = False
+    known = np.zeros(len(frame_ids), dtype=bool)
+    for key, e in master:
+        out[(keys == key) & (ext == e)] = False
+    for key, e in contract.messages_by_key(db):
+        known |= (keys == key) & (ext == e)
+    sources = np.asarray(frame_ids, dtype=np.int64) & 0xFF
+    unknown_master = ext & ~known & np.isin(sources, list(master_sources(db)))
+    out[unknown_master] = False
     return out
 
 
@@ -78,7 +104,7 @@ class TickAssigner(Generic[T]):
         db = db or contract.load_database()
         self._tick_key = contract.message_key(db.get_message_by_name(contract.SIM_TICK))
         self._ticks = Parser(db, messages=[contract.SIM_TICK])
-        self._master = master_frame_ids(db)
+        self._db = db
         self.last: int | None = None  # the last SIM_TICK seen
         self._held: list[_Held[T]] = []
 
@@ -98,7 +124,7 @@ class TickAssigner(Generic[T]):
             out = [(h.item, number if h.tick is None else h.tick) for h in self._held]
             self._held.clear()
             return out
-        follower = contract.frame_key(msg.arbitration_id, msg.is_extended_id) not in self._master
+        follower = not is_master_frame(self._db, msg.arbitration_id, msg.is_extended_id)
         tick = self.last if follower else None
         if follower and tick is not None and not self._held:
             return [(item, tick)]

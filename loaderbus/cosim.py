@@ -27,6 +27,7 @@ from cantools.database.can import Database
 
 from bus.codec import Packer, Parser, Value
 from bus.ecu import TICK_MODULO, Application, RunnerStats, TickInput
+from bus.j1939 import NetworkLayer, is_network_frame
 from bus.schedule import Schedule
 from dbc import contract
 from dbc.workplace import Workplace
@@ -44,23 +45,28 @@ class _Side:
         self.schedule = Schedule(app.nodes, db=db)
         self.packer = Packer(db)
         self.parser = Parser(db, messages=[*app.receives, peer])
+        senders = db.get_message_by_name(own).senders
+        self.network = NetworkLayer(dict.fromkeys([*app.nodes, *senders]), db=db)
         self.received: Counter[str] = Counter()
         self.stats = RunnerStats()
 
     def tick(
         self, k: int, t_s: float, t_ns: int, handshake: Mapping[str, Value]
     ) -> list[can.Message]:
-        """Run tick ``k``: the frames due at ``k``, then the handshake frame."""
+        """Run tick ``k``: the frames due at ``k`` (after the address claims at tick 0),
+        the BAM packets due, then the handshake frame, as the runner sends them."""
+        frames = self.network.claims(t_s) if k == 0 else []
         received = dict(self.received)
         self.received.clear()
         values = self.app.tick(TickInput(k, t_s, t_ns, self.parser, received))
-        frames = []
         for name in self.schedule.due(k):
             signals = values.get(name)
             if signals is None:
                 raise RuntimeError(f"application gave no values for {name}, due at tick {k}")
-            frames.append(self.packer.pack(name, signals, timestamp=t_s))
-        frames.append(self.packer.pack(self.own, handshake, timestamp=t_s))
+            frames += self.network.frames_of(self.packer, name, signals, t_s)
+        frames += self.network.due(t_s)
+        self.network.expire(t_s)
+        frames += self.network.frames_of(self.packer, self.own, handshake, t_s)
         self.stats.ticks += 1
         self.stats.frames_sent += len(frames)
         return frames
@@ -68,9 +74,19 @@ class _Side:
     def receive(self, frames: Sequence[can.Message], t_ns: int) -> None:
         for f in frames:
             self.stats.frames_received += 1
-            name = self.parser.update(t_ns, f)
-            if name is not None:
-                self.received[name] += 1
+            if is_network_frame(f):
+                # nothing in a closed session asks for an answer; a BAM is reassembled
+                for source, pgn, payload in self.network.on_frame(f, t_ns / 1e9).received:
+                    whole = self.network.delivered(source, pgn, payload, t_ns / 1e9)
+                    if whole is not None:
+                        self._parse(t_ns, whole)
+                continue
+            self._parse(t_ns, f)
+
+    def _parse(self, t_ns: int, f: can.Message) -> None:
+        name = self.parser.update(t_ns, f)
+        if name is not None:
+            self.received[name] += 1
 
 
 class CoSimulation:

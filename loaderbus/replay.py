@@ -38,7 +38,7 @@ from bus.mcaplog.reader import (
     stored_dbc_text,
 )
 from bus.mcaplog.schema import RAW_TOPIC, frame_from_json
-from bus.ticks import TickAssigner, master_frame_ids, tick_number_of, unanswered_ticks
+from bus.ticks import TickAssigner, is_master_frame, tick_number_of, unanswered_ticks
 from dbc import contract, parameters
 from dbc.errors import BadInput
 from dbc.workplace import Workplace, load_values
@@ -184,15 +184,16 @@ def split_ticks(logged: LoggedFrames) -> list[TickFrames]:
     frames after the last tick have no tick yet and are left out, the SIM_TICK frames
     themselves too (a start-up resend of a tick adds nothing)."""
     assigner: TickAssigner[can.Message] = TickAssigner(logged.db)
-    master = master_frame_ids(logged.db)
     ticks: dict[int, TickFrames] = {}
     for f in logged.frames:
         for msg, k in assigner.feed(f, f):
             group = ticks.setdefault(k, TickFrames(k))
-            if logged.message_name(msg) == contract.SIM_TICK:
+            name = logged.message_name(msg)
+            if name == contract.SIM_TICK:
                 continue
-            if contract.frame_key(msg.arbitration_id, msg.is_extended_id) in master:
-                group.machine.append(msg)
+            if is_master_frame(logged.db, msg.arbitration_id, msg.is_extended_id):
+                if name is not None:  # the replayed plant does its own network management
+                    group.machine.append(msg)
             else:
                 group.operator.append(msg)
     return list(ticks.values())
@@ -527,7 +528,8 @@ def _replay_ticks(
                     if number == i:
                         break
                     continue  # a resend of the previous tick
-                replayed.append(msg)
+                if contract.message_of_frame(db, msg.arbitration_id, msg.is_extended_id):
+                    replayed.append(msg)  # machine state; not its network management
             diff = _first_difference(db, i, expected.machine, replayed)
             compared += min(len(expected.machine), len(replayed))
             if diff is not None:

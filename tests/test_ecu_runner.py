@@ -16,6 +16,7 @@ from typing import Any
 import can
 import pytest
 
+from bus import j1939
 from bus.ecu import EcuRunner, Mode, Role, TickInput
 from bus.schedule import Schedule
 from dbc import contract
@@ -91,7 +92,9 @@ def drain(bus: can.BusABC) -> list[can.Message]:
 
 
 def name_of(msg: can.Message) -> str:
-    return str(DB.get_message_by_frame_id(msg.arbitration_id).name)
+    """The DBC message of a frame, or ``PGN n`` for J1939 network management."""
+    m = contract.message_of_frame(DB, msg.arbitration_id, msg.is_extended_id)
+    return str(m.name) if m is not None else f"PGN {j1939.pgn_of(msg.arbitration_id)}"
 
 
 def tick_number(msg: can.Message) -> int:
@@ -139,8 +142,23 @@ def test_lockstep_order_per_tick(buses: list[can.BusABC]) -> None:
         assert follower.step()
     frames = drain(buses[2])
     m_sched, f_sched = Schedule(MASTER_NODES), Schedule(FOLLOWER_NODES)
-    expected: list[tuple[str, int]] = []
+    claim = f"PGN {j1939.PGN_ADDRESS_CLAIMED}"
+    # each side claims its addresses first, the master's with the simulator's
+    m_claims = [claim] * len(master.network.nodes)
+    assert master.network.nodes == [*MASTER_NODES, "SIMULATOR"]
+    assert follower.network.nodes == list(FOLLOWER_NODES)
+    assert [j1939.source_of(f.arbitration_id) for f in frames[: len(m_claims)]] == [
+        contract.source_address(node) for node in master.network.nodes
+    ]
+    expected: list[tuple[str, int]] = [(c, 0) for c in m_claims]
     for k in range(n):
+        if k == 0:
+            expected += [(name, 0) for name in m_sched.due(0)]
+            expected.append((contract.SIM_TICK, 0))
+            expected += [(claim, 0)] * len(FOLLOWER_NODES)
+            expected += [(name, 0) for name in f_sched.due(0)]
+            expected.append((contract.SIM_TICK_ACK, 0))
+            continue
         expected += [(name, k) for name in m_sched.due(k)]
         expected.append((contract.SIM_TICK, k))
         expected += [(name, k) for name in f_sched.due(k)]
@@ -416,7 +434,9 @@ def test_realtime_master_does_not_wait_for_acks() -> None:
             pass
     names = [name_of(m) for _, m in bus.sent]
     assert names.count(contract.SIM_TICK) == 5
-    assert names.index(contract.SIM_TICK) == len(Schedule(MASTER_NODES).due(0))
+    claims = names.count(f"PGN {j1939.PGN_ADDRESS_CLAIMED}")
+    assert claims == len(runner.network.nodes)
+    assert names.index(contract.SIM_TICK) == claims + len(Schedule(MASTER_NODES).due(0))
 
 
 def test_realtime_follower_acks_the_last_sim_tick_seen() -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 
 import can
+from helpers.dm1 import BusReader
 
 from bus import e2e
 from bus.codec import Packer, Parser
@@ -168,6 +169,7 @@ def test_a_second_controller_following_the_counter_is_obeyed_by_neither() -> Non
     assert data_id is not None
     speed_msg, speed_sig = signal_of("speed_mps")
     parser = Parser(DB, [speed_msg, "DM1_VEHICLE"])
+    reader = BusReader(parser, DB)  # two faults at once make DM1 a BAM
     forged = Packer(DB).pack(
         "MACHINE_CONTROLS",
         {"Direction": "FORWARD", "KickDown": "OFF", "ThrottleRequest": 100.0,
@@ -179,7 +181,7 @@ def test_a_second_controller_following_the_counter_is_obeyed_by_neither() -> Non
         operator = EcuRunner(
             operator_bus, app, role=Role.FOLLOWER, mode=Mode.LOCKSTEP, clock=lambda: 0, db=DB
         )
-        trace: list[tuple[int, float, int]] = []  # tick, speed, DM1_VEHICLE SPN
+        trace: list[tuple[int, float, set[int]]] = []  # tick, speed, DM1_VEHICLE SPNs
 
         def run(ticks: int, forge: bool) -> None:
             for _ in range(ticks):
@@ -188,26 +190,25 @@ def test_a_second_controller_following_the_counter_is_obeyed_by_neither() -> Non
                 forged_now = False
                 while (msg := observer.recv(0.0)) is not None:
                     k = plant.ticks_run
-                    parser.update(k * 20_000_000, msg)
+                    reader.update(k * 20_000_000, msg)
                     if forge and not forged_now and msg.arbitration_id == mc.frame_id:
                         forged_now = True  # once a tick, after the operator's frame
                         # the operator's next counter, sent before the operator sends it
                         data = bytearray(forged.data)
                         e2e.protect(data_id, data, e2e.next_counter(e2e.read_counter(msg.data)))
                         impostor.send(can.Message(arbitration_id=mc.frame_id, data=data))
-                dm1 = parser.values("DM1_VEHICLE")
-                spn = int(dm1["DTC1_SPN_Low"]) | (int(dm1["DTC1_SPN_High"]) << 16)
-                trace.append((plant.ticks_run, float(parser.values(speed_msg)[speed_sig]), spn))
+                spns = {f.spn for f in reader.faults("DM1_VEHICLE")}
+                trace.append((plant.ticks_run, float(parser.values(speed_msg)[speed_sig]), spns))
 
         run(400, forge=False)  # 8 s: digging, then leaving the bank
         start = len(trace)
         run(300, forge=True)  # 6 s of an impostor demanding full throttle forward
         forged_part = trace[start:]
-        assert any(spn == int(Dtc.SECOND_CONTROLLER) for _, _, spn in forged_part)
+        assert any(int(Dtc.SECOND_CONTROLLER) in spns for _, _, spns in forged_part)
         # the machine is in its safe state, not driven forward at full throttle
         assert max(v for _, v, _ in forged_part[150:]) < 0.3
         run(500, forge=False)  # the impostor is gone: the operator's controls again
-        assert trace[-1][2] != int(Dtc.SECOND_CONTROLLER)
+        assert int(Dtc.SECOND_CONTROLLER) not in trace[-1][2]
         assert plant.app.second_controllers == 1  # type: ignore[attr-defined]
     finally:
         for b in buses:

@@ -112,7 +112,9 @@ def test_a_real_session_log_decodes_as_frame_by_frame(tmp_path: Path, session: l
     write_log(path, session)
     got = load_log(path)
     assert_same(got, reference(path))
-    assert got.frames.accepted.all()  # a clean session: every frame taken
+    known = np.array([n != "" for n in got.frames.name])
+    assert known.sum() > 0.99 * len(known)  # all but the address claims are DBC frames
+    assert got.frames.accepted[known].all()  # a clean session: every frame taken
     pose_t = got.messages["VEHICLE_POSE"].t_s  # one pose per tick, on the tick's time
     np.testing.assert_allclose(np.diff(pose_t), contract.tick_period_s(), rtol=1e-9)
     assert pose_t[0] == 0.0 and pose_t[-1] == pytest.approx(SIM_S)
@@ -135,7 +137,10 @@ def corrupt(frames: list[can.Message], seed: int) -> list[can.Message]:  # noqa:
     rng = np.random.default_rng(seed)
     out: list[can.Message] = []
     for f in frames:
-        msg = by_id[(f.arbitration_id, f.is_extended_id)]
+        msg = by_id.get((f.arbitration_id, f.is_extended_id))
+        if msg is None:  # J1939 network management: kept as it is
+            out.append(f)
+            continue
         data_id = contract.e2e_data_id(msg)
         data = bytearray(f.data)
         kind = rng.integers(0, 40)

@@ -8,7 +8,7 @@ from typing import Any
 import can
 import pytest
 
-from bus import transports
+from bus import j1939, transports
 from bus.codec import Packer, Parser
 from bus.ecu import TickInput
 from dbc import contract
@@ -235,7 +235,10 @@ class _Recorder(can.Listener):
         self.frames: list[tuple[str, int | None]] = []
 
     def on_message_received(self, msg: Any) -> None:
-        m = self.db.get_message_by_frame_id(msg.arbitration_id)
+        m = contract.message_of_frame(self.db, msg.arbitration_id, msg.is_extended_id)
+        if m is None:  # J1939 network management (address claims)
+            self.frames.append((f"PGN {j1939.pgn_of(msg.arbitration_id)}", None))
+            return
         tick = m.decode(msg.data)["TickNumber"] if "TICK" in m.name else None
         self.frames.append((m.name, tick))
 

@@ -8,7 +8,7 @@ import can
 
 from dbc import contract
 from dbc.workplace import load_values
-from loaderbus.session import run_session
+from loaderbus.session import FrameRecord, run_session
 from operator_ecu.params import load_operator
 from plant_ecu.params import load_machine
 
@@ -42,22 +42,21 @@ def test_two_sessions_give_identical_frames_and_listeners_see_them_all() -> None
     assert first.status.phase != "P0_INITIALISATION"
 
 
+def _name(f: FrameRecord) -> str | None:
+    m = contract.message_of_frame(DB, f.arbitration_id, f.is_extended_id)
+    return None if m is None else str(m.name)
+
+
 def test_session_runs_in_lockstep_with_ticks_assigned() -> None:
     result = _session()
     period = contract.tick_period_s()
     assert result.ticks == round(SIM_S / period) + 1
     assert result.sim_time_s == (result.ticks - 1) * period
     assert result.plant.ack_timeouts == 0 and result.plant.sim_tick_resends == 0
-    ticks = [
-        f.tick
-        for f in result.frames
-        if DB.get_message_by_frame_id(f.arbitration_id).name == contract.SIM_TICK
-    ]
+    ticks = [f.tick for f in result.frames if _name(f) == contract.SIM_TICK]
     assert ticks == list(range(result.ticks))
     # frames of a tick carry that tick's simulated time; ticks never go backwards
     assert all(abs(f.t_s - f.tick * period) < 1e-9 for f in result.frames)
     assert [f.tick for f in result.frames] == sorted(f.tick for f in result.frames)
-    names_at_0 = {
-        DB.get_message_by_frame_id(f.arbitration_id).name for f in result.frames if f.tick == 0
-    }
+    names_at_0 = {_name(f) for f in result.frames if f.tick == 0}
     assert {"EEC1", "DM1_VEHICLE", "MACHINE_CONTROLS", contract.SIM_TICK_ACK} <= names_at_0

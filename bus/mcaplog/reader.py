@@ -59,7 +59,7 @@ from bus.mcaplog.schema import (
     records_from_json,
     signal_is_integer,
 )
-from bus.ticks import frame_ticks, is_follower, master_frame_ids
+from bus.ticks import frame_ticks, is_follower, is_master_frame
 from dbc import files
 from dbc.contract import SIM_TICK, frame_key, frame_keys, message_key, messages_by_key
 from dbc.errors import BadInput
@@ -348,7 +348,6 @@ def decode_frames(
     by_id = messages_by_key(db)
     tick_msg = _find(db, SIM_TICK)
     tick_ns = 0 if tick_msg is None or not tick_msg.cycle_time else tick_msg.cycle_time * 10**6
-    master = master_frame_ids(db)
     parser = Parser(db)
     decoded: dict[str, tuple[list[int], list[dict[str, Any]]]] = {
         m.name: ([], []) for m in db.messages
@@ -364,7 +363,7 @@ def decode_frames(
         key = frame_key(f.arbitration_id, f.is_extended_id)
         msg = by_id.get(key)
         names.append("" if msg is None else msg.name)
-        if key in master:
+        if is_master_frame(db, f.arbitration_id, f.is_extended_id):
             operator_side[i] = False
         if f.is_error_frame or f.is_remote_frame or msg is None:
             continue
