@@ -354,11 +354,14 @@ class EcuRunner:
         values = self.app.tick(
             TickInput(k, t_s, now_ns, self.parser, received, foreign, self.cadence.answered)
         )
-        for name in self.schedule.due(k):
+        due = self.schedule.due(k)
+        for name in due:
             signals = values.get(name)
             if signals is None:
                 raise RuntimeError(f"application gave no values for {name}, due at tick {k}")
             self.send_values(name, signals, t_s)
+        for name in self.network.dm1_on_change(values, due, t_s):
+            self.send_values(name, values[name], t_s)
         for frame in self.network.due(t_s):
             self._send(frame)
         self.network.expire(self._net_time_s() if self.mode is Mode.REALTIME else t_s)

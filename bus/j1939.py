@@ -37,7 +37,7 @@ from cantools.database.can import Database
 
 from bus.codec import Reassembled
 from dbc import contract
-from dbc.diagnostics import Dm1Values, dm1_payload
+from dbc.diagnostics import DM1_PGN, Dm1Values, dm1_payload
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +63,8 @@ ACK_NEGATIVE = 1
 BAM_INTERVAL_S = 0.050
 #: J1939-21 T1: a receiver drops a BAM whose next packet is this late.
 BAM_TIMEOUT_S = 0.750
+#: J1939-73: a DM1 on a change of its DTCs goes at most this often (s).
+DM1_CHANGE_INTERVAL_S = 1.0
 #: The largest group TP carries: 255 packets of 7 bytes.
 TP_MAX_BYTES = 255 * 7
 
@@ -246,6 +248,11 @@ class NetworkLayer:
                 where = (source_of(m.frame_id), pgn_of(m.frame_id))
                 self._answers[where] = m.name
                 self._sent[m.name] = where
+        #: DM1 on change (J1939-73): the DTCs each DM1 last went with, and when an
+        #: on-change DM1 last went.
+        self._dm1_names = [n for n in self._sent if is_dm1(self.db, n)]
+        self._dm1_sent: dict[str, tuple[tuple[int, int], ...]] = {}
+        self._dm1_change_s: dict[str, float] = {}
         self.lost: set[str] = set()
         #: Addresses other nodes claimed: address -> NAME.
         self.claimed: dict[int, Name] = {}
@@ -273,6 +280,31 @@ class NetworkLayer:
                 payload = dm1_payload(values.faults, self.db)
                 return self.send_long(where[0], where[1], payload, t_s)
         return [packer.pack(name, values, timestamp=t_s)]
+
+    def dm1_on_change(
+        self, values: Mapping[str, Mapping[str, Any]], due: Iterable[str], t_s: float
+    ) -> list[str]:
+        """The DM1 messages to send now besides those ``due``: J1939-73 sends a DM1 when
+        a DTC becomes active or inactive, not only on its 1 s cycle, at most once a second
+        for such changes (a change within that second goes with the next allowed tick
+        or the cycle, whichever is first)."""
+        due = set(due)
+        out = []
+        for name in self._dm1_names:
+            v = values.get(name)
+            if type(v) is not Dm1Values:
+                continue
+            key = tuple((f.spn, f.fmi) for f in v.faults)
+            if name in due:
+                self._dm1_sent[name] = key
+            elif key != self._dm1_sent.get(name, key) and (
+                t_s - self._dm1_change_s.get(name, -DM1_CHANGE_INTERVAL_S)
+                >= DM1_CHANGE_INTERVAL_S - 1e-9
+            ):
+                out.append(name)
+                self._dm1_sent[name] = key
+                self._dm1_change_s[name] = t_s
+        return out
 
     def delivered(self, source: int, pgn: int, payload: bytes, t_s: float) -> Reassembled | None:
         """A group reassembled from a BAM as the one long frame of its DBC message (the
@@ -465,6 +497,11 @@ class NetworkLayer:
             if t_s - bam.last_s > BAM_TIMEOUT_S:
                 del self._in[source]
                 self.stats.bam_dropped += 1
+
+
+def is_dm1(db: Database, name: str) -> bool:
+    m = db.get_message_by_name(name)
+    return bool(m.is_extended_frame) and pgn_of(m.frame_id) == DM1_PGN
 
 
 def _frame(can_id: int, data: bytes, t_s: float) -> can.Message:

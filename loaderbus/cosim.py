@@ -59,11 +59,14 @@ class _Side:
         received = dict(self.received)
         self.received.clear()
         values = self.app.tick(TickInput(k, t_s, t_ns, self.parser, received))
-        for name in self.schedule.due(k):
+        due = self.schedule.due(k)
+        for name in due:
             signals = values.get(name)
             if signals is None:
                 raise RuntimeError(f"application gave no values for {name}, due at tick {k}")
             frames += self.network.frames_of(self.packer, name, signals, t_s)
+        for name in self.network.dm1_on_change(values, due, t_s):
+            frames += self.network.frames_of(self.packer, name, values[name], t_s)
         frames += self.network.due(t_s)
         self.network.expire(t_s)
         frames += self.network.frames_of(self.packer, self.own, handshake, t_s)

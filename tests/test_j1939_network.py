@@ -578,3 +578,45 @@ def test_only_a_reassembled_group_may_be_longer_than_its_frame() -> None:
     single = Packer(DB).pack("DM1_VEHICLE", dm1_values(faults[:1]))
     assert parser.update(1, single) == "DM1_VEHICLE" and parser.payload("DM1_VEHICLE") is None
     assert dm1_faults(parser.values("DM1_VEHICLE"), None) == faults[:1]
+
+
+class ChangingVehicle(FaultyVehicle):
+    """One fault from tick 10, none from tick 20, one again from tick 75 (20 ms ticks)."""
+
+    def tick(self, inp: TickInput) -> Mapping[str, Mapping[str, Any]]:
+        out = dict(super().tick(inp))
+        k = inp.tick
+        active = (10 <= k < 20) or k >= 75
+        out["DM1_VEHICLE"] = dm1_values([Dtc.CONTROLS_LOST.fault()] if active else [])
+        return out
+
+
+def test_dm1_goes_on_a_change_of_its_dtcs_at_most_once_a_second_besides_its_cycle() -> None:
+    channel = f"j1939-dm1-change-{next(_channels)}"
+    bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    obs = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    operator = can.Bus(interface="virtual", channel=channel)
+    try:
+        runner = EcuRunner(
+            bus, ChangingVehicle(), role=Role.MASTER, mode=Mode.LOCKSTEP, clock=lambda: 0
+        )
+        packer = Packer(DB)
+        for k in range(100):
+            assert runner.step(0.0)
+            operator.send(packer.pack(contract.SIM_TICK_ACK, {"TickNumber": k}))
+        dm1 = DB.get_message_by_name("DM1_VEHICLE")
+        sent = []
+        while (m := obs.recv(0.0)) is not None:
+            if contract.message_of_frame(DB, m.arbitration_id, True) is dm1:
+                spn = dm1_faults(dm1.decode(m.data, decode_choices=False))
+                sent.append((round(m.timestamp / contract.tick_period_s(DB)), [f.spn for f in spn]))
+    finally:
+        for b in (bus, obs, operator):
+            b.shutdown()
+    lost = int(Dtc.CONTROLS_LOST)
+    assert sent == [
+        (0, []),  # the cycle (1 s = 50 ticks)
+        (10, [lost]),  # on the change, at once
+        (50, []),  # the clearing at tick 20 waits: one on-change DM1 a second; the cycle
+        (75, [lost]),  # more than a second after the last on-change one: at once
+    ]
