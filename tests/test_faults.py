@@ -147,9 +147,24 @@ def test_delay_with_jitter_never_delivers_early(pair: tuple[can.BusABC, can.BusA
     assert [i for i, _ in got] != list(range(40))  # 40 ms of jitter over 1 ms spacing
 
 
+def test_delay_that_keeps_order_never_reorders_an_id(pair: tuple[can.BusABC, can.BusABC]) -> None:
+    tx, raw = pair
+    rule = {"kind": "delay", "delay_ms": 30.0, "jitter_ms": 20.0, "keep_order": True}
+    rx = FaultyBus.around(raw, [rule], seed=11)
+    for f in _frames(40):
+        tx.send(f)
+        time.sleep(0.001)  # the same spacing that lets plain jitter reorder them
+    got = []
+    while (msg := rx.recv(1.0)) is not None:
+        got.append(_index(msg))
+    assert got == list(range(40))
+    assert rx.counts["rx delay"] == 40
+
+
 @pytest.mark.parametrize(
     ("rule", "message"),
     [
+        ({"kind": "delay", "keep_order": 1}, "keep_order = 1: true or false"),
         ({"kind": "melt"}, "fault kind 'melt'"),
         ({"kind": "drop", "probability": 2}, "probability = 2.0: must be within [0, 1]"),
         ({"kind": "drop", "probability": float("nan")}, "probability = nan"),

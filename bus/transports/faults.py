@@ -13,7 +13,10 @@ Kinds (``direction`` ``rx``: frames this node receives; ``tx``: frames it sends)
 - ``corrupt``: one bit of the data is flipped (the E2E CRC must catch it);
 - ``cut``: the frame is cut off after ``keep_bytes`` bytes (dlc shortened);
 - ``delay`` (rx only): the frame arrives ``delay_ms`` ± ``jitter_ms`` (uniform) later;
-  frames overtake one another when the jitter exceeds their spacing;
+  frames overtake one another when the jitter exceeds their spacing, unless
+  ``keep_order = true``: then a frame never overtakes an earlier delayed frame of its
+  own id (latency jitter as a CAN bus has it: one sender's frames of one id stay in
+  order);
 - ``reorder`` (rx only): the frame is held back and delivered after the next one.
 
 Time: ``clock = "bus"`` (default) measures windows in the simulated time of the last
@@ -83,6 +86,7 @@ class Fault:
     delay_ms: float = 0.0
     jitter_ms: float = 0.0
     keep_bytes: int = 0
+    keep_order: bool = False
 
     def selects(self, msg: can.Message, t_s: float, direction: str) -> bool:
         if self.direction != "both" and self.direction != direction:
@@ -133,7 +137,7 @@ def parse_fault(rule: Mapping[str, Any]) -> Fault:
     """One rule from its table (keys as in the module's docstring)."""
     known = {
         "kind", "probability", "messages", "direction", "start_s", "end_s",
-        "delay_ms", "jitter_ms", "keep_bytes",
+        "delay_ms", "jitter_ms", "keep_bytes", "keep_order",
     }  # fmt: skip
     unknown = sorted(set(rule) - known)
     if unknown:
@@ -153,6 +157,9 @@ def parse_fault(rule: Mapping[str, Any]) -> Fault:
     end = _number(rule, "end_s", math.inf, 0.0, math.inf)
     if end <= start:
         raise FaultSpecError(f"fault window: end_s {end:g} must be after start_s {start:g}")
+    keep_order = rule.get("keep_order", False)
+    if not isinstance(keep_order, bool):
+        raise FaultSpecError(f"fault keep_order = {keep_order!r}: true or false")
     return Fault(
         kind=kind,
         probability=_number(rule, "probability", 1.0, 0.0, 1.0),
@@ -163,6 +170,7 @@ def parse_fault(rule: Mapping[str, Any]) -> Fault:
         delay_ms=_number(rule, "delay_ms", 0.0, 0.0, 60_000.0),
         jitter_ms=_number(rule, "jitter_ms", 0.0, 0.0, 60_000.0),
         keep_bytes=int(_number(rule, "keep_bytes", 0, 0, 63)),
+        keep_order=keep_order,
     )
 
 
@@ -257,6 +265,7 @@ class FaultyBus(can.BusABC):
         tick = contract.load_database().get_message_by_name(contract.SIM_TICK)
         self._tick_id, self._tick_key = tick.frame_id, contract.message_key(tick)
         self._held: list[tuple[float, int, can.Message]] = []  # delayed: (due, seq, msg)
+        self._last_due: dict[tuple[int, bool], float] = {}  # keep_order: latest due per id
         self._seq = itertools.count()
         self._reordered: can.Message | None = None
         self._ready: list[can.Message] = []
@@ -317,6 +326,10 @@ class FaultyBus(can.BusABC):
             elif kind == "delay":
                 spread = self._rng.uniform(-fault.jitter_ms, fault.jitter_ms)
                 due = time.monotonic() + max(0.0, fault.delay_ms + spread) / 1000.0
+                if fault.keep_order:
+                    key = contract.frame_key(msg.arbitration_id, msg.is_extended_id)
+                    due = max(due, self._last_due.get(key, due))
+                    self._last_due[key] = due
                 for m in out:
                     heapq.heappush(self._held, (due, next(self._seq), m))
                 return []
