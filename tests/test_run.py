@@ -16,7 +16,9 @@ import pytest
 from helpers.processes import run, running
 
 from bus.mcaplog.reader import load_log
+from dbc import contract
 from dbc.parameters import ConfigError
+from loaderbus.replay import load_frames
 from loaderbus.scenario import build, route
 
 RUN = [sys.executable, "-m", "loaderbus.cli", "run", "--quiet"]
@@ -137,6 +139,25 @@ def test_every_side_spoke_on_the_bus(session: tuple[Path, str]) -> None:
         "SIM_TICK",
     ):
         assert len(log.messages[name].t_s) > 10, name
+
+
+def test_the_lockstep_log_is_stamped_with_simulated_time(session: tuple[Path, str]) -> None:
+    """Any MCAP tool sees the DBC's cycle times (issue 13: EEC1 every 7 ms in a log stamped
+    with arrival times); the arrival time stays in each raw record."""
+    out, _ = session
+    log = load_log(out / "bus.mcap")
+    period_ns = round(contract.tick_period_s() * 1e9)
+    for name in ("EEC1", "VEHICLE_POSE", "MACHINE_CONTROLS", "SIM_TICK"):
+        steps = np.diff(log.messages[name].log_time_ns)
+        cycle_ns = contract.load_database().get_message_by_name(name).cycle_time * 1_000_000
+        assert (steps == cycle_ns).mean() > 0.99, name  # a start-up resend may repeat one
+        assert steps.min() >= 0, name
+    ticks = log.messages["SIM_TICK"]
+    np.testing.assert_array_equal(ticks.log_time_ns, np.round(ticks.t_s * 1e9).astype(np.int64))
+    assert ticks.log_time_ns[0] == 0 and ticks.log_time_ns[-1] % period_ns == 0
+    arrived = np.array([f.timestamp for f in load_frames(out / "bus.mcap").frames])
+    assert len(arrived) == len(log.frames) and arrived.min() > 1.6e9  # the wall clock
+    assert np.all(np.diff(arrived) >= 0)
 
 
 def test_two_runs_give_identical_decoded_logs(tmp_path: Path) -> None:

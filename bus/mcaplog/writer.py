@@ -61,6 +61,7 @@ from bus.mcaplog.schema import (
     schema_bytes,
     timestamp_ns,
 )
+from bus.mcaplog.simtime import SimulatedClock
 from dbc.contract import frame_key, messages_by_key
 from dbc.errors import RunError
 
@@ -98,6 +99,8 @@ class WriterStats:
 RESERVE_BYTES = 1024 * 1024
 #: The errors that mean the disk (or the user's quota) is full.
 DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
+#: What a log's record times can be (:class:`McapLogWriter` ``time_base``).
+TIME_BASES = ("frame", "simulated")
 
 
 class DiskFull(RunError):
@@ -129,6 +132,12 @@ class McapLogWriter(can.Listener):
     ``append=True`` keeps the readable content of an existing file at ``path`` (it is
     rewritten into the new file first; the DBC must be the same). ``clock`` is only used
     for the periodic flush.
+
+    ``time_base``: what the records' log time is: ``"frame"`` (default) the frame's own
+    timestamp, as an in-process session stamps it (simulated time) or a bus interface
+    does (the wall clock); ``"simulated"`` the simulated time of the frame's lock-step
+    tick (:mod:`bus.mcaplog.simtime`: machine-side frames wait for the SIM_TICK after
+    them), the frame's own timestamp kept in its raw record.
     """
 
     def __init__(
@@ -145,13 +154,17 @@ class McapLogWriter(can.Listener):
         background_flush: bool = True,
         clock: Callable[[], float] = time.monotonic,
         reserve_bytes: int = RESERVE_BYTES,
+        time_base: str = "frame",
     ) -> None:
+        if time_base not in TIME_BASES:
+            raise ValueError(f"time_base {time_base!r}: one of {', '.join(TIME_BASES)}")
         self.path = Path(path)
         self.db_text = dbc.dbc_text() if db_text is None else db_text
         self.db = database_from_text(self.db_text)
         self.config: dict[str, Any] = dict(config or {})
         self.stats = WriterStats()
         self._parser = Parser(self.db)
+        self._sim = SimulatedClock(self.db) if time_base == "simulated" else None
         self._flush_every = max(1, int(flush_every))
         self._flush_interval = float(flush_interval_s)
         self._clock = clock
@@ -296,6 +309,9 @@ class McapLogWriter(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:
         """Log one frame (raw always; decoded when the codec accepts it)."""
+        if self._sim is not None:
+            self._take_simulated(msg)
+            return
         t_ns = timestamp_ns(msg)
         raw = frame_to_json(msg)
         with self._lock:
@@ -303,6 +319,19 @@ class McapLogWriter(can.Listener):
                 return
             try:
                 self._take(msg, t_ns, raw)
+            except OSError as exc:
+                self._note_disk_full(exc)
+
+    def _take_simulated(self, msg: can.Message | None) -> None:
+        """A frame (None: the end of the log) through the simulated clock."""
+        assert self._sim is not None
+        with self._lock:
+            if self._closed or self.disk_full is not None:
+                return
+            stamped = self._sim.flush() if msg is None else self._sim.feed(msg)
+            try:
+                for m, t_ns in stamped:
+                    self._take(m, t_ns, frame_to_json(m))
             except OSError as exc:
                 self._note_disk_full(exc)
 
@@ -378,6 +407,8 @@ class McapLogWriter(can.Listener):
 
     def stop(self) -> None:
         """Finalise the file (summary, indexes, footer) and close it; idempotent."""
+        if self._sim is not None:
+            self._take_simulated(None)  # the frames still waiting for a SIM_TICK
         with self._lock:
             if self._closed:
                 return

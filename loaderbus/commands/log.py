@@ -20,7 +20,7 @@ from typing import Any
 
 import can
 
-from bus.mcaplog.writer import DEFAULT_FLUSH_INTERVAL_S, DiskFull, McapLogWriter
+from bus.mcaplog.writer import DEFAULT_FLUSH_INTERVAL_S, TIME_BASES, DiskFull, McapLogWriter
 from bus.transports import (
     LINK_ERRORS,
     BusLost,
@@ -79,6 +79,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=DEFAULT_FLUSH_INTERVAL_S,
         help=f"seconds between flushes to disk (default {DEFAULT_FLUSH_INTERVAL_S})",
+    )
+    parser.add_argument(
+        "--time-base",
+        choices=TIME_BASES,
+        default="simulated",
+        help="the records' log time: 'simulated' (default), the simulated time of each "
+        "frame's lock-step tick from the SIM_TICK frames, so that any MCAP tool sees the "
+        "DBC's cycle times even when the plant runs faster than real time; 'frame', the "
+        "time the frame arrived. The arrival time stays in every raw record either way; "
+        "frames of a bus without SIM_TICK keep it",
     )
     parser.add_argument(
         "--rerun", action="store_true", help="also stream the bus live to a Rerun viewer"
@@ -142,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
                 config,
                 append=args.append,
                 flush_interval_s=args.flush_interval,
+                time_base=args.time_base,
             )
         except OSError as exc:
             raise BadInput(f"cannot write {args.output}: {exc.strerror}") from exc
