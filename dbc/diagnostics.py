@@ -137,6 +137,16 @@ class Dtc(IntEnum):
         "another sender uses the operator's source address",
     )
 
+    #: Implement controller: BJM1's levers (no CRC) disagree with their echo in the
+    #: E2E-protected MACHINE_CONTROLS for ``ecu.lever_check_ticks`` ticks: the echo is
+    #: obeyed (an impostor's BJM1 moves no bucket). Reported a watchdog timeout after.
+    BJM1_IMPLAUSIBLE = (
+        520204,
+        "RECEIVED_NETWORK_DATA_IN_ERROR",
+        "IMPLEMENT",
+        "BJM1 levers disagree with their echo in MACHINE_CONTROLS: the echo is obeyed",
+    )
+
     @property
     def fmi(self) -> int:
         """The FMI number (from the DBC's ``DTC1_FMI`` value table)."""

@@ -31,6 +31,7 @@ DM1 is :mod:`dbc.diagnostics`' business, one message per node.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from functools import lru_cache
@@ -238,6 +239,13 @@ CONTROLS: tuple[Carrier | LeverAxis, ...] = (
     LeverAxis("lift", "BJM1", "Y_Axis", "Back", "Forward", negative_is_plus=True),
 )
 
+#: BJM1's levers echoed in the E2E-protected MACHINE_CONTROLS (BJM1 has no CRC of its own:
+#: the plant takes its levers only while they agree with the echo, :func:`checked_levers`).
+LEVER_ECHOES: tuple[Carrier, ...] = (
+    Carrier("tilt", "MACHINE_CONTROLS", "TiltLeverEcho", scale=100.0),
+    Carrier("lift", "MACHINE_CONTROLS", "LiftLeverEcho", scale=100.0),
+)
+
 #: The machine's state (every machine-side node also sends its DM1). Orientation is
 #: wrapped into [-180, 180) deg; CCVS1 repeats |speed| in km/h; the gear ratio travels
 #: unsigned (the gear's sign says the direction).
@@ -320,15 +328,38 @@ def machine_nodes(db: Database | None = None) -> tuple[str, ...]:
 
 
 def controls_to_messages(c: Controls) -> dict[str, SignalValues]:
-    """MACHINE_CONTROLS and BJM1 for the operator's commands."""
+    """MACHINE_CONTROLS and BJM1 for the operator's commands (the levers also echoed in
+    MACHINE_CONTROLS)."""
     out: dict[str, SignalValues] = {}
-    for carrier in CONTROLS:
+    for carrier in (*CONTROLS, *LEVER_ECHOES):
         values = out.setdefault(carrier.message, {})
         if isinstance(carrier, LeverAxis):
             values.update(carrier.encode(getattr(c, carrier.field)))
         else:
             values[carrier.signal] = carrier.encode(getattr(c, carrier.field))
     return out
+
+
+def lever_echo_step(db: Database | None = None) -> float:
+    """One step of the lever echo (a lever fraction: 1/31), from the DBC's scale."""
+    db = db or load_database()
+    carrier = LEVER_ECHOES[0]
+    sig = db.get_message_by_name(carrier.message).get_signal_by_name(carrier.signal)
+    return float(sig.scale) / carrier.scale
+
+
+def checked_levers(c: Controls, values: ValuesOf, step: float) -> tuple[Controls, bool]:
+    """``c`` (decoded from MACHINE_CONTROLS and BJM1) with BJM1's levers checked against
+    their echo in MACHINE_CONTROLS: when a lever differs from its echo by more than one
+    ``step`` (:func:`lever_echo_step`), both levers are taken from the echo and the result
+    says False (BJM1 implausible). A DBC without the echo (an older log's) checks nothing."""
+    v = values(LEVER_ECHOES[0].message)
+    if any(e.signal not in v for e in LEVER_ECHOES):
+        return c, True
+    echo = {e.field: float(e.decode(v[e.signal])) for e in LEVER_ECHOES}
+    if all(abs(getattr(c, f) - x) <= step + 1e-9 for f, x in echo.items()):
+        return c, True
+    return dataclasses.replace(c, lift=echo["lift"], tilt=echo["tilt"]), False
 
 
 def controls_from_values(values: ValuesOf) -> Controls:

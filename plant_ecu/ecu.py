@@ -19,6 +19,12 @@ outstanding counter fault in the parser) while both messages stay valid. Before 
 first controls ever arrive the machine holds the same safe controls without a fault, and
 takes the first good controls at once.
 
+BJM1 has no CRC: its levers are obeyed only while they agree with their echo in the
+E2E-protected MACHINE_CONTROLS (:func:`dbc.signals.checked_levers`); otherwise the
+echo's levers are, and after ``ecu.lever_check_ticks`` such ticks in a row
+``Dtc.BJM1_IMPLAUSIBLE`` is reported in DM1_IMPLEMENT (an impostor's BJM1 lowers no
+bucket).
+
 One controller: when MACHINE_CONTROLS arrives twice with one alive counter and different
 data (a second sender following the counter: an impostor, a second operator), no
 controls are good for one ``ecu.watchdog_timeout`` after it, so the machine goes to its
@@ -35,7 +41,14 @@ from typing import Any
 
 from bus.ecu import FrameValues, TickInput
 from dbc.diagnostics import Dtc, Fault, HeldFault
-from dbc.signals import CONTROL_MESSAGES, controls_from_values, machine_nodes, state_to_messages
+from dbc.signals import (
+    CONTROL_MESSAGES,
+    checked_levers,
+    controls_from_values,
+    lever_echo_step,
+    machine_nodes,
+    state_to_messages,
+)
 from dbc.vectors import Controls, MachineState
 from dbc.workplace import Workplace
 from plant_ecu.loader import WheelLoader
@@ -155,6 +168,10 @@ class PlantApplication:
         self.second_controllers = 0
         #: frames from the machine's addresses by another sender, reported a timeout after
         self.foreign = HeldFault(Dtc.FOREIGN_SENDER_MACHINE, self._hold_ns)
+        self._echo_step = lever_echo_step()
+        self._lever_check_ticks = ecu.lever_check_ticks
+        self._implausible_run = 0  # ticks in a row of BJM1 disagreeing with its echo
+        self.implausible_levers = HeldFault(Dtc.BJM1_IMPLAUSIBLE, self._hold_ns)
 
     @property
     def done(self) -> bool:
@@ -180,8 +197,17 @@ class PlantApplication:
         new = int(inp.received.get("MACHINE_CONTROLS", 0))
         clean = inp.rx.counter_faults("MACHINE_CONTROLS") == 0
         if self.watchdog.update(inp.now_ns, valid, new, clean):
-            return controls_from_values(inp.rx.values)
+            return self._check_levers(inp, controls_from_values(inp.rx.values))
         return self.safe
+
+    def _check_levers(self, inp: TickInput, controls: Controls) -> Controls:
+        """BJM1's levers if they agree with their echo, else the echo's."""
+        checked, plausible = checked_levers(controls, inp.rx.values, self._echo_step)
+        self._implausible_run = 0 if plausible else self._implausible_run + 1
+        if self._implausible_run == self._lever_check_ticks:
+            log.warning("BJM1 disagrees with its echo in MACHINE_CONTROLS: obeying the echo")
+        self.implausible_levers.update(inp.now_ns, self._implausible_run >= self._lever_check_ticks)
+        return checked
 
     @property
     def foreign_senders(self) -> int:
@@ -203,14 +229,19 @@ class PlantApplication:
         """The model's state with the watchdog's fault added to DM1_VEHICLE."""
         state = self.loader.state()
         ours = []
+        levers = self.implausible_levers.fault()
         if (foreign := self.foreign.fault()) is not None:
             ours.append(foreign)
         if self._second_until is not None:
             ours.append(Dtc.SECOND_CONTROLLER.fault(occurrences=min(self.second_controllers, 126)))
         if self.watchdog.fault_active:
             ours.append(Dtc.CONTROLS_LOST.fault(occurrences=min(self.watchdog.occurrences, 126)))
-        if not ours:
+        if not ours and levers is None:
             return state
         faults: dict[str, list[Fault]] = {k: list(v) for k, v in state.faults.items()}
-        faults[WATCHDOG_NODE] = [*ours, *faults.get(WATCHDOG_NODE, [])]
+        if ours:
+            faults[WATCHDOG_NODE] = [*ours, *faults.get(WATCHDOG_NODE, [])]
+        if levers is not None:
+            node = Dtc.BJM1_IMPLAUSIBLE.node
+            faults[node] = [levers, *faults.get(node, [])]
         return dataclasses.replace(state, faults=faults)

@@ -236,6 +236,7 @@ class EcuParams(Section):
     watchdog_timeout: float = param("s")
     fresh_frames: int = param("1")
     safe_brake: float = param("1")
+    lever_check_ticks: int = param("1")
 
 
 @dataclass(frozen=True)

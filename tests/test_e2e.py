@@ -80,7 +80,9 @@ def test_data_id_is_part_of_the_crc() -> None:
 # Our own golden frames, pinning the byte layout of two real messages. Checked by hand:
 # MACHINE_CONTROLS byte 1 = 0x1c (Direction FORWARD = 1 in bits 12-13, KickDown 0, counter
 # c), throttle 50 % / 0.4 = 0x7d, brake 0, steering -25 % / 0.01 = -2500 = 0xf63c (LE),
-# gear AUTO in the low nibble of byte 6 with the high nibble and byte 7 unused (ones).
+# gear AUTO in the low nibble of byte 6; the lift echo +100 % = raw 31 (6 bits from bit 52:
+# 0xf in byte 6's high nibble, 0b01 in byte 7's low bits), the tilt echo -100 % = raw -31 =
+# 0b100001 in byte 7's upper six bits: byte 7 = 0x01 | 0x21 << 2 = 0x85.
 # SIM_TICK: byte 1 = 0xfc (unused high nibble), tick 1234 = 0x0004d2 and 24.68 s / 0.01 =
 # 2468 = 0x0009a4, both 24-bit little-endian. Byte 0 = the CRC (checked bitwise above).
 GOLDEN = [
@@ -93,9 +95,11 @@ GOLDEN = [
             "ServiceBrake": 0.0,
             "SteeringLever": -25.0,
             "GearRequest": "AUTO",
+            "LiftLeverEcho": 100.0,
+            "TiltLeverEcho": -100.0,
         },
         [0, 1],
-        ["82107d003cf6f0ff", "df117d003cf6f0ff"],
+        ["09107d003cf6f085", "54117d003cf6f085"],
     ),
     (
         "SIM_TICK",

@@ -173,7 +173,8 @@ def test_a_second_controller_following_the_counter_is_obeyed_by_neither() -> Non
     forged = Packer(DB).pack(
         "MACHINE_CONTROLS",
         {"Direction": "FORWARD", "KickDown": "OFF", "ThrottleRequest": 100.0,
-         "ServiceBrake": 0.0, "SteeringLever": 0.0, "GearRequest": "GEAR_2"},
+         "ServiceBrake": 0.0, "SteeringLever": 0.0, "GearRequest": "GEAR_2",
+         "LiftLeverEcho": 0.0, "TiltLeverEcho": 0.0},
     )  # fmt: skip
     try:
         plant = _plant(plant_bus, site)

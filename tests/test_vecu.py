@@ -38,9 +38,12 @@ def test_the_kit_states_the_dbc(tmp_path: Path) -> None:
         data_id = contract.e2e_data_id(m)
         if data_id is not None:
             assert f"WHEEL_LOADER_{m.name}_E2E_DATA_ID (0x{data_id:04x}u)" in header
-    # BJM1's last four bytes carry no signal: all unused; MACHINE_CONTROLS uses bits 0-51
+    # BJM1's last four bytes carry no signal: all unused; MACHINE_CONTROLS uses every bit
+    # (its levers' echo fills 52-63); OPERATOR_STATUS leaves bits 12-15 and 56-63
     assert kit.unused_mask(DB.get_message_by_name("BJM1"))[4:] == b"\xff" * 4
-    assert kit.unused_mask(DB.get_message_by_name("MACHINE_CONTROLS"))[6:] == b"\xf0\xff"
+    assert kit.unused_mask(DB.get_message_by_name("MACHINE_CONTROLS")) == bytes(8)
+    status = kit.unused_mask(DB.get_message_by_name("OPERATOR_STATUS"))
+    assert (status[1], status[7]) == (0xF0, 0xFF)
     assert (
         "use_round" not in header
         and "_encode(double value)" in (tmp_path / "wheel_loader.h").read_text()

@@ -31,8 +31,10 @@ from dbc import contract
 from dbc.diagnostics import Dtc, Fault
 from dbc.signals import (
     CONTROL_MESSAGES,
+    checked_levers,
     controls_from_values,
     controls_to_messages,
+    lever_echo_step,
     machine_nodes,
     operator_nodes,
     state_from_values,
@@ -92,6 +94,7 @@ class FmuPlant(_FmuApp):
         )
         self.safe = safe_controls(ecu.safe_brake)
         self.controls = self.safe
+        self._echo_step = lever_echo_step()
         self._last_tick: int | None = None
 
     @property
@@ -103,7 +106,11 @@ class FmuPlant(_FmuApp):
         new = int(inp.received.get("MACHINE_CONTROLS", 0))
         clean = inp.rx.counter_faults("MACHINE_CONTROLS") == 0
         if self.watchdog.update(inp.now_ns, valid, new, clean):
-            return controls_from_values(inp.rx.values)
+            # BJM1's levers only while they agree with their echo (no CRC of their own)
+            controls, _ = checked_levers(
+                controls_from_values(inp.rx.values), inp.rx.values, self._echo_step
+            )
+            return controls
         return self.safe
 
     def tick(self, inp: TickInput) -> FrameValues:

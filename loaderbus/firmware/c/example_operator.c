@@ -111,6 +111,11 @@ static void send_controls(void) {
     c.service_brake = wheel_loader_machine_controls_service_brake_encode(brake);
     c.steering_lever = wheel_loader_machine_controls_steering_lever_encode(0.0);
     c.gear_request = 1u; /* GEAR_1 */
+    /* the levers of this tick's BJM1, echoed here under the E2E CRC (BJM1 has none): the
+     * plant obeys BJM1 only while the two agree */
+    c.lift_lever_echo = wheel_loader_machine_controls_lift_lever_echo_encode(
+        stage == LIFT ? 100.0 : stage == LOWER ? -100.0 : 0.0);
+    c.tilt_lever_echo = wheel_loader_machine_controls_tilt_lever_echo_encode(0.0);
     wheel_loader_machine_controls_pack(data, &c, sizeof data);
     wheel_loader_kit_fill_unused(data, wheel_loader_machine_controls_unused_mask, 8u);
     e2e_p1_protect(WHEEL_LOADER_MACHINE_CONTROLS_E2E_DATA_ID, data, 8u, controls_counter);
