@@ -100,6 +100,24 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         t_write = best_of(args.repeat, write)
         size = path.stat().st_size
+        arrived = [
+            can.Message(
+                timestamp=1.7e9 + i * 3e-4,  # stamped on arrival, as on the broker
+                arbitration_id=f.arbitration_id,
+                is_extended_id=f.is_extended_id,
+                data=f.data,
+                dlc=f.dlc,
+            )
+            for i, f in enumerate(frames)
+        ]
+        simulated = Path(tmp) / "simulated.mcap"
+
+        def write_simulated() -> None:
+            with McapLogWriter(simulated, config={"bench": True}, time_base="simulated") as w:
+                for f in arrived:
+                    w.on_message_received(f)
+
+        t_write_sim = best_of(args.repeat, write_simulated)
         t_load = best_of(args.repeat, lambda: load_log(path))
         t_iter = best_of(args.repeat, lambda: sum(1 for _ in iter_frames(path)))
         t_reference = best_of(1, lambda: per_frame_load(path))
@@ -110,6 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     print(f"session: {n} frames over {args.sim_s:.0f} simulated s ({n / args.sim_s:.0f} frames/s)")
     print(f"write (raw + decoded, zstd, 32 KiB chunks): {n / t_write:10.0f} frames/s")
+    print(f"  the same, stamped with simulated time:    {n / t_write_sim:10.0f} frames/s")
     print(f"file size: {size / n:.1f} B/frame ({size / 1024:.0f} KiB)")
     print(f"load_log (decode with the stored DBC):      {n / t_load:10.0f} frames/s")
     print(f"  per-frame reference path:                 {n / t_reference:10.0f} frames/s")
