@@ -26,6 +26,7 @@ from helpers.dm1 import BusReader
 
 from bus.codec import Parser
 from bus.ecu import EcuRunner, Mode, Role
+from bus.j1939 import DM1_CHANGE_INTERVAL_S
 from bus.transports.faults import FaultyBus
 from dbc import contract, workplace
 from dbc.diagnostics import Dtc
@@ -256,3 +257,71 @@ def _judge_blackout(seen: Seen, start: float, end: float, bucket_moving: bool) -
     assert max(h for h, _ in held) - min(h for h, _ in held) <= 0.005
     assert max(a for _, a in held) - min(a for _, a in held) <= 0.1
     return stopped is not None
+
+
+def test_a_stuck_alive_counter_is_caught_and_the_machine_held(channel: str) -> None:
+    """The operator's MACHINE_CONTROLS keep their CRC right but their alive counter stuck
+    for one simulated second (lock-step): the counter check rejects them, the plant goes
+    to its safe state and reports CONTROLS_LOST, and leaves it once the counter runs."""
+    start, end = 5.0, 6.0
+    faults = [
+        {
+            "kind": "stuck_counter",
+            "direction": "tx",
+            "start_s": start,
+            "end_s": end,
+            "messages": ["MACHINE_CONTROLS"],
+        }
+    ]
+    buses = [
+        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(3)
+    ]
+    plant_bus, operator_inner, observer_bus = buses
+    operator_bus = FaultyBus.around(operator_inner, faults)
+    plant_app, operator_app = _apps()
+    plant = EcuRunner(
+        plant_bus, plant_app, role=Role.MASTER, mode=Mode.LOCKSTEP, clock=lambda: 0, db=DB
+    )
+    operator = EcuRunner(
+        operator_bus, operator_app, role=Role.FOLLOWER, mode=Mode.LOCKSTEP, clock=lambda: 0, db=DB
+    )
+    obs = Observer(observer_bus)
+    mc = DB.get_message_by_name("MACHINE_CONTROLS")
+    counters: list[tuple[float, int]] = []  # the operator's counters as the bus carried them
+    try:
+        for _ in range(round(80.0 / PERIOD_S)):
+            assert plant.step()
+            assert operator.step()
+            while (msg := observer_bus.recv(timeout=0.0)) is not None:
+                obs.take(msg)
+                if contract.frame_key(msg.arbitration_id, True) == contract.message_key(mc):
+                    counters.append((obs.seen.sim_s, msg.data[1] & 0x0F))
+            if obs.seen.cycles >= 1:
+                break
+    finally:
+        operator_bus.shutdown()
+        plant_bus.shutdown()
+        observer_bus.shutdown()
+    seen = obs.seen
+    stuck = {c for t, c in counters if start + PERIOD_S < t < end}
+    assert len(stuck) == 1, "the counter did not stick"
+    assert operator_bus.counts["tx stuck_counter"] >= round((end - start) / PERIOD_S) - 1
+    assert plant.parser.stats.messages["MACHINE_CONTROLS"]["bad_counter"] >= 40
+    # detected at once: one counter value with two payloads is what a second sender
+    # following the counter looks like too (SECOND_CONTROLLER); the safe state follows
+    # (CONTROLS_LOST, in the next DM1 J1939-73's once-a-second limit for changes allows)
+    watchdog = _machine_value("ecu", "watchdog_timeout")
+    codes = {Dtc.SECOND_CONTROLLER, Dtc.CONTROLS_LOST}
+    first = min(t for t, spns in seen.dm1 if spns & codes)
+    assert start < first <= start + watchdog + 2 * PERIOD_S
+    lost = Dtc.CONTROLS_LOST
+    on = [t for t, spns in seen.dm1 if lost in spns]
+    assert on and on[0] <= first + DM1_CHANGE_INTERVAL_S + PERIOD_S
+    t_clear = min(t for t, spns in seen.dm1 if t > on[0] and not spns & codes)
+    assert end < t_clear <= end + DM1_CHANGE_INTERVAL_S + 0.5
+    # held: braking while the counter is stuck, the bucket where it was
+    speed = seen.series("VEHICLE_MOTION", "Speed", first + watchdog + 2 * PERIOD_S, end)
+    assert len(speed) > 30
+    assert all(abs(b) <= abs(a) + 1e-3 for (_, a), (_, b) in itertools.pairwise(speed))
+    assert abs(speed[-1][1]) < 0.05
+    assert seen.cycles >= 1, "the cycle did not resume and complete"

@@ -11,7 +11,7 @@ from pathlib import Path
 import can
 import pytest
 
-from bus import transports
+from bus import e2e, transports
 from bus.codec import Packer, Parser
 from bus.transports.base import BusSpec
 from bus.transports.faults import FaultSpecError, FaultyBus, load_plan
@@ -118,6 +118,27 @@ def test_a_corrupted_frame_fails_its_crc_and_is_never_used() -> None:
     taken = sum(parser.update(i * 20_000_000, m) is not None for i, m in enumerate(got))
     # a flipped bit is caught by the E2E CRC (or, in the counter's nibble, by the counter)
     assert taken <= 60 - changed
+
+
+def test_a_stuck_counter_keeps_the_crc_right_and_the_counter_still() -> None:
+    db = contract.load_database()
+    packer = Packer(db)
+    frames = [
+        packer.pack("VEHICLE_POSE", {"PositionX": i * 0.1, "PositionZ": 0.0, "Orientation": 0.0})
+        for i in range(20)
+    ]
+    got = _through([{"kind": "stuck_counter", "messages": ["VEHICLE_POSE"]}], frames)
+    data_id = contract.e2e_data_id(db.get_message_by_name("VEHICLE_POSE"))
+    assert data_id is not None
+    assert {e2e.read_counter(m.data) for m in got} == {e2e.read_counter(frames[0].data)}
+    assert all(e2e.crc_ok(data_id, m.data) for m in got)
+    assert [bytes(m.data)[2:] for m in got] == [bytes(f.data)[2:] for f in frames]
+    # the receiver's counter check catches it; the CRC check alone would not
+    parser = Parser(db, ["VEHICLE_POSE"])
+    taken = [parser.update(i * 20_000_000, m) for i, m in enumerate(got)]
+    assert parser.stats.messages["VEHICLE_POSE"]["bad_crc"] == 0
+    assert parser.stats.messages["VEHICLE_POSE"]["bad_counter"] == 19
+    assert taken[-1] is None and not parser.valid("VEHICLE_POSE", 19 * 20_000_000)
 
 
 def test_cut_duplicate_and_reorder() -> None:

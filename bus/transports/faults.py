@@ -17,7 +17,10 @@ Kinds (``direction`` ``rx``: frames this node receives; ``tx``: frames it sends)
   ``keep_order = true``: then a frame never overtakes an earlier delayed frame of its
   own id (latency jitter as a CAN bus has it: one sender's frames of one id stay in
   order);
-- ``reorder`` (rx only): the frame is held back and delivered after the next one.
+- ``reorder`` (rx only): the frame is held back and delivered after the next one;
+- ``stuck_counter``: the alive counter of an E2E-protected frame stays at the value it had
+  in the first frame the rule touched (per id), the CRC made right again (a sender whose
+  counter is stuck: only the counter check can tell).
 
 Time: ``clock = "bus"`` (default) measures windows in the simulated time of the last
 ``SIM_TICK`` seen (wall seconds since the bus was opened until the first one), so a
@@ -56,12 +59,13 @@ from typing import Any, cast
 
 import can
 
+from bus import e2e
 from bus.frames import copy_frame
 from bus.transports.base import BusSpec, Provider
 from dbc import contract
 from dbc.errors import BadInput
 
-KINDS = ("drop", "blackout", "duplicate", "corrupt", "cut", "delay", "reorder")
+KINDS = ("drop", "blackout", "duplicate", "corrupt", "cut", "delay", "reorder", "stuck_counter")
 _RX_ONLY = ("delay", "reorder")
 DIRECTIONS = ("rx", "tx", "both")
 CLOCKS = ("bus", "wall")
@@ -266,6 +270,13 @@ class FaultyBus(can.BusABC):
         self._tick_id, self._tick_key = tick.frame_id, contract.message_key(tick)
         self._held: list[tuple[float, int, can.Message]] = []  # delayed: (due, seq, msg)
         self._last_due: dict[tuple[int, bool], float] = {}  # keep_order: latest due per id
+        self._stuck: dict[tuple[int, tuple[int, bool]], int] = {}  # (rule, id) -> counter
+        db = contract.load_database()
+        self._data_ids = {
+            contract.message_key(m): data_id
+            for m in db.messages
+            if (data_id := contract.e2e_data_id(m))
+        }
         self._seq = itertools.count()
         self._reordered: can.Message | None = None
         self._ready: list[can.Message] = []
@@ -305,7 +316,7 @@ class FaultyBus(can.BusABC):
         """What becomes of one frame: none, one (perhaps changed) or two."""
         out = [msg]
         t_s = self.now_s()
-        for fault in self.plan.faults:
+        for index, fault in enumerate(self.plan.faults):
             if not out or not fault.selects(msg, t_s, direction):
                 continue
             if fault.probability < 1.0 and self._rng.random() >= fault.probability:
@@ -333,6 +344,15 @@ class FaultyBus(can.BusABC):
                 for m in out:
                     heapq.heappush(self._held, (due, next(self._seq), m))
                 return []
+            elif kind == "stuck_counter":
+                key = contract.frame_key(msg.arbitration_id, msg.is_extended_id)
+                data_id = self._data_ids.get(key)
+                if data_id is not None and len(out[0].data) >= 2:
+                    counter = self._stuck.setdefault((index, key), out[0].data[1] & 0x0F)
+                    if counter != e2e.COUNTER_INVALID:
+                        data = bytearray(out[0].data)
+                        e2e.protect(data_id, data, counter)
+                        out = [_copy(m, data) for m in out]
             elif kind == "reorder" and self._reordered is None:
                 self._reordered = out[0]  # delivered after the next frame that passes
                 return []
