@@ -63,7 +63,7 @@ ACK_NEGATIVE = 1
 BAM_INTERVAL_S = 0.050
 #: J1939-21 T1: a receiver drops a BAM whose next packet is this late.
 BAM_TIMEOUT_S = 0.750
-#: J1939-73: a DM1 on a change of its DTCs goes at most this often (s).
+#: J1939-73: one state change of a DTC is sent at most this often (s).
 DM1_CHANGE_INTERVAL_S = 1.0
 #: The largest group TP carries: 255 packets of 7 bytes.
 TP_MAX_BYTES = 255 * 7
@@ -251,8 +251,8 @@ class NetworkLayer:
         #: DM1 on change (J1939-73): the DTCs each DM1 last went with, and when an
         #: on-change DM1 last went.
         self._dm1_names = [n for n in self._sent if is_dm1(self.db, n)]
-        self._dm1_sent: dict[str, tuple[tuple[int, int], ...]] = {}
-        self._dm1_change_s: dict[str, float] = {}
+        self._dm1_sent: dict[str, frozenset[tuple[int, int]]] = {}
+        self._dm1_change_s: dict[tuple[str, tuple[int, int]], float] = {}
         self.lost: set[str] = set()
         #: Addresses other nodes claimed: address -> NAME.
         self.claimed: dict[int, Name] = {}
@@ -285,26 +285,39 @@ class NetworkLayer:
         self, values: Mapping[str, Mapping[str, Any]], due: Iterable[str], t_s: float
     ) -> list[str]:
         """The DM1 messages to send now besides those ``due``: J1939-73 sends a DM1 when
-        a DTC becomes active or inactive, not only on its 1 s cycle, at most once a second
-        for such changes (a change within that second goes with the next allowed tick
-        or the cycle, whichever is first)."""
+        a DTC becomes active or inactive, not only on its 1 s cycle, and at most one state
+        change per DTC a second (a DTC that flickers faster waits for the next allowed
+        tick or the cycle; another DTC's change goes at once)."""
         due = set(due)
         out = []
         for name in self._dm1_names:
             v = values.get(name)
             if type(v) is not Dm1Values:
                 continue
-            key = tuple((f.spn, f.fmi) for f in v.faults)
+            now = frozenset((f.spn, f.fmi) for f in v.faults)
+            before = self._dm1_sent.get(name, now)
+            changed = now ^ before
             if name in due:
-                self._dm1_sent[name] = key
-            elif key != self._dm1_sent.get(name, key) and (
-                t_s - self._dm1_change_s.get(name, -DM1_CHANGE_INTERVAL_S)
+                self._note_dm1(name, now, changed, t_s)
+            elif changed and any(
+                t_s - self._dm1_change_s.get((name, dtc), -DM1_CHANGE_INTERVAL_S)
                 >= DM1_CHANGE_INTERVAL_S - 1e-9
+                for dtc in changed
             ):
                 out.append(name)
-                self._dm1_sent[name] = key
-                self._dm1_change_s[name] = t_s
+                self._note_dm1(name, now, changed, t_s)
         return out
+
+    def _note_dm1(
+        self,
+        name: str,
+        now: frozenset[tuple[int, int]],
+        changed: frozenset[tuple[int, int]],
+        t_s: float,
+    ) -> None:
+        self._dm1_sent[name] = now
+        for dtc in changed:
+            self._dm1_change_s[(name, dtc)] = t_s
 
     def delivered(self, source: int, pgn: int, payload: bytes, t_s: float) -> Reassembled | None:
         """A group reassembled from a BAM as the one long frame of its DBC message (the

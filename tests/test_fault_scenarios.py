@@ -308,15 +308,15 @@ def test_a_stuck_alive_counter_is_caught_and_the_machine_held(channel: str) -> N
     assert operator_bus.counts["tx stuck_counter"] >= round((end - start) / PERIOD_S) - 1
     assert plant.parser.stats.messages["MACHINE_CONTROLS"]["bad_counter"] >= 40
     # detected at once: one counter value with two payloads is what a second sender
-    # following the counter looks like too (SECOND_CONTROLLER); the safe state follows
-    # (CONTROLS_LOST, in the next DM1 J1939-73's once-a-second limit for changes allows)
+    # following the counter looks like too (SECOND_CONTROLLER); the safe state follows a
+    # watchdog timeout later (CONTROLS_LOST, another DTC: its DM1 goes at once)
     watchdog = _machine_value("ecu", "watchdog_timeout")
     codes = {Dtc.SECOND_CONTROLLER, Dtc.CONTROLS_LOST}
     first = min(t for t, spns in seen.dm1 if spns & codes)
     assert start < first <= start + watchdog + 2 * PERIOD_S
     lost = Dtc.CONTROLS_LOST
     on = [t for t, spns in seen.dm1 if lost in spns]
-    assert on and on[0] <= first + DM1_CHANGE_INTERVAL_S + PERIOD_S
+    assert on and on[0] <= first + watchdog + 3 * PERIOD_S
     t_clear = min(t for t, spns in seen.dm1 if t > on[0] and not spns & codes)
     assert end < t_clear <= end + DM1_CHANGE_INTERVAL_S + 0.5
     # held: braking while the counter is stuck, the bucket where it was

@@ -581,17 +581,21 @@ def test_only_a_reassembled_group_may_be_longer_than_its_frame() -> None:
 
 
 class ChangingVehicle(FaultyVehicle):
-    """One fault from tick 10, none from tick 20, one again from tick 75 (20 ms ticks)."""
+    """CONTROLS_LOST at ticks 10-19 and from 75, RECEIVER_COLLISION at 30-39 (20 ms)."""
 
     def tick(self, inp: TickInput) -> Mapping[str, Mapping[str, Any]]:
         out = dict(super().tick(inp))
         k = inp.tick
-        active = (10 <= k < 20) or k >= 75
-        out["DM1_VEHICLE"] = dm1_values([Dtc.CONTROLS_LOST.fault()] if active else [])
+        faults = []
+        if 10 <= k < 20 or k >= 75:
+            faults.append(Dtc.CONTROLS_LOST.fault())
+        if 30 <= k < 40:
+            faults.append(Dtc.RECEIVER_COLLISION.fault())
+        out["DM1_VEHICLE"] = dm1_values(faults)
         return out
 
 
-def test_dm1_goes_on_a_change_of_its_dtcs_at_most_once_a_second_besides_its_cycle() -> None:
+def test_dm1_goes_on_a_change_of_a_dtc_at_most_once_a_second_per_dtc_besides_its_cycle() -> None:
     channel = f"j1939-dm1-change-{next(_channels)}"
     bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     obs = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
@@ -601,7 +605,7 @@ def test_dm1_goes_on_a_change_of_its_dtcs_at_most_once_a_second_besides_its_cycl
             bus, ChangingVehicle(), role=Role.MASTER, mode=Mode.LOCKSTEP, clock=lambda: 0
         )
         packer = Packer(DB)
-        for k in range(100):
+        for k in range(110):
             assert runner.step(0.0)
             operator.send(packer.pack(contract.SIM_TICK_ACK, {"TickNumber": k}))
         dm1 = DB.get_message_by_name("DM1_VEHICLE")
@@ -613,10 +617,14 @@ def test_dm1_goes_on_a_change_of_its_dtcs_at_most_once_a_second_besides_its_cycl
     finally:
         for b in (bus, obs, operator):
             b.shutdown()
-    lost = int(Dtc.CONTROLS_LOST)
+    lost, hit = int(Dtc.CONTROLS_LOST), int(Dtc.RECEIVER_COLLISION)
     assert sent == [
         (0, []),  # the cycle (1 s = 50 ticks)
-        (10, [lost]),  # on the change, at once
-        (50, []),  # the clearing at tick 20 waits: one on-change DM1 a second; the cycle
-        (75, [lost]),  # more than a second after the last on-change one: at once
+        (10, [lost]),  # a DTC active: at once
+        # tick 20: CONTROLS_LOST inactive again, 0.2 s after its last change: it waits
+        (30, [hit]),  # another DTC's change goes at once (and carries the first's)
+        # tick 40: the collision over, 0.2 s after its change: it waits for the cycle
+        (50, []),
+        (80, [lost]),  # active at 75, a second after its change went out (tick 30)
+        (100, [lost]),  # the cycle
     ]
