@@ -2,8 +2,8 @@
 a log of a real machine would: the operator's link runs through the fault-injecting bus
 (:class:`bus.transports.faults.FaultyBus`), an observer on the undamaged bus records.
 
-- 5 % of the frames lost each way, 2 % corrupted, 20 ± 20 ms of latency jitter: a full
-  cycle completes, and the corrupted frames are rejected by CRC and counted;
+- 5 % of the frames lost each way, 2 % corrupted, 20 ± 20 ms of latency jitter on the bus
+  clock: a full cycle completes, and the corrupted frames are rejected by CRC and counted;
 - two 500 ms blackouts of the operator's link while the machine moves: the plant goes to
   its safe state (CONTROLS_LOST in DM1_VEHICLE at once), brakes at the rate its brakes
   give (to a stop within their distance when it can), holds the bucket, clears the code
@@ -107,35 +107,46 @@ def _apps() -> tuple[PlantApplication, OperatorApplication]:
 
 
 def test_a_cycle_completes_through_loss_corruption_and_jitter(channel: str) -> None:
-    """Real time, as the daemons run: both directions of the operator's link lose 5 % of
-    the frames and corrupt 2 %; what it receives comes 0..40 ms late, each id in order
-    (a CAN bus keeps one sender's frames of one id in order)."""
+    """Both directions of the operator's link lose 5 % of the machine's and the operator's
+    frames and corrupt 2 %; what the operator receives comes 0..40 ms late on the bus
+    clock (0-2 ticks), each id in order (a CAN bus keeps one sender's frames of one id in
+    order). Lock-step, each ECU on its own thread: the simulation's handshake is spared
+    (no real machine has it), and no share of the CPU can make a frame late."""
     faults = [
-        {"kind": "corrupt", "probability": 0.02, "direction": "both"},
-        {"kind": "drop", "probability": 0.05, "direction": "both"},
-        {"kind": "delay", "delay_ms": 20.0, "jitter_ms": 20.0, "keep_order": True},
+        {"kind": "corrupt", "probability": 0.02, "direction": "both", "messages": MACHINE_BUS},
+        {"kind": "drop", "probability": 0.05, "direction": "both", "messages": MACHINE_BUS},
+        {
+            "kind": "delay",
+            "delay_ms": 20.0,
+            "jitter_ms": 20.0,
+            "keep_order": True,
+            "messages": MACHINE_BUS,
+        },
     ]
     buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
     plant_bus, operator_inner, observer_bus = buses
     operator_bus = FaultyBus.around(operator_inner, faults, seed=5)
     plant_app, operator_app = _apps()
-    plant = EcuRunner(plant_bus, plant_app, role=Role.MASTER, mode=Mode.REALTIME, db=DB)
-    operator = EcuRunner(operator_bus, operator_app, role=Role.FOLLOWER, mode=Mode.REALTIME, db=DB)
+    plant = EcuRunner(
+        plant_bus, plant_app, role=Role.MASTER, mode=Mode.LOCKSTEP, lockstep_timeout_s=30, db=DB
+    )
+    operator = EcuRunner(operator_bus, operator_app, role=Role.FOLLOWER, mode=Mode.LOCKSTEP, db=DB)
     stop = threading.Event()
     threads = [threading.Thread(target=r.run, args=(stop,), daemon=True) for r in (plant, operator)]
     obs = Observer(observer_bus)
     try:
         for t in threads:
             t.start()
-        deadline = time.monotonic() + 240.0
+        deadline = time.monotonic() + 300.0
         while obs.seen.cycles < 1:
-            assert time.monotonic() < deadline, f"no cycle within 240 s (at {obs.seen.sim_s} s)"
+            assert time.monotonic() < deadline, f"no cycle within 300 s (at {obs.seen.sim_s} s)"
             msg = observer_bus.recv(timeout=0.1)
             if msg is not None:
                 obs.take(msg)
             elif not threads[1].is_alive():  # the operator finished: its last frames are in
                 break
             assert threads[0].is_alive(), "the plant's thread ended"
+            assert obs.seen.sim_s < 200.0, "the cycle did not complete in 200 simulated s"
     finally:
         stop.set()
         for t in threads:
@@ -144,8 +155,9 @@ def test_a_cycle_completes_through_loss_corruption_and_jitter(channel: str) -> N
         plant_bus.shutdown()
         observer_bus.shutdown()
     assert obs.seen.cycles >= 1, "the operator finished without a completed cycle on the bus"
+    assert plant.stats.ack_timeouts == 0  # lock-step held throughout
     counts = operator_bus.counts
-    assert counts["rx drop"] > 0 and counts["tx drop"] > 0 and counts["rx delay"] > 0
+    assert counts["rx drop"] > 0 and counts["tx drop"] > 0 and counts["rx delay"] > 1000
     assert counts["rx corrupt"] > 0 and counts["tx corrupt"] > 0
     # corrupted frames were rejected by their CRC on both sides, and counted
     assert operator.parser.stats.total["bad_crc"] > 0

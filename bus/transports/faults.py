@@ -12,7 +12,8 @@ Kinds (``direction`` ``rx``: frames this node receives; ``tx``: frames it sends)
 - ``duplicate``: the frame arrives twice;
 - ``corrupt``: one bit of the data is flipped (the E2E CRC must catch it);
 - ``cut``: the frame is cut off after ``keep_bytes`` bytes (dlc shortened);
-- ``delay`` (rx only): the frame arrives ``delay_ms`` ± ``jitter_ms`` (uniform) later;
+- ``delay`` (rx only): the frame arrives ``delay_ms`` ± ``jitter_ms`` (uniform) later on
+  the bus clock (:meth:`FaultyBus.delay_clock`: in lock-step, ticks later);
   frames overtake one another when the jitter exceeds their spacing, unless
   ``keep_order = true``: then a frame never overtakes an earlier delayed frame of its
   own id (latency jitter as a CAN bus has it: one sender's frames of one id stay in
@@ -266,6 +267,7 @@ class FaultyBus(can.BusABC):
         self._rng = random.Random(self.plan.seed)
         self._opened = time.monotonic()
         self._sim_s: float | None = None
+        self._sim_wall = 0.0  # monotonic time the last SIM_TICK was seen
         tick = contract.load_database().get_message_by_name(contract.SIM_TICK)
         self._tick_id, self._tick_key = tick.frame_id, contract.message_key(tick)
         self._held: list[tuple[float, int, can.Message]] = []  # delayed: (due, seq, msg)
@@ -299,6 +301,13 @@ class FaultyBus(can.BusABC):
             return self._sim_s
         return time.monotonic() - self._opened
 
+    def delay_clock(self) -> float:
+        """The clock delayed frames wait on: the fault clock running on with the wall clock
+        since its last SIM_TICK (``bus``), so that in lock-step a delayed frame comes as
+        many ticks late as its delay spans, and in real time as late as the wall says."""
+        if self.plan.clock == "bus" and self._sim_s is not None:
+            return self._sim_s + (time.monotonic() - self._sim_wall)
+        return time.monotonic() - self._opened
     def _saw(self, msg: can.Message) -> None:
         key = contract.frame_key(msg.arbitration_id, msg.is_extended_id)
         if key == self._tick_key and self.plan.clock == "bus":
@@ -309,7 +318,14 @@ class FaultyBus(can.BusABC):
                 return
             value = values.get("SimTime") if isinstance(values, dict) else None
             if isinstance(value, int | float):
-                self._sim_s = float(value)
+                before = self.delay_clock()
+                first = self._sim_s is None
+                self._sim_s, self._sim_wall = float(value), time.monotonic()
+                shift = self.delay_clock() - before
+                if first or shift < 0:  # a new time base: the waits stay as long
+                    self._held = [(due + shift, n, m) for due, n, m in self._held]
+                    heapq.heapify(self._held)
+                    self._last_due = {k: due + shift for k, due in self._last_due.items()}
 
     # ------------------------------------------------------------------ the damage
     def _damage(self, msg: can.Message, direction: str) -> list[can.Message]:
@@ -336,7 +352,7 @@ class FaultyBus(can.BusABC):
                 out = [_copy(m, bytes(m.data)[: fault.keep_bytes]) for m in out]
             elif kind == "delay":
                 spread = self._rng.uniform(-fault.jitter_ms, fault.jitter_ms)
-                due = time.monotonic() + max(0.0, fault.delay_ms + spread) / 1000.0
+                due = self.delay_clock() + max(0.0, fault.delay_ms + spread) / 1000.0
                 if fault.keep_order:
                     key = contract.frame_key(msg.arbitration_id, msg.is_extended_id)
                     due = max(due, self._last_due.get(key, due))
@@ -376,13 +392,14 @@ class FaultyBus(can.BusABC):
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             now = time.monotonic()
-            while self._held and self._held[0][0] <= now:
+            clock = self.delay_clock()
+            while self._held and self._held[0][0] <= clock:
                 self._ready.append(heapq.heappop(self._held)[2])
             if self._ready:
                 return self._ready.pop(0), False
             wait = None if deadline is None else max(0.0, deadline - now)
             if self._held:
-                until_due = max(0.0, self._held[0][0] - now)
+                until_due = max(0.0, self._held[0][0] - clock)
                 wait = until_due if wait is None else min(wait, until_due)
             msg = self.inner.recv(wait)
             if msg is not None:
@@ -392,7 +409,7 @@ class FaultyBus(can.BusABC):
                 return None, False
 
     def _due(self) -> bool:
-        return bool(self._ready) or bool(self._held and self._held[0][0] <= time.monotonic())
+        return bool(self._ready) or bool(self._held and self._held[0][0] <= self.delay_clock())
 
     def fileno(self) -> int:
         return -1  # frames may be held here: callers must not select on the inner socket
