@@ -16,7 +16,7 @@ import itertools
 import math
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -167,20 +167,14 @@ def test_a_cycle_completes_through_loss_corruption_and_jitter(channel: str) -> N
     assert float(payload["ReceiverPayload"]) > 3000.0
 
 
-def test_a_blackout_brings_the_safe_state_and_the_cycle_resumes(channel: str) -> None:
-    """Lock-step, bit for bit reproducible: the operator's link is cut (both ways, every
-    frame but the simulation's handshake) for 500 ms of simulated time while the machine
-    reverses from the pile."""
-    faults = [
-        {
-            "kind": "blackout",
-            "direction": "both",
-            "start_s": start,
-            "end_s": end,
-            "messages": MACHINE_BUS,
-        }
-        for start, end, _ in BLACKOUTS
-    ]
+def _lockstep_session(
+    channel: str,
+    faults: list[dict[str, Any]],
+    on_frame: Callable[[can.Message, Seen], None] | None = None,
+) -> tuple[Seen, EcuRunner, FaultyBus]:
+    """A lock-step session stepped in this thread, the operator's link through ``faults``,
+    until the first cycle is complete (at most 80 simulated s): what the observer saw, the
+    plant's runner and the fault bus."""
     buses = [
         can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(3)
     ]
@@ -198,14 +192,34 @@ def test_a_blackout_brings_the_safe_state_and_the_cycle_resumes(channel: str) ->
         for _ in range(round(80.0 / PERIOD_S)):
             assert plant.step()
             assert operator.step()
-            obs.drain()
+            while (msg := observer_bus.recv(timeout=0.0)) is not None:
+                obs.take(msg)
+                if on_frame is not None:
+                    on_frame(msg, obs.seen)
             if obs.seen.cycles >= 1:
                 break
     finally:
         operator_bus.shutdown()
         plant_bus.shutdown()
         observer_bus.shutdown()
-    seen = obs.seen
+    return obs.seen, plant, operator_bus
+
+
+def test_a_blackout_brings_the_safe_state_and_the_cycle_resumes(channel: str) -> None:
+    """Lock-step, bit for bit reproducible: the operator's link is cut (both ways, every
+    frame but the simulation's handshake) for 500 ms of simulated time while the machine
+    reverses from the pile."""
+    faults = [
+        {
+            "kind": "blackout",
+            "direction": "both",
+            "start_s": start,
+            "end_s": end,
+            "messages": MACHINE_BUS,
+        }
+        for start, end, _ in BLACKOUTS
+    ]
+    seen, _, operator_bus = _lockstep_session(channel, faults)
     assert seen.cycles >= 1, f"the cycle did not resume and complete (at {seen.sim_s} s)"
     assert operator_bus.counts["rx blackout"] > 0 and operator_bus.counts["tx blackout"] > 0
 
@@ -285,36 +299,14 @@ def test_a_stuck_alive_counter_is_caught_and_the_machine_held(channel: str) -> N
             "messages": ["MACHINE_CONTROLS"],
         }
     ]
-    buses = [
-        can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) for _ in range(3)
-    ]
-    plant_bus, operator_inner, observer_bus = buses
-    operator_bus = FaultyBus.around(operator_inner, faults)
-    plant_app, operator_app = _apps()
-    plant = EcuRunner(
-        plant_bus, plant_app, role=Role.MASTER, mode=Mode.LOCKSTEP, clock=lambda: 0, db=DB
-    )
-    operator = EcuRunner(
-        operator_bus, operator_app, role=Role.FOLLOWER, mode=Mode.LOCKSTEP, clock=lambda: 0, db=DB
-    )
-    obs = Observer(observer_bus)
-    mc = DB.get_message_by_name("MACHINE_CONTROLS")
+    mc = contract.message_key(DB.get_message_by_name("MACHINE_CONTROLS"))
     counters: list[tuple[float, int]] = []  # the operator's counters as the bus carried them
-    try:
-        for _ in range(round(80.0 / PERIOD_S)):
-            assert plant.step()
-            assert operator.step()
-            while (msg := observer_bus.recv(timeout=0.0)) is not None:
-                obs.take(msg)
-                if contract.frame_key(msg.arbitration_id, True) == contract.message_key(mc):
-                    counters.append((obs.seen.sim_s, msg.data[1] & 0x0F))
-            if obs.seen.cycles >= 1:
-                break
-    finally:
-        operator_bus.shutdown()
-        plant_bus.shutdown()
-        observer_bus.shutdown()
-    seen = obs.seen
+
+    def counter(msg: can.Message, seen: Seen) -> None:
+        if contract.frame_key(msg.arbitration_id, msg.is_extended_id) == mc:
+            counters.append((seen.sim_s, msg.data[1] & 0x0F))
+
+    seen, plant, operator_bus = _lockstep_session(channel, faults, counter)
     stuck = {c for t, c in counters if start + PERIOD_S < t < end}
     assert len(stuck) == 1, "the counter did not stick"
     assert operator_bus.counts["tx stuck_counter"] >= round((end - start) / PERIOD_S) - 1
