@@ -308,6 +308,7 @@ class FaultyBus(can.BusABC):
         if self.plan.clock == "bus" and self._sim_s is not None:
             return self._sim_s + (time.monotonic() - self._sim_wall)
         return time.monotonic() - self._opened
+
     def _saw(self, msg: can.Message) -> None:
         key = contract.frame_key(msg.arbitration_id, msg.is_extended_id)
         if key == self._tick_key and self.plan.clock == "bus":
