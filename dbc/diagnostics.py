@@ -138,13 +138,13 @@ class Dtc(IntEnum):
     )
 
     #: Implement controller: BJM1's levers (no CRC) disagree with their echo in the
-    #: E2E-protected MACHINE_CONTROLS for ``ecu.lever_check_ticks`` ticks: the echo is
-    #: obeyed (an impostor's BJM1 moves no bucket). Reported a watchdog timeout after.
+    #: E2E-protected MACHINE_CONTROLS for ``ecu.lever_check_ticks`` ticks: the levers are
+    #: held neutral (an impostor's BJM1 moves no bucket). Reported a watchdog timeout after.
     BJM1_IMPLAUSIBLE = (
         520204,
         "RECEIVED_NETWORK_DATA_IN_ERROR",
         "IMPLEMENT",
-        "BJM1 levers disagree with their echo in MACHINE_CONTROLS: the echo is obeyed",
+        "BJM1 levers disagree with their echo in MACHINE_CONTROLS: levers held neutral",
     )
 
     @property

@@ -351,15 +351,16 @@ def lever_echo_step(db: Database | None = None) -> float:
 def checked_levers(c: Controls, values: ValuesOf, step: float) -> tuple[Controls, bool]:
     """``c`` (decoded from MACHINE_CONTROLS and BJM1) with BJM1's levers checked against
     their echo in MACHINE_CONTROLS: when a lever differs from its echo by more than one
-    ``step`` (:func:`lever_echo_step`), both levers are taken from the echo and the result
-    says False (BJM1 implausible). A DBC without the echo (an older log's) checks nothing."""
+    ``step`` (:func:`lever_echo_step`), both levers are neutral (the hydraulics hold: the
+    echo alone never moves the implement) and the result says False (BJM1 implausible).
+    A DBC without the echo (an older log's) checks nothing."""
     v = values(LEVER_ECHOES[0].message)
     if any(e.signal not in v for e in LEVER_ECHOES):
         return c, True
     echo = {e.field: float(e.decode(v[e.signal])) for e in LEVER_ECHOES}
     if all(abs(getattr(c, f) - x) <= step + 1e-9 for f, x in echo.items()):
         return c, True
-    return dataclasses.replace(c, lift=echo["lift"], tilt=echo["tilt"]), False
+    return dataclasses.replace(c, lift=0.0, tilt=0.0), False
 
 
 def controls_from_values(values: ValuesOf) -> Controls:

@@ -20,8 +20,8 @@ first controls ever arrive the machine holds the same safe controls without a fa
 takes the first good controls at once.
 
 BJM1 has no CRC: its levers are obeyed only while they agree with their echo in the
-E2E-protected MACHINE_CONTROLS (:func:`dbc.signals.checked_levers`); otherwise the
-echo's levers are, and after ``ecu.lever_check_ticks`` such ticks in a row
+E2E-protected MACHINE_CONTROLS (:func:`dbc.signals.checked_levers`); otherwise both
+levers are neutral (the hydraulics hold), and after ``ecu.lever_check_ticks`` such ticks in a row
 ``Dtc.BJM1_IMPLAUSIBLE`` is reported in DM1_IMPLEMENT (an impostor's BJM1 lowers no
 bucket).
 
@@ -201,11 +201,11 @@ class PlantApplication:
         return self.safe
 
     def _check_levers(self, inp: TickInput, controls: Controls) -> Controls:
-        """BJM1's levers if they agree with their echo, else the echo's."""
+        """BJM1's levers if they agree with their echo, else neutral levers."""
         checked, plausible = checked_levers(controls, inp.rx.values, self._echo_step)
         self._implausible_run = 0 if plausible else self._implausible_run + 1
         if self._implausible_run == self._lever_check_ticks:
-            log.warning("BJM1 disagrees with its echo in MACHINE_CONTROLS: obeying the echo")
+            log.warning("BJM1 disagrees with its echo in MACHINE_CONTROLS: levers held")
         self.implausible_levers.update(inp.now_ns, self._implausible_run >= self._lever_check_ticks)
         return checked
 

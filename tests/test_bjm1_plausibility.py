@@ -83,7 +83,7 @@ def test_an_impostors_bjm1_moves_no_bucket_and_is_reported() -> None:
     attacked = dict(heights)
     during = [k for k in attacked if ATTACK.start <= k <= ATTACK.stop + 5]
     assert calm[ATTACK.start] > 1.0, "the bucket was not raised: not a test of lowering it"
-    # the bucket goes where the operator's echo says, within the echo's resolution
+    # the bucket stays where the operator keeps it (its lever is neutral here: held)
     worst = max(abs(attacked[k] - calm[k]) for k in during)
     assert worst < 0.03, f"the impostor moved the bucket by {worst:.3f} m"
     # BJM1_IMPLAUSIBLE in DM1_IMPLEMENT during the attack, never without it, cleared after
@@ -117,8 +117,8 @@ def test_levers_that_agree_with_their_echo_are_taken_as_they_are(lift: float, ti
     )
     checked, plausible = checked_levers(got, parser.values, step)
     assert plausible and checked == got
-    # the same BJM1 with the lift lever 2 echo steps away: the echo's levers
+    # the same BJM1 with the lift lever 2 echo steps away: both levers neutral
     off = Controls(lift=max(-1.0, min(1.0, lift + (2.5 * step if lift < 0.5 else -2.5 * step))))
     wrong, plausible = checked_levers(Controls(lift=off.lift, tilt=got.tilt), parser.values, step)
     assert not plausible
-    assert abs(wrong.lift - lift) <= step / 2 + 1e-9 and abs(wrong.tilt - tilt) <= step / 2 + 1e-9
+    assert (wrong.lift, wrong.tilt) == (0.0, 0.0)
