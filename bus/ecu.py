@@ -82,6 +82,11 @@ TICK_MODULO = 1 << 24
 #: with one goes to the :class:`~bus.j1939.NetworkLayer`, not to the parser.
 _NETWORK_PF = frozenset((pgn >> 8) & 0xFF for pgn in NETWORK_PGNS)
 
+#: A real-time master takes its peer as answering while SIM_TICK_ACKs of its ticks of the
+#: last this many seconds come (twelve 20 ms ticks; the parser calls a 20 ms message stale
+#: after 0.2 s): a loop of replayed frames carries ever older tick numbers.
+REALTIME_ACK_WINDOW_S = 0.25
+
 #: A lock-step master takes SIM_TICK_ACK of its last this many ticks as its peer's answer
 #: (a slow peer catching up); an older one is a replay, ignored (RunnerStats.stale_acks).
 ACK_WINDOW = 3
@@ -650,7 +655,28 @@ class _Realtime(Cadence):
 
 class RealtimeMaster(_Realtime):
     """The plant in real time: it still sends SIM_TICK after each tick (logs carry
-    simulated time)."""
+    simulated time), and takes its peer's SIM_TICK_ACKs as the freshness that an alive
+    counter cannot give: once a peer has acknowledged a tick, the peer counts as
+    ``answered`` only while ACKs of one of the last :data:`REALTIME_ACK_WINDOW_S` of ticks
+    keep coming (frames replayed in a loop carry old tick numbers). A peer that never
+    acknowledges (a real ECU knows no SIM_TICK) is not judged by it."""
+
+    def __init__(self, runner: EcuRunner, **timeouts: int) -> None:
+        super().__init__(runner, **timeouts)
+        self._window_ticks = max(1, round(REALTIME_ACK_WINDOW_S * 1e9 / runner.period_ns))
+        self._fresh_until_ns: int | None = None
+
+    def on_peer(self, number: int) -> None:
+        sent = self.r.next_tick - 1
+        if sent < 0 or (sent - number) % TICK_MODULO >= self._window_ticks:
+            self.r.stats.stale_acks += 1
+            return
+        self._fresh_until_ns = self.r.clock() + round(REALTIME_ACK_WINDOW_S * 1e9)
+
+    def take_tick(self) -> int:
+        until = self._fresh_until_ns
+        self.answered = until is None or self.r.clock() < until
+        return super().take_tick()
 
     def after_tick(self, k: int, t_s: float) -> None:
         self.r.send_sim_tick(k)
