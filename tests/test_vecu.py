@@ -14,8 +14,9 @@ import can
 import pytest
 from helpers.processes import python_env, running
 
-from bus import e2e
+from bus import e2e, j1939
 from bus.codec import Packer, Parser
+from bus.j1939 import is_network_frame
 from bus.transports.broker import BrokerProcess
 from bus.transports.lbus import LoaderbusBus
 from dbc import contract, signals
@@ -146,6 +147,7 @@ def test_the_example_firmware_drives_our_plant_over_the_default_transport(
         parser = Parser(DB, [*{m for m, _ in fields}, "DM1_VEHICLE"])
         trace: list[tuple[float, float, float, float]] = []  # t, rpm, speed, height
         dtcs: list[tuple[int, int]] = []  # DM1_VEHICLE's first SPN (low, high)
+        claims: list[can.Message] = []  # J1939 network management seen
         try:
             vecu = [
                 sys.executable,
@@ -177,6 +179,9 @@ def test_the_example_firmware_drives_our_plant_over_the_default_transport(
                                 break
                             assert time.monotonic() < deadline, "the plant did not finish"
                             continue
+                        if is_network_frame(msg):
+                            claims.append(msg)
+                            continue
                         if msg.arbitration_id == tick:
                             k += 1
                             row = (
@@ -201,6 +206,14 @@ def test_the_example_firmware_drives_our_plant_over_the_default_transport(
         finally:
             watch.shutdown()
 
+    # the host claimed the OPERATOR's address for the firmware, with its NAME
+    operator_sa = contract.source_address("OPERATOR", DB)
+    named = [
+        m for m in claims
+        if j1939.pgn_of(m.arbitration_id) == j1939.PGN_ADDRESS_CLAIMED
+        and j1939.source_of(m.arbitration_id) == operator_sa
+    ]  # fmt: skip
+    assert named and bytes(named[0].data) == j1939.Name.of_node("OPERATOR", DB).to_bytes()
     assert len(trace) >= 24 / contract.tick_period_s() - 1
     rpm = [r[1] for r in trace]
     speed = [r[2] for r in trace]

@@ -9,7 +9,10 @@ before it) and answers ``SIM_TICK_ACK(k)``; in real time it steps on the wall cl
 
 The host passes on only what the node may send: a frame whose id the DBC does not give
 to that node is dropped and counted (:attr:`VirtualEcu.refused`), so a firmware cannot
-speak for another node.
+speak for another node. It also does the node's J1939 network management for it
+(:class:`bus.j1939.NetworkLayer`): the address claim at start and its defence, a Request
+answered with the firmware's last frame of that group or NACKed; network frames do not
+reach the firmware.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import can
 
 from bus.codec import Packer
 from bus.frames import frame_problem
+from bus.j1939 import NetworkLayer, is_network_frame
 from bus.ticks import tick_number_of
 from dbc import contract
 from dbc.errors import BadInput
@@ -149,7 +153,19 @@ class VirtualEcu:
         #: Frames the firmware sent that are not its node's, by id.
         self.refused: Counter[int] = Counter()
         self._last_tick: int | None = None
+        self.network = NetworkLayer([node], db)
+        self._claimed = False
+        self._last_frame: dict[str, can.Message] = {}  # what a Request is answered with
         firmware.init()
+
+    def _claim(self) -> None:
+        if not self._claimed:
+            self._claimed = True
+            for frame in self.network.claims(self._now_s()):
+                self.bus.send(frame)
+
+    def _now_s(self) -> float:
+        return 0.0 if self._last_tick is None else self._last_tick * self._period_ms / 1000.0
 
     def _send(self, frames: list[can.Message]) -> None:
         for msg in frames:
@@ -161,19 +177,33 @@ class VirtualEcu:
                     log.warning("firmware frame 0x%08x dropped: %s", msg.arbitration_id, why)
                 self.refused[msg.arbitration_id] += 1
                 continue
+            if not self.network.may_send(msg.arbitration_id & 0xFF):
+                continue  # the address was lost to a lower NAME
             self.bus.send(msg)
             self.stats.sent += 1
+            m = contract.message_of_frame(self.db, msg.arbitration_id, msg.is_extended_id)
+            if m is not None:
+                self._last_frame[m.name] = msg
 
     def _on_frame(self, msg: can.Message) -> int | None:
         """Hand a frame to the firmware; the tick number when it is a SIM_TICK."""
         if contract.frame_key(msg.arbitration_id, msg.is_extended_id) == self._tick_key:
             return tick_number_of(self._tick, bytes(msg.data))
+        if is_network_frame(msg):
+            ev = self.network.on_frame(msg, self._now_s())
+            for frame in ev.send:
+                self.bus.send(frame)
+            for name in ev.resend:
+                if name in self._last_frame:
+                    self.bus.send(self._last_frame[name])
+            return None
         self.firmware.receive(msg)
         self.stats.received += 1
         return None
 
     def run_lockstep(self, stop: threading.Event, max_ticks: int | None = None) -> VecuStats:
         """Step on every SIM_TICK, answer its ACK, until ``stop`` or ``max_ticks``."""
+        self._claim()
         while not stop.is_set() and (max_ticks is None or self.stats.ticks < max_ticks):
             msg = self.bus.recv(0.1)
             if msg is None:
@@ -192,6 +222,7 @@ class VirtualEcu:
 
     def run_realtime(self, stop: threading.Event, duration_s: float | None = None) -> VecuStats:
         """Step every tick period on the wall clock (absolute deadlines, no drift)."""
+        self._claim()
         period = self._period_ms / 1000.0
         t0 = time.monotonic()
         k = 0
