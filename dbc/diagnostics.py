@@ -147,6 +147,17 @@ class Dtc(IntEnum):
         "BJM1 levers disagree with their echo in MACHINE_CONTROLS: levers held neutral",
     )
 
+    #: Plant in a remaining-bus simulation (``plant-ecu --without NODE``): a machine node
+    #: the plant no longer simulates, expected on the bus, sent none of its cyclic
+    #: messages valid for ``ecu.watchdog_timeout``; a missing transmission controller
+    #: leaves the gearbox in neutral. Cleared when the node's messages return.
+    EXTERNAL_NODE_LOST = (
+        520205,
+        "ABNORMAL_UPDATE_RATE",
+        "VEHICLE",
+        "a machine node expected on the bus (plant-ecu --without) is silent",
+    )
+
     @property
     def fmi(self) -> int:
         """The FMI number (from the DBC's ``DTC1_FMI`` value table)."""

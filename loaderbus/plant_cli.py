@@ -26,6 +26,7 @@ from bus import ecu, transports
 from bus.lifecycle import die_with_parent
 from dbc import contract
 from dbc.parameters import ConfigError
+from dbc.signals import machine_nodes
 from dbc.workplace import Workplace, load_values
 from loaderbus import daemon
 from loaderbus.command import OneLineParser, run_command
@@ -47,12 +48,23 @@ def build_parser() -> argparse.ArgumentParser:
         "  plant-ecu --start-hub                       real time on the default hub\n"
         "  plant-ecu --schedule lockstep -i virtual    lock-step (with operator-ecu)\n"
         "  plant-ecu --set lift_control.scale=0.5 --set layout.b=12\n"
+        "  plant-ecu --without TRANSMISSION -i socketcan -c can0   a real TCU on can0\n"
         "  plant-ecu --fmu wheel_loader.fmu --map wheel_loader.toml   a plant FMU instead\n"
         "  plant-ecu bench --json",
     )
     transports.add_bus_arguments(parser)
     parser.add_argument(
         "--machine", metavar="FILE", help="machine file (default: the packaged machine.toml)"
+    )
+    parser.add_argument(
+        "--without",
+        action="append",
+        default=[],
+        metavar="NODE",
+        choices=machine_nodes(),
+        help="remaining-bus simulation: do not simulate this machine-side node (one of "
+        f"{', '.join(machine_nodes())}; repeatable); its frames come from the real ECU on "
+        "the bus, and an external TRANSMISSION's selected gear drives the gearbox",
     )
     daemon.add_runtime_arguments(parser, default_schedule=ecu.Mode.REALTIME.value)
     daemon.add_fmu_arguments(parser, "plant")
@@ -118,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
         if args.command == "bench":
             return run_bench(machine, workplace, args.json)
         daemon.check_fmu_arguments(args)
+        if args.fmu and args.without:
+            raise ConfigError("--without works with the built-in plant, not with --fmu")
         spec = transports.spec_from_args(args)
         max_ticks = ecu.max_ticks_for(args.duration)
     except ValueError as e:
@@ -128,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
 
     def make_runner(bus: can.BusABC) -> ecu.EcuRunner:
         app = fmu_app or PlantApplication(
-            machine, workplace, tick_period_s=contract.tick_period_s()
+            machine, workplace, tick_period_s=contract.tick_period_s(), external=args.without
         )
         return ecu.EcuRunner(
             bus,

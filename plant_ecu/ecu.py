@@ -25,6 +25,20 @@ levers are neutral (the hydraulics hold), and after ``ecu.lever_check_ticks`` su
 ``Dtc.BJM1_IMPLAUSIBLE`` is reported in DM1_IMPLEMENT (an impostor's BJM1 lowers no
 bucket).
 
+Remaining-bus simulation (``external``, ``plant-ecu --without NODE``): the plant stops
+being the named machine-side nodes: it sends none of their frames (nor claims their
+addresses) and receives theirs from the bus instead, from the real ECU or firmware there.
+What a node sends reaches the plant's model where that node is a controller with all its
+inputs on the bus: an external TRANSMISSION's ETC2 ``TransmissionSelectedGear`` (signed:
+reverse < 0 < forward) is the gear the gearbox shifts to, in place of the built-in shift
+logic. ENGINE, IMPLEMENT and VEHICLE report measurements of the machine the plant still
+simulates (a real node reads them from its sensors), so their frames go to the operator
+side and nothing from them enters the physics. When an external node's cyclic messages
+are not all valid for ``ecu.watchdog_timeout``, ``Dtc.EXTERNAL_NODE_LOST`` is reported (in
+DM1_VEHICLE, when VEHICLE is still the plant's) and a lost transmission controller leaves
+the gearbox in neutral. The plant's own codes of an external node's DM1 are not sent:
+that node reports its own diagnostics.
+
 One controller: when MACHINE_CONTROLS arrives twice with one alive counter and different
 data (a second sender following the counter: an impostor, a second operator), no
 controls are good for one ``ecu.watchdog_timeout`` after it, so the machine goes to its
@@ -36,11 +50,12 @@ from __future__ import annotations
 import dataclasses
 import enum
 import logging
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from bus.ecu import FrameValues, TickInput
-from dbc.diagnostics import Dtc, Fault, HeldFault
+from dbc import contract
+from dbc.diagnostics import Dtc, Fault, HeldFault, dm1_message_of
 from dbc.signals import (
     CONTROL_MESSAGES,
     checked_levers,
@@ -134,15 +149,70 @@ def safe_controls(brake: float) -> Controls:
     )
 
 
+class ExternalNodes:
+    """The machine-side nodes a remaining-bus simulation takes from the bus: which
+    messages to receive, whether each node is present, and the gear an external
+    transmission controller selected (no physics inside; time is passed in)."""
+
+    def __init__(self, nodes: Sequence[str], timeout_ns: int) -> None:
+        known = machine_nodes()
+        unknown = [n for n in nodes if n not in known]
+        if unknown:
+            raise ValueError(
+                f"--without {', '.join(unknown)}: not a machine-side node "
+                f"(one of {', '.join(known)})"
+            )
+        self.nodes = tuple(n for n in known if n in nodes)
+        #: every message of the external nodes (the plant's parser tracks them)
+        self.messages = tuple(m.name for m in contract.messages_sent_by(*self.nodes))
+        #: the cyclic ones that tell a node is there (its DM1 comes only with faults too)
+        self._cyclic = {
+            n: [m.name for m in contract.messages_sent_by(n) if m.name != dm1_message_of(n)]
+            for n in self.nodes
+        }
+        self.timeout_ns = timeout_ns
+        self._last_ok: dict[str, int] = {}
+        self._start_ns: int | None = None
+        self.lost = HeldFault(Dtc.EXTERNAL_NODE_LOST, 0)
+        self.selection: tuple[int, int] | None = None  # the TCU's (direction, gear)
+
+    def present(self, node: str, now_ns: int) -> bool:
+        """Whether ``node``'s cyclic messages were all valid within the timeout."""
+        last = self._last_ok.get(node, self._start_ns)
+        return last is not None and now_ns - last <= self.timeout_ns
+
+    def update(self, rx: Any, now_ns: int) -> tuple[int, int] | None:
+        """Feed one tick (``rx``: the runner's parser); the gear selection the gearbox
+        follows: the external TCU's, neutral once it is lost, None when TRANSMISSION is
+        the plant's own."""
+        if self._start_ns is None:
+            self._start_ns = now_ns
+        lost = []
+        for node, names in self._cyclic.items():
+            if rx.all_valid(now_ns, names):
+                self._last_ok[node] = now_ns
+            if not self.present(node, now_ns):
+                lost.append(node)
+        if lost and not self.lost.active:
+            log.warning("external node(s) %s silent on the bus", ", ".join(lost))
+        self.lost.update(now_ns, bool(lost))
+        if "TRANSMISSION" not in self.nodes:
+            return None
+        if "TRANSMISSION" in lost:
+            self.selection = (0, 0)
+        elif rx.valid("ETC2", now_ns):
+            selected = rx.values("ETC2")["TransmissionSelectedGear"]
+            g = int(selected) if rx.available("ETC2", "TransmissionSelectedGear") else 0
+            self.selection = (1 if g > 0 else -1 if g < 0 else 0, abs(g))
+        return self.selection if self.selection is not None else (0, 0)
+
+
 class PlantApplication:
     """The plant as a runner application (:class:`bus.ecu.Application`).
 
     ``machine`` is plain values (:func:`plant_ecu.params.load_machine`, a session's or a
-    log's configuration), checked and typed here once."""
-
-    #: The DBC nodes the plant ECU transmits as (SIMULATOR's SIM_TICK is the runner's).
-    nodes = machine_nodes()
-    receives = CONTROL_MESSAGES
+    log's configuration), checked and typed here once. ``external``: machine-side nodes
+    taken from the bus instead of simulated (see the module doc)."""
 
     def __init__(
         self,
@@ -151,9 +221,26 @@ class PlantApplication:
         *,
         tick_period_s: float,
         loader: WheelLoader | None = None,
+        external: Sequence[str] = (),
     ) -> None:
         params = machine_params(machine)
         ecu = params.ecu
+        self.external = ExternalNodes(external, round(ecu.watchdog_timeout * 1e9))
+        #: The DBC nodes the plant ECU transmits as (SIMULATOR's SIM_TICK is the runner's).
+        self.nodes = tuple(n for n in machine_nodes() if n not in self.external.nodes)
+        self.receives = (*CONTROL_MESSAGES, *self.external.messages)
+        self._own_messages = frozenset(m.name for m in contract.messages_sent_by(*self.nodes))
+        self._setup(params, workplace, tick_period_s, loader)
+
+    def _setup(
+        self,
+        params: Any,
+        workplace: Workplace,
+        tick_period_s: float,
+        loader: WheelLoader | None,
+    ) -> None:
+        ecu = params.ecu
+
         self.tick_period_s = tick_period_s
         self.loader = loader if loader is not None else WheelLoader(params, workplace)
         self.watchdog = ControlsWatchdog(
@@ -216,6 +303,8 @@ class PlantApplication:
 
     def tick(self, inp: TickInput) -> FrameValues:
         self.foreign.update(inp.now_ns, inp.foreign > 0)
+        if self.external.nodes:
+            self.loader.select_gear(self.external.update(inp.rx, inp.now_ns))
         if self._last_tick is not None:
             self.controls = self.take_controls(inp)
             for _ in range(inp.tick - self._last_tick):
@@ -223,7 +312,10 @@ class PlantApplication:
         else:
             self.watchdog.update(inp.now_ns, False, 0)
         self._last_tick = inp.tick
-        return state_to_messages(self.report(), inp.t_s)
+        out = state_to_messages(self.report(), inp.t_s)
+        if self.external.nodes:
+            return {k: v for k, v in out.items() if k in self._own_messages}
+        return out
 
     def report(self) -> MachineState:
         """The model's state with the watchdog's fault added to DM1_VEHICLE."""
@@ -232,6 +324,8 @@ class PlantApplication:
         levers = self.implausible_levers.fault()
         if (foreign := self.foreign.fault()) is not None:
             ours.append(foreign)
+        if (lost := self.external.lost.fault()) is not None:
+            ours.append(lost)
         if self._second_until is not None:
             ours.append(Dtc.SECOND_CONTROLLER.fault(occurrences=min(self.second_controllers, 126)))
         if self.watchdog.fault_active:

@@ -202,6 +202,13 @@ class WheelLoader:
             self._substep(clamped)
             self._k += 1
 
+    def select_gear(self, selection: tuple[int, int] | None) -> None:
+        """Let a transmission controller on the bus choose the gear: ``(direction, gear)``
+        (direction -1/0/+1, gear 1..n; (0, 0) neutral) the gearbox shifts to from the next
+        step on, instead of its shift logic following the controls; None: the built-in
+        logic again."""
+        self.transmission.commanded = selection
+
     def place(
         self,
         x: float | None = None,

@@ -44,6 +44,7 @@ class Transmission:
         "_shift_time",
         "_timer",
         "_up",
+        "commanded",
         "direction",
         "gear",
         "out",
@@ -68,12 +69,18 @@ class Transmission:
         self.target_gear = 0
         self._timer = 0.0
         self.out = GearOut()
+        #: (direction, gear) an external transmission controller selected (a TCU on the
+        #: bus, ``plant-ecu --without TRANSMISSION``); None: the built-in shift logic
+        self.commanded: tuple[int, int] | None = None
 
     def step(self, c: Controls, speed: float, dt: float) -> GearOut:
         """Select and engage for the controls at vehicle ``speed`` (m/s, signed)."""
         out = self.out
         out.was_engaged = self.gear != 0
-        self.update(dt, c.direction, c.gear_request, c.kickdown, speed)
+        if self.commanded is None:
+            self.update(dt, c.direction, c.gear_request, c.kickdown, speed)
+        else:
+            self.engage(dt, *self.commanded)
         out.ratio = self.signed_ratio() * self._axle
         return out
 
@@ -128,6 +135,19 @@ class Transmission:
             if current == 1 and not kickdown and (gear_request == 0 or gear_request > 1):
                 current = max(1, min(self._lowest, self.gears(direction)))
             want = self._auto_gear(direction, current, v, gear_request)
+        self._select(dt, direction, want)
+
+    def engage(self, dt: float, direction: int, gear: int) -> None:
+        """Shift to what a transmission controller selected (direction -1/0/+1, gear
+        1..n, clamped to the gearbox's): no automatic shifting, the same shift time."""
+        if direction == 0 or gear <= 0:
+            self.update(dt, 0, 0, False, 0.0)
+            return
+        direction = 1 if direction > 0 else -1
+        self._select(dt, direction, min(gear, self.gears(direction)))
+
+    def _select(self, dt: float, direction: int, want: int) -> None:
+        """Go to ``want`` in ``direction``: a change starts a shift (neutral meanwhile)."""
         if want != self.target_gear or direction != self.target_direction:
             self.target_direction = direction
             self.target_gear = want
