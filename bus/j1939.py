@@ -23,6 +23,11 @@ What a node does (the DBC's comment states it for a firmware engineer):
   at once, TP.DT packets :data:`BAM_INTERVAL_S` apart, priority 7; a BAM received is
   reassembled and handed back whole; one whose next packet is more than
   :data:`BAM_TIMEOUT_S` late, or out of sequence, is dropped and counted.
+
+Receiving a BAM is :class:`BamReceiver` (pure: frames and times in, groups out, no bus),
+and a group as its DBC message is :func:`reassembled_frame`: the network layer and the
+log reader (:mod:`bus.mcaplog.transport`) both use them, so a log reads a multi-DTC DM1
+exactly as a live receiver does.
 """
 
 from __future__ import annotations
@@ -226,6 +231,121 @@ class _BamIn:
     expected: int = 1
 
 
+class BamCounts(Protocol):
+    """Where a :class:`BamReceiver` counts (:class:`NetworkStats` has both)."""
+
+    bam_received: int
+    bam_dropped: int
+
+
+@dataclass
+class BamStats:
+    """Counters of a :class:`BamReceiver` of its own."""
+
+    bam_received: int = 0
+    bam_dropped: int = 0  # timed out, out of sequence, malformed, aborted or cut short
+
+
+class BamReceiver:
+    """The receiving side of J1939-21's broadcast (BAM), one BAM at a time per source
+    address: TP.CM_BAM opens it, TP.DT packets 1, 2, ... fill it, the last one hands the
+    group back whole. A packet out of sequence or more than :data:`BAM_TIMEOUT_S` (T1)
+    after the one before, a TP.CM Abort, or a new TP.CM_BAM from that address drops it
+    (counted); a malformed TP.CM_BAM is dropped at once. TP.CM/TP.DT to a destination
+    (RTS/CTS) and packets of no BAM are not taken.
+
+    Pure: times (seconds) are passed in, no clock, no bus. :class:`NetworkLayer` receives
+    with one; the log reader (:mod:`bus.mcaplog.transport`) with another.
+    """
+
+    def __init__(self, stats: BamCounts | None = None) -> None:
+        self.stats: BamCounts = stats if stats is not None else BamStats()
+        #: The BAMs being received, by source address.
+        self.pending: dict[int, _BamIn] = {}
+
+    def on_frame(self, can_id: int, data: bytes, t_s: float) -> tuple[int, int, bytes] | None:
+        """Take one frame of 29-bit id ``can_id`` received at ``t_s``: the group
+        ``(source address, pgn, payload)`` its BAM completes, else None (any other
+        frame: None, nothing changes)."""
+        pgn, source, dest = pgn_of(can_id), source_of(can_id), destination_of(can_id)
+        if pgn == PGN_TP_CM:
+            self.on_cm(source, dest, data, t_s)
+        elif pgn == PGN_TP_DT:
+            return self.on_dt(source, dest, data, t_s)
+        return None
+
+    def on_cm(self, source: int, dest: int, data: bytes, t_s: float) -> None:
+        """A TP.CM from ``source`` to ``dest``."""
+        if len(data) != 8 or dest != GLOBAL:
+            return  # RTS/CTS (destination specific) is not taken
+        control = data[0]
+        if control == TP_CM_ABORT:
+            if self.pending.pop(source, None) is not None:
+                self.stats.bam_dropped += 1
+            return
+        if control != TP_CM_BAM:
+            return
+        size = data[1] | data[2] << 8
+        packets = data[3]
+        pgn = int.from_bytes(data[5:8], "little")
+        if not (8 < size <= TP_MAX_BYTES and packets == -(-size // 7)):
+            self.stats.bam_dropped += 1
+            log.warning("BAM from 0x%02X: %d bytes in %d packets, dropped", source, size, packets)
+            return
+        if self.pending.pop(source, None) is not None:
+            self.stats.bam_dropped += 1  # a new BAM ends the one before
+        self.pending[source] = _BamIn(pgn, size, packets, t_s)
+
+    def on_dt(
+        self, source: int, dest: int, data: bytes, t_s: float
+    ) -> tuple[int, int, bytes] | None:
+        """A TP.DT from ``source`` to ``dest``: the group it completes, else None."""
+        bam = self.pending.get(source)
+        if bam is None or dest != GLOBAL:
+            return None
+        if len(data) != 8 or data[0] != bam.expected or t_s - bam.last_s > BAM_TIMEOUT_S:
+            del self.pending[source]
+            self.stats.bam_dropped += 1
+            log.warning(
+                "BAM of PGN %d from 0x%02X dropped at packet %d", bam.pgn, source, bam.expected
+            )
+            return None
+        bam.data += data[1:]
+        bam.expected += 1
+        bam.last_s = t_s
+        if bam.expected > bam.packets:
+            del self.pending[source]
+            self.stats.bam_received += 1
+            return (source, bam.pgn, bytes(bam.data[: bam.size]))
+        return None
+
+    def expire(self, t_s: float) -> None:
+        """Drop the BAMs being received whose next packet is overdue at ``t_s``."""
+        for source, bam in list(self.pending.items()):
+            if t_s - bam.last_s > BAM_TIMEOUT_S:
+                del self.pending[source]
+                self.stats.bam_dropped += 1
+
+
+def reassembled_frame(
+    db: Database, source: int, pgn: int, payload: bytes, t_s: float
+) -> Reassembled | None:
+    """A group reassembled from a BAM as the one long frame of its DBC message (the
+    parser takes it: :attr:`bus.codec.MessageCodec.multipacket`), None if ``db`` has no
+    such message from that address."""
+    m = contract.message_of_frame(db, identifier(PRIORITY_CLAIM, pgn, source), True)
+    if m is None:
+        return None
+    return Reassembled(
+        timestamp=t_s,
+        arbitration_id=m.frame_id,
+        is_extended_id=True,
+        data=payload,
+        dlc=len(payload),
+        check=False,
+    )
+
+
 class _Packer(Protocol):
     def pack(self, name: str, values: Mapping[str, Any], timestamp: float = 0.0) -> can.Message: ...
 
@@ -258,7 +378,9 @@ class NetworkLayer:
         self.claimed: dict[int, Name] = {}
         self.stats = NetworkStats()
         self._out: dict[int, _BamOut] = {}
-        self._in: dict[int, _BamIn] = {}
+        #: BAM reception, counted in :attr:`stats`; ``_in`` its BAMs under way.
+        self._rx = BamReceiver(self.stats)
+        self._in = self._rx.pending
 
     # ----------------------------------------------------------------- sending
     def may_send(self, source: int) -> bool:
@@ -322,18 +444,8 @@ class NetworkLayer:
     def delivered(self, source: int, pgn: int, payload: bytes, t_s: float) -> Reassembled | None:
         """A group reassembled from a BAM as the one long frame of its DBC message (the
         parser takes it: :attr:`bus.codec.MessageCodec.multipacket`), None if the DBC has
-        no such message from that address."""
-        m = contract.message_of_frame(self.db, identifier(PRIORITY_CLAIM, pgn, source), True)
-        if m is None:
-            return None
-        return Reassembled(
-            timestamp=t_s,
-            arbitration_id=m.frame_id,
-            is_extended_id=True,
-            data=payload,
-            dlc=len(payload),
-            check=False,
-        )
+        no such message from that address (:func:`reassembled_frame`)."""
+        return reassembled_frame(self.db, source, pgn, payload, t_s)
 
     def claims(self, t_s: float, nodes: Iterable[str] | None = None) -> list[can.Message]:
         """Address Claimed of ``nodes`` (default: all that hold their address)."""
@@ -465,51 +577,16 @@ class NetworkLayer:
                 self.stats.requests_ignored += 1
 
     def _on_tp_cm(self, source: int, dest: int, data: bytes, t_s: float) -> None:
-        if len(data) != 8 or dest != GLOBAL:
-            return  # RTS/CTS (destination specific) is not taken
-        control = data[0]
-        if control == TP_CM_ABORT:
-            if self._in.pop(source, None) is not None:
-                self.stats.bam_dropped += 1
-            return
-        if control != TP_CM_BAM:
-            return
-        size = data[1] | data[2] << 8
-        packets = data[3]
-        pgn = int.from_bytes(data[5:8], "little")
-        if not (8 < size <= TP_MAX_BYTES and packets == -(-size // 7)):
-            self.stats.bam_dropped += 1
-            log.warning("BAM from 0x%02X: %d bytes in %d packets, dropped", source, size, packets)
-            return
-        if self._in.pop(source, None) is not None:
-            self.stats.bam_dropped += 1  # a new BAM ends the one before
-        self._in[source] = _BamIn(pgn, size, packets, t_s)
+        self._rx.on_cm(source, dest, data, t_s)
 
     def _on_tp_dt(self, source: int, dest: int, data: bytes, t_s: float, ev: NetworkEvents) -> None:
-        bam = self._in.get(source)
-        if bam is None or dest != GLOBAL:
-            return
-        if len(data) != 8 or data[0] != bam.expected or t_s - bam.last_s > BAM_TIMEOUT_S:
-            del self._in[source]
-            self.stats.bam_dropped += 1
-            log.warning(
-                "BAM of PGN %d from 0x%02X dropped at packet %d", bam.pgn, source, bam.expected
-            )
-            return
-        bam.data += data[1:]
-        bam.expected += 1
-        bam.last_s = t_s
-        if bam.expected > bam.packets:
-            del self._in[source]
-            self.stats.bam_received += 1
-            ev.received.append((source, bam.pgn, bytes(bam.data[: bam.size])))
+        group = self._rx.on_dt(source, dest, data, t_s)
+        if group is not None:
+            ev.received.append(group)
 
     def expire(self, t_s: float) -> None:
         """Drop the BAMs being received whose next packet is overdue."""
-        for source, bam in list(self._in.items()):
-            if t_s - bam.last_s > BAM_TIMEOUT_S:
-                del self._in[source]
-                self.stats.bam_dropped += 1
+        self._rx.expire(t_s)
 
 
 def is_dm1(db: Database, name: str) -> bool:

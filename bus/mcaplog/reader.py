@@ -24,6 +24,15 @@ the ``SIM_TICK`` that follows it, an operator-side frame (sent by the sender of
 Machine-side frames after the last tick get the next tick's time, operator-side frames
 before the first tick the first tick's time. A log without ``SIM_TICK`` frames uses the
 log time relative to its first frame.
+
+J1939 transport: a group longer than a frame (a DM1 of two or more DTCs) is logged as the
+raw TP.CM_BAM and TP.DT frames of its BAM. Both decoders reassemble them with the network
+layer's own receiver (:mod:`bus.mcaplog.transport`: per source address, out of sequence
+or more than T1 late dropped and counted in :attr:`DecodedLog.transport`) and hand each
+group to the codec among its message's frames, as a live receiver does: the message's
+series gets one sample at the group's last TP.DT, its first DTC in the signals, the
+whole payload in :meth:`MessageSeries.payload` (``dbc.diagnostics.dm1_faults(s.values(k),
+s.payload(k))`` lists every DTC). The frame table keeps the raw frames as they were.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ import logging
 import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 from typing import Any, cast
 
@@ -40,11 +50,12 @@ import can
 import cantools
 import numpy as np
 from cantools.database.can import Database
+from cantools.database.can import Message as DbcMessage
 from mcap.records import Footer, McapRecord
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 
-from bus.codec import Parser
+from bus.codec import Parser, Reassembled, message_codecs
 from bus.mcaplog import columns
 from bus.mcaplog.scan import READ_ERRORS, Contents, MessageBatch, ReadStatus, scan
 from bus.mcaplog.schema import (
@@ -59,6 +70,7 @@ from bus.mcaplog.schema import (
     records_from_json,
     signal_is_integer,
 )
+from bus.mcaplog.transport import Group, TransportStats, reassemble
 from bus.ticks import frame_ticks, is_follower, is_master_frame
 from dbc import files
 from dbc.contract import SIM_TICK, frame_key, frame_keys, message_key, messages_by_key
@@ -76,6 +88,7 @@ __all__ = [
     "MessageBatch",
     "MessageSeries",
     "ReadStatus",
+    "TransportStats",
     "database_from_text",
     "decode_columns",
     "decode_frames",
@@ -224,8 +237,10 @@ class FrameTable:
     data: np.ndarray  # uint8, shape (n, max length), zero padded
     is_rx: np.ndarray  # bool
     accepted: np.ndarray  # bool: the codec accepted it (decoded into `messages`)
-    name: list[str]  # DBC message name, "" for an unknown id
+    name: list[str]  # DBC message name, "" for an unknown id (TP.CM/TP.DT among them)
     channel: list[str]  # bus channel
+    #: the BAMs among the frames: reassembled, dropped, unfinished
+    transport: TransportStats = field(default_factory=TransportStats)
 
     def __len__(self) -> int:
         return len(self.log_time_ns)
@@ -252,9 +267,21 @@ class MessageSeries:
     t_s: np.ndarray  # simulated time, s
     log_time_ns: np.ndarray  # int64
     signals: dict[str, np.ndarray]  # numeric; enums as raw ints
+    #: sample index -> the whole payload, for the samples reassembled from a BAM (a DM1
+    #: of two or more DTCs; its signals decode the DBC's first 8 bytes)
+    payloads: dict[int, bytes] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.t_s)
+
+    def values(self, k: int) -> dict[str, float | int]:
+        """The signals of sample ``k`` (numbers; enums as raw ints)."""
+        return {name: v[k].item() for name, v in self.signals.items()}
+
+    def payload(self, k: int) -> bytes | None:
+        """The whole payload of sample ``k`` when it came reassembled from a BAM, longer
+        than its DBC frame (as ``bus.codec.Parser.payload``), else None."""
+        return self.payloads.get(k)
 
 
 @dataclass(frozen=True)
@@ -296,6 +323,11 @@ class DecodedLog:
     complete: bool = True  # False: a truncated file (read up to its last readable chunk)
     events: list[LinkEvent] = field(default_factory=list)  # the bus link's gaps
 
+    @property
+    def transport(self) -> TransportStats:
+        """What the reader made of the log's BAMs (:mod:`bus.mcaplog.transport`)."""
+        return self.frames.transport
+
 
 def _sim_times(
     log_time_ns: np.ndarray,
@@ -324,7 +356,9 @@ def decode_frames(
 
     A frame is decoded when the codec (:class:`bus.codec.Parser`, fed with the log time)
     accepts it: known id, right length, CRC and counter good; a value the codec calls
-    unavailable (outside the DBC's range) holds its last good one.
+    unavailable (outside the DBC's range) holds its last good one. The BAMs among the
+    frames are reassembled (:mod:`bus.mcaplog.transport`) and each group goes to the
+    codec at its last TP.DT, among its message's frames, as a live receiver hands it.
     """
     n = len(frames)
     times = (
@@ -338,6 +372,7 @@ def decode_frames(
     ext = np.zeros(n, dtype=bool)
     dlc = np.zeros(n, dtype=np.uint8)
     rx = np.zeros(n, dtype=bool)
+    error = np.zeros(n, dtype=bool)
     accepted = np.zeros(n, dtype=bool)
     names: list[str] = []
     channels: list[str] = []
@@ -346,12 +381,37 @@ def decode_frames(
     operator_side = np.ones(n, dtype=bool)
 
     by_id = messages_by_key(db)
+    codecs = message_codecs(db)
     tick_msg = _find(db, SIM_TICK)
     tick_ns = 0 if tick_msg is None or not tick_msg.cycle_time else tick_msg.cycle_time * 10**6
     parser = Parser(db)
     decoded: dict[str, tuple[list[int], list[dict[str, Any]]]] = {
         m.name: ([], []) for m in db.messages
     }
+    payloads: dict[str, dict[int, bytes]] = {m.name: {} for m in db.messages}
+    # frames of messages that may also come by BAM: decoded once the BAMs are, in order
+    deferred: list[tuple[int, can.Message]] = []
+
+    def take(i: int, f: can.Message) -> str | None:
+        name = parser.update(int(times[i]), f)
+        if name is None:
+            return None
+        m = db.get_message_by_name(name)
+        values = cast(
+            dict[str, Any],
+            m.decode(bytes(f.data[: m.length]), decode_choices=False, scaling=True),
+        )
+        missing = [k for k in values if not parser.available(name, k)]
+        if missing:  # J1939: those values are unavailable; their last good ones hold
+            before = decoded[name][1][-1] if decoded[name][1] else parser.numbers(name)
+            values = {**values, **{k: type(values[k])(before[k]) for k in missing}}
+        whole = parser.payload(name)
+        if whole is not None:
+            payloads[name][len(decoded[name][0])] = whole
+        decoded[name][0].append(i)
+        decoded[name][1].append(values)
+        return name
+
     for i, f in enumerate(frames):
         payload = bytes(f.data)
         data[i, : len(payload)] = np.frombuffer(payload, dtype=np.uint8)
@@ -359,6 +419,7 @@ def decode_frames(
         ext[i] = f.is_extended_id
         dlc[i] = f.dlc
         rx[i] = f.is_rx
+        error[i] = f.is_error_frame
         channels.append("" if f.channel is None else str(f.channel))
         key = frame_key(f.arbitration_id, f.is_extended_id)
         msg = by_id.get(key)
@@ -367,25 +428,22 @@ def decode_frames(
             operator_side[i] = False
         if f.is_error_frame or f.is_remote_frame or msg is None:
             continue
-        name = parser.update(int(times[i]), f)
+        if codecs[msg.name].multipacket:
+            deferred.append((i, f))
+            continue
+        name = take(i, f)
         if name is None:
             continue
         accepted[i] = True
-        values = cast(
-            dict[str, Any],
-            db.get_message_by_name(name).decode(payload, decode_choices=False, scaling=True),
-        )
-        missing = [k for k in values if not parser.available(name, k)]
-        if missing:  # J1939: those values are unavailable; their last good ones hold
-            before = decoded[name][1][-1] if decoded[name][1] else parser.numbers(name)
-            values = {**values, **{k: type(values[k])(before[k]) for k in missing}}
-        decoded[name][0].append(i)
-        decoded[name][1].append(values)
         if name == SIM_TICK and tick_ns:
             is_tick[i] = True
-            tick_number[i] = int(values["TickNumber"])
+            tick_number[i] = int(decoded[name][1][-1]["TickNumber"])
 
     t_s = _sim_times(times, tick_number, is_tick, operator_side, tick_ns)
+    groups, transport = reassemble(db, arb, ext, error, t_s, lambda i: bytes(frames[i].data))
+    for i, f in sorted([*deferred, *((g.row, g.frame) for g in groups)], key=itemgetter(0)):
+        if take(i, f) is not None and not isinstance(f, Reassembled):
+            accepted[i] = True
     table = FrameTable(
         log_time_ns=times,
         t_s=t_s,
@@ -397,6 +455,7 @@ def decode_frames(
         accepted=accepted,
         name=names,
         channel=channels,
+        transport=transport,
     )
     series: dict[str, MessageSeries] = {}
     for m in db.messages:
@@ -406,7 +465,9 @@ def decode_frames(
         for sig in m.signals:
             dtype = np.int64 if signal_is_integer(sig) else np.float64
             signals[sig.name] = np.array([v[sig.name] for v in values_list], dtype=dtype)
-        series[m.name] = MessageSeries(t_s=t_s[index], log_time_ns=times[index], signals=signals)
+        series[m.name] = MessageSeries(
+            t_s=t_s[index], log_time_ns=times[index], signals=signals, payloads=payloads[m.name]
+        )
     return table, series
 
 
@@ -419,6 +480,7 @@ def decode_columns(
     """
     n = len(cols)
     messages = list(db.messages)
+    codecs = message_codecs(db)
     index = np.full(n, -1, dtype=np.int64)  # message of each frame, -1: unknown id
     keys = frame_keys(cols.arbitration_id, cols.is_extended_id)  # any J1939 priority
     for j, m in enumerate(messages):
@@ -433,19 +495,34 @@ def decode_columns(
     accepted = np.zeros(n, dtype=bool)
     is_tick = np.zeros(n, dtype=bool)
     tick_number = np.zeros(n, dtype=np.int64)
-    found: dict[str, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
+    found: dict[str, tuple[np.ndarray, dict[str, np.ndarray], dict[int, bytes]]] = {}
     for j, m in enumerate(messages):
+        if codecs[m.name].multipacket:
+            continue  # decoded once the BAMs are (below)
         rows = np.flatnonzero(candidate & (index == j))
         decoded = columns.decode_message(
             db, m, cols.data[rows], cols.dlc[rows], cols.length[rows], faults
         )
         taken = rows[decoded.accepted]
         accepted[taken] = True
-        found[m.name] = (taken, decoded.signals)
+        found[m.name] = (taken, decoded.signals, {})
         if m.name == SIM_TICK and tick_ns:
             is_tick[taken] = True
             tick_number[taken] = decoded.signals["TickNumber"]
     t_s = _sim_times(cols.log_time_ns, tick_number, is_tick, operator_side, tick_ns)
+    length = cols.length
+    groups, transport = reassemble(
+        db,
+        cols.arbitration_id,
+        cols.is_extended_id,
+        cols.is_error_frame,
+        t_s,
+        lambda i: bytes(cols.data[i, : length[i]]),
+    )
+    for j, m in enumerate(messages):
+        if codecs[m.name].multipacket:
+            rows = np.flatnonzero(candidate & (index == j))
+            found[m.name] = _decode_with_groups(db, m, cols, rows, groups, faults, accepted)
     table = FrameTable(
         log_time_ns=cols.log_time_ns,
         t_s=t_s,
@@ -457,14 +534,60 @@ def decode_columns(
         accepted=accepted,
         name=[names[j] for j in index.tolist()],
         channel=cols.channel,
+        transport=transport,
     )
     series: dict[str, MessageSeries] = {}
     for m in messages:
-        taken, signals = found.get(m.name, (np.zeros(0, dtype=np.int64), {}))
+        taken, signals, payloads = found.get(m.name, (np.zeros(0, dtype=np.int64), {}, {}))
         series[m.name] = MessageSeries(
-            t_s=t_s[taken], log_time_ns=cols.log_time_ns[taken], signals=signals
+            t_s=t_s[taken], log_time_ns=cols.log_time_ns[taken], signals=signals, payloads=payloads
         )
     return table, series
+
+
+def _decode_with_groups(
+    db: Database,
+    m: DbcMessage,
+    cols: columns.RawColumns,
+    rows: np.ndarray,
+    groups: list[Group],
+    faults: int,
+    accepted: np.ndarray,
+) -> tuple[np.ndarray, dict[str, np.ndarray], dict[int, bytes]]:
+    """Decode the frames ``rows`` of multi-packet message ``m`` together with the groups
+    reassembled for it, each at its last TP.DT's place, as the codec takes them: a group
+    longer than the frame is its first ``length`` bytes (:class:`bus.codec.Parser`).
+    Marks the frames taken in ``accepted``; returns the samples' frame rows, signals and
+    the whole payloads of the samples that came by BAM."""
+    size = m.length
+    mine = [g for g in groups if g.frame.arbitration_id == m.frame_id and len(g.frame.data) > size]
+    k = len(mine)
+    heads = np.zeros((k, cols.data.shape[1]), dtype=np.uint8)
+    for r, g in enumerate(mine):
+        heads[r, :size] = np.frombuffer(bytes(g.frame.data[:size]), dtype=np.uint8)
+    pos = np.concatenate([rows, np.array([g.row for g in mine], dtype=np.int64)])
+    order = np.argsort(pos, kind="stable")
+    pos = pos[order]
+    by_bam = np.concatenate([np.zeros(len(rows), dtype=bool), np.ones(k, dtype=bool)])[order]
+    decoded = columns.decode_message(
+        db,
+        m,
+        np.concatenate([cols.data[rows], heads])[order],
+        np.concatenate([cols.dlc[rows], np.full(k, size, dtype=np.uint8)])[order],
+        np.concatenate([cols.length[rows], np.full(k, size, dtype=np.int64)])[order],
+        faults,
+    )
+    accepted[pos[decoded.accepted & ~by_bam]] = True
+    taken = pos[decoded.accepted]
+    whole = {g.row: bytes(g.frame.data) for g in mine}
+    payloads = {
+        s: whole[int(row)]
+        for s, (row, bam) in enumerate(
+            zip(taken.tolist(), by_bam[decoded.accepted].tolist(), strict=True)
+        )
+        if bam
+    }
+    return taken, decoded.signals, payloads
 
 
 def _payload_list(block: columns.Payloads) -> list[bytes]:
