@@ -20,11 +20,22 @@ from bus.j1939 import is_network_frame
 from bus.transports.broker import BrokerProcess
 from bus.transports.lbus import LoaderbusBus
 from dbc import contract, signals
+from dbc.diagnostics import Dtc
 from loaderbus.firmware import kit
 from loaderbus.firmware.vecu import Firmware, FirmwareError, VirtualEcu
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")
 DB = contract.load_database()
+
+
+#: Every message the DBC gives the OPERATOR node but the host's lock-step ACK.
+OPERATOR_MESSAGES = [
+    m.name for m in contract.messages_sent_by("OPERATOR", db=DB) if m.name != contract.SIM_TICK_ACK
+]
+
+
+def _eec1(rpm: float) -> dict[str, float]:
+    return {s.name: 0 for s in DB.get_message_by_name("EEC1").signals} | {"EngineSpeed": rpm}
 
 
 @pytest.fixture(scope="module")
@@ -69,15 +80,13 @@ def test_c_packed_frames_decode_to_the_script_in_python(example: Path) -> None:
     bus = can.Bus(interface="virtual", channel=channel)
     try:
         ecu = VirtualEcu(Firmware(example), bus, "OPERATOR")
-        parser = Parser(DB, ["MACHINE_CONTROLS", "BJM1"])
+        parser = Parser(DB, OPERATOR_MESSAGES)
         packer = Packer(DB)
-        eec1 = DB.get_message_by_name("EEC1")
-        seen: dict[str, list[tuple[float, dict]]] = {"MACHINE_CONTROLS": [], "BJM1": []}
+        seen: dict[str, list[tuple[float, dict]]] = {n: [] for n in OPERATOR_MESSAGES}
         period_ms = round(contract.tick_period_s() * 1000)
         for k in range(1000):  # 20 s
             rpm = 800.0 if k < 50 else 1500.0  # the engine is up after one second
-            values = {s.name: 0 for s in eec1.signals} | {"EngineSpeed": rpm}
-            ecu.firmware.receive(packer.pack("EEC1", values))
+            ecu.firmware.receive(packer.pack("EEC1", _eec1(rpm)))
             for msg in ecu.firmware.step(period_ms):
                 name = parser.update(k * period_ms * 1_000_000, msg)
                 assert name is not None, f"a C frame the Python codec refused: {msg}"
@@ -85,6 +94,13 @@ def test_c_packed_frames_decode_to_the_script_in_python(example: Path) -> None:
                 if name == "BJM1":  # J1939: the bits no signal uses are sent as 1
                     assert bytes(msg.data)[4:] == b"\xff" * 4
         assert len(seen["MACHINE_CONTROLS"]) == len(seen["BJM1"]) == 1000
+        assert len(seen["OPERATOR_STATUS"]) == 1000
+        assert len(seen["DM1_OPERATOR"]) == 20  # every second, nothing to report
+        assert all(d["DTC1_SPN_Low"] == 0 for _, d in seen["DM1_OPERATOR"])
+        phases = {t: d["Phase"] for t, d in seen["OPERATOR_STATUS"]}
+        assert phases[0.5] == "P0_INITIALISATION"  # engine up
+        assert phases[3.0] == phases[12.0] == "NOT_AVAILABLE"  # no loading-cycle phase
+        assert phases[16.0] == "FINISHED"  # hold
         lever = signals.CONTROLS[-1]
         assert isinstance(lever, signals.LeverAxis) and lever.field == "lift"
 
@@ -102,6 +118,82 @@ def test_c_packed_frames_decode_to_the_script_in_python(example: Path) -> None:
         assert at(12.0)[1] == -1.0  # lower
         mc, lift = at(16.0)  # hold, from 15 s on
         assert lift == 0 and mc["ServiceBrake"] == 100.0
+    finally:
+        bus.shutdown()
+
+
+def test_the_example_firmware_supervises_the_machine_state(example: Path) -> None:
+    """No state yet: it waits without a fault. EEC1 missing for more than 10 cycle times
+    (the Python operator's limit): neutral, no throttle, full brake, levers neutral and
+    MACHINE_STATE_LOST in DM1_OPERATOR at once; back: cleared, the script goes on."""
+    bus = can.Bus(interface="virtual", channel="vecu-supervision")
+    try:
+        ecu = VirtualEcu(Firmware(example), bus, "OPERATOR")
+        parser = Parser(DB, OPERATOR_MESSAGES)
+        packer = Packer(DB)
+        period_ms = round(contract.tick_period_s() * 1000)
+        timeout_ticks = 10 * DB.get_message_by_name("EEC1").cycle_time // period_ms
+        ticks: list[dict[str, dict]] = []  # per tick, the messages sent then
+
+        def step(k: int, state: bool) -> None:
+            if state:
+                ecu.firmware.receive(packer.pack("EEC1", _eec1(1500.0)))
+            sent = {}
+            for msg in ecu.firmware.step(period_ms):
+                name = parser.update(k * period_ms * 1_000_000, msg)
+                assert name is not None, f"a C frame the Python codec refused: {msg}"
+                sent[name] = dict(parser.values(name))
+            ticks.append(sent)
+
+        def safe(k: int) -> bool:
+            mc, j = ticks[k]["MACHINE_CONTROLS"], ticks[k]["BJM1"]
+            return (
+                mc["Direction"] == "NEUTRAL"
+                and mc["ThrottleRequest"] == 0
+                and mc["ServiceBrake"] == 100.0
+                and mc["LiftLeverEcho"] == 0
+                and j["Y_AxisNeutralStatus"] == "IN_NEUTRAL"
+            )
+
+        def dm1(k: int) -> tuple[int, int, int] | None:
+            d = ticks[k].get("DM1_OPERATOR")
+            if d is None:
+                return None
+            fmi = d["DTC1_FMI"]  # the DBC's name of the FMI
+            fmi_raw = DB.get_message_by_name("DM1_OPERATOR").get_signal_by_name("DTC1_FMI")
+            number = next(int(r) for r, n in (fmi_raw.choices or {}).items() if n == fmi)
+            spn = int(d["DTC1_SPN_Low"]) + 65536 * int(d["DTC1_SPN_High"])
+            return spn, number, int(d["DTC1_OccurrenceCount"])
+
+        for k in range(25):  # no machine yet: waiting, no fault
+            step(k, False)
+        assert all(safe(k) for k in range(25))
+        assert ticks[0]["OPERATOR_STATUS"]["Phase"] == "WAITING_FOR_MACHINE"
+        assert dm1(0) == (0, 0, 0)
+        for k in range(25, 125):  # engine up at once, forward from the next tick
+            step(k, True)
+        assert ticks[124]["MACHINE_CONTROLS"]["Direction"] == "FORWARD"
+        last = 124
+        for k in range(125, 175):  # EEC1 withdrawn for 1 s
+            step(k, False)
+        lost = last + timeout_ticks + 1  # the first tick more than 10 cycles after it
+        assert ticks[lost - 1]["MACHINE_CONTROLS"]["Direction"] == "FORWARD"
+        assert all(safe(k) for k in range(lost, 175))
+        reported = (int(Dtc.MACHINE_STATE_LOST), Dtc.MACHINE_STATE_LOST.fmi, 1)
+        assert dm1(lost) == reported  # at once, not on the next 1 s cycle
+        assert ticks[lost]["OPERATOR_STATUS"]["Phase"] == "WAITING_FOR_MACHINE"
+        for k in range(175, 300):  # back
+            step(k, True)
+        assert ticks[175]["MACHINE_CONTROLS"]["Direction"] == "FORWARD"
+        # cleared as soon as J1939-73 allows: one change of a DTC a second
+        cleared = lost + 1000 // period_ms
+        assert all(dm1(k) in (None, reported) for k in range(lost, cleared))
+        assert dm1(cleared) == (0, 0, 0)
+        # forward for its 4 s of machine state, the pause not counted, then stopped
+        forward = [k for k in range(300) if ticks[k]["MACHINE_CONTROLS"]["Direction"] == "FORWARD"]
+        assert len(forward) == 4000 // period_ms
+        assert safe(299) or ticks[299]["MACHINE_CONTROLS"]["ServiceBrake"] == 100.0
+        assert sum("DM1_OPERATOR" in t for t in ticks) == 8  # 6 on the cycle, 2 on changes
     finally:
         bus.shutdown()
 

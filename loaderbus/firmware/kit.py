@@ -7,17 +7,21 @@
 - ``wheel_loader_kit.h``: per message, the E2E data id when it is protected, its cycle
   time and the mask
   of the bits no signal uses (J1939 sends them as 1; cantools packs 0 there), both from
-  the DBC, and ``wheel_loader_kit_fill_unused()``;
+  the DBC, and ``wheel_loader_kit_fill_unused()``; the staleness limit of a received
+  message in cycle times (:class:`bus.codec.Parser`'s, as the Python ECUs use it) and
+  each loaderbus trouble code's SPN and FMI (:class:`dbc.diagnostics.Dtc`);
 - ``e2e_p1.h`` / ``.c``: the Profile 1 CRC and alive counter (the rule of
   :mod:`bus.e2e`);
 - ``loaderbus_vecu.h``: the virtual ECU interface :mod:`loaderbus.vecu` loads;
-- ``example_operator.c``: an OPERATOR firmware driving a scripted manoeuvre.
+- ``example_operator.c``: a conforming OPERATOR firmware (``loaderbus conformance --role
+  operator`` passes it) driving a scripted manoeuvre.
 
 ``build(out, sources, library)`` compiles a firmware into a shared library with gcc.
 """
 
 from __future__ import annotations
 
+import inspect
 import shutil
 import subprocess
 from collections.abc import Sequence
@@ -27,7 +31,9 @@ from pathlib import Path
 from cantools.database.can import Database, Message
 from cantools.database.can.c_source import generate
 
+from bus.codec import Parser
 from dbc import contract
+from dbc.diagnostics import Dtc
 from dbc.errors import BadInput, RunError
 
 DATABASE_NAME = "wheel_loader"
@@ -35,6 +41,15 @@ DATABASE_NAME = "wheel_loader"
 C_FILES = ("loaderbus_vecu.h", "e2e_p1.h", "e2e_p1.c", "example_operator.c")
 #: Warnings are errors: the kit must build clean as C99.
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared")
+
+
+def stale_cycles() -> int:
+    """How many cycle times after its last good frame a received message is stale: the
+    default of :class:`bus.codec.Parser`, the rule every Python ECU receives by."""
+    factor = inspect.signature(Parser).parameters["stale_factor"].default
+    if int(factor) != factor:
+        raise RunError(f"the parser's stale factor {factor} is not a whole number of cycles")
+    return int(factor)
 
 
 def unused_mask(message: Message) -> bytes:
@@ -49,7 +64,8 @@ def unused_mask(message: Message) -> bytes:
 
 
 def kit_header(db: Database) -> str:
-    """``wheel_loader_kit.h``: data ids and unused-bit masks from the DBC."""
+    """``wheel_loader_kit.h``: data ids, cycle times and unused-bit masks from the DBC,
+    the staleness limit and the trouble codes."""
     lines = [
         "/* Generated from the DBC by `loaderbus firmware-kit`; do not edit. */",
         "#ifndef WHEEL_LOADER_KIT_H",
@@ -57,7 +73,17 @@ def kit_header(db: Database) -> str:
         "",
         "#include <stdint.h>",
         "",
+        "/* A received message is stale when its last good frame is older than this many of",
+        " * its cycle times (bus/codec.py Parser, as the Python ECUs receive). */",
+        f"#define WHEEL_LOADER_KIT_STALE_CYCLES ({stale_cycles()}u)",
+        "",
+        "/* loaderbus's trouble codes (dbc/diagnostics.py Dtc): the SPN and FMI DM1 carries;",
+        " * each is reported in the DM1 of the node named after it. */",
     ]
+    for dtc in Dtc:
+        lines.append(f"#define WHEEL_LOADER_DTC_{dtc.name}_SPN ({int(dtc)}u) /* {dtc.node} */")
+        lines.append(f"#define WHEEL_LOADER_DTC_{dtc.name}_FMI ({dtc.fmi}u) /* {dtc.fmi_name} */")
+    lines.append("")
     for m in sorted(db.messages, key=lambda m: m.name):
         upper = f"{DATABASE_NAME}_{m.name}".upper()
         data_id = contract.e2e_data_id(m)
