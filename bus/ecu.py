@@ -55,6 +55,7 @@ from cantools.database.can import Database
 from bus.codec import Packer, Parser
 from bus.j1939 import NETWORK_PGNS, NetworkLayer
 from bus.schedule import Schedule
+from bus.secoc import Authenticator, Verdict, Verifier
 from bus.ticks import tick_number_of
 from bus.transports import (
     LINK_ERRORS,
@@ -167,6 +168,7 @@ class RunnerStats:
     max_lateness_ns: int = 0  # real time: worst start delay after a deadline
     foreign_frames: int = 0  # frames with one of our own source addresses, from another
     stale_acks: int = 0  # lock-step master: SIM_TICK_ACKs of ticks long past (a replay)
+    auth_failed: int = 0  # authenticated mode: frames refused by bus.secoc (never parsed)
 
 
 class EcuRunner:
@@ -191,6 +193,7 @@ class EcuRunner:
         resend_s: float = 0.25,
         clock: Callable[[], int] = time.monotonic_ns,
         db: Database | None = None,
+        secoc_key: bytes | None = None,
     ) -> None:
         self.bus = bus
         self.app = app
@@ -203,6 +206,16 @@ class EcuRunner:
         self.own_name = contract.SIM_TICK if role is Role.MASTER else contract.SIM_TICK_ACK
         self.peer_name = contract.SIM_TICK_ACK if role is Role.MASTER else contract.SIM_TICK
         self.parser = Parser(self.db, messages=[*app.receives, self.peer_name])
+        #: The authenticated mode (:mod:`bus.secoc`, a ``secoc_key``; None when off): an
+        #: authenticator before each frame of an authenticated group sent, and every such
+        #: frame received verified before the parser sees it.
+        self.authenticator: Authenticator | None = None
+        self.verifier: Verifier | None = None
+        if secoc_key is not None:
+            self.authenticator = Authenticator(secoc_key, self.packer, self.db)
+            self.verifier = Verifier(
+                secoc_key, self.db, messages=self.parser.names, max_age_ns=self.period_ns
+            )
         own = [*contract.messages_sent_by(*app.nodes, db=self.db)]
         own.append(self.db.get_message_by_name(self.own_name))
         #: The J1939 source addresses this ECU sends from (the DBC's ids of its messages).
@@ -337,11 +350,30 @@ class EcuRunner:
             )
 
     def parse(self, t_ns: int, msg: can.Message) -> str | None:
-        """Feed one frame to the parser; the accepted message's name (counted) or None."""
+        """Feed one frame to the parser; the accepted message's name (counted) or None.
+        In authenticated mode the verifier sees it first: an authenticator is kept, a
+        frame it refuses is counted (``stats.auth_failed``) and never parsed."""
+        if self.verifier is not None:
+            verdict = self.verifier.check(t_ns, msg)
+            if not verdict.parse:
+                if verdict.refused:
+                    self._auth_refused(msg, verdict)
+                return None
         name = self.parser.update(t_ns, msg)
         if name is not None:
             self.received[name] += 1
         return name
+
+    def _auth_refused(self, msg: can.Message, verdict: Verdict) -> None:
+        """A frame of an authenticated group refused (counted; logged now and then)."""
+        n = self.stats.auth_failed = self.stats.auth_failed + 1
+        if n in (1, 10, 100) or n % 1000 == 0:
+            log.warning(
+                "frame 0x%08X refused by authentication (%s; %d refused so far)",
+                msg.arbitration_id,
+                verdict.value.replace("_", " "),
+                n,
+            )
 
     def peer_number(self) -> int:
         """``TickNumber`` of the peer's last accepted handshake frame."""
@@ -384,6 +416,11 @@ class EcuRunner:
             self._send(frame)
 
     def _send(self, frame: can.Message) -> None:
+        if self.authenticator is not None:
+            auth = self.authenticator.authenticate(frame)
+            if auth is not None:  # the cryptographic PDU goes first (bus.secoc)
+                self.bus.send(auth)
+                self.stats.frames_sent += 1
         self.bus.send(frame)
         self.stats.frames_sent += 1
 
@@ -762,11 +799,14 @@ def serve(
 
 def _log_stats(runner: EcuRunner) -> None:
     s = runner.stats
+    # authenticated mode (bus.secoc): the frames its verifier refused, too
+    auth = f", {s.auth_failed} refused by authentication" if runner.verifier is not None else ""
     log.info(
-        "stopped after %d ticks: %d frames sent, %d received, %d ACK timeouts, %d overruns",
+        "stopped after %d ticks: %d frames sent, %d received, %d ACK timeouts, %d overruns%s",
         s.ticks,
         s.frames_sent,
         s.frames_received,
         s.ack_timeouts,
         s.overruns,
+        auth,
     )

@@ -43,7 +43,9 @@ class Schedule:
         self.tick_period_ns = self.tick_period_ms * 1_000_000
         skip = set(exclude)
         if names is None:
-            chosen = [m.name for m in contract.messages_sent_by(*nodes, db=db)]
+            # the OnEvent messages (SecOC authenticators) go with the frames they follow
+            sent = contract.messages_sent_by(*nodes, db=db)
+            chosen = [m.name for m in sent if contract.is_cyclic(m)]
         else:
             chosen = list(names)
         chosen = [n for n in chosen if n not in skip]

@@ -154,3 +154,41 @@ def source_address(node: str, db: Database | None = None) -> int:
     """A node's J1939 source address: its ``NmStationAddress`` (the last byte of every
     29-bit id it sends; ``tests/test_dbc.py`` holds the two equal)."""
     return node_attribute(node, "NmStationAddress", db)
+
+
+#: The SecOC authenticator message of node N is ``SECOC_<N>`` (:mod:`bus.secoc`): sent
+#: only in authenticated mode, one frame before each frame of N's E2E-protected groups.
+SECOC_PREFIX = "SECOC_"
+
+
+def is_cyclic(message: Message) -> bool:
+    """A message sent at its cycle time (``GenMsgSendType`` Cyclic, the default). The
+    others (OnEvent: the SecOC authenticators) have no cycle time and no schedule."""
+    attr = message.dbc.attributes.get("GenMsgSendType") if message.dbc is not None else None
+    return attr is None or attr.value in (0, "Cyclic")
+
+
+def cyclic_messages(db: Database | None = None) -> list[Message]:
+    """The messages sent at their cycle times, in DBC order (all but the authenticators)."""
+    db = db or load_database()
+    return [m for m in db.messages if is_cyclic(m)]
+
+
+def authenticator_of(node: str, db: Database | None = None) -> Message | None:
+    """The SecOC authenticator message node ``node`` sends (``SECOC_<node>``), or None."""
+    db = db or load_database()
+    try:
+        return db.get_message_by_name(SECOC_PREFIX + node)
+    except KeyError:
+        return None
+
+
+def authenticated_messages(db: Database | None = None) -> list[Message]:
+    """The groups SecOC authenticates: every E2E-protected group (the proprietary B
+    groups) except the authenticators themselves, in DBC order."""
+    db = db or load_database()
+    return [
+        m
+        for m in db.messages
+        if e2e_data_id(m) and is_cyclic(m) and not m.name.startswith(SECOC_PREFIX)
+    ]

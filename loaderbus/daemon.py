@@ -18,6 +18,7 @@ import can
 
 from bus.ecu import EcuRunner, Mode, serve
 from bus.priority import PriorityError, priority_argument, set_realtime_priority
+from bus.secoc import load_key
 from bus.transports import BusSpec, add_interlock_argument, check_interlock
 from dbc.errors import LinkError
 from loaderbus.command import error_line, stop_on_signals
@@ -127,12 +128,27 @@ def add_runtime_arguments(parser: argparse.ArgumentParser, default_schedule: str
         "other processes load the cores; needs root or CAP_SYS_NICE (default: the "
         "normal scheduler)",
     )
+    g.add_argument(
+        "--secoc-key",
+        metavar="FILE",
+        help="authenticated mode (after AUTOSAR SecOC, bus/secoc.py): an authenticator frame "
+        "(truncated AES-128-CMAC over the frame and a freshness counter) before each frame "
+        "of the proprietary groups, and received ones refused without a valid one; FILE "
+        "holds the key as 32 hex digits, mode 600; both ECUs need the same key (default: off)",
+    )
     g.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv)")
     g.add_argument(
         "--log-level",
         choices=["DEBUG", "INFO", "WARNING", "ERROR"],
         help="log level (overrides -v; default WARNING); logs go to stderr",
     )
+
+
+def secoc_key(args: argparse.Namespace) -> bytes | None:
+    """The key of ``--secoc-key`` (None: the authenticated mode is off); a key file that
+    cannot be used is one :class:`~bus.secoc.SecOCKeyError` line (exit 2)."""
+    path = getattr(args, "secoc_key", None)
+    return None if path is None else load_key(path)
 
 
 def add_fmu_arguments(parser: argparse.ArgumentParser, role: str) -> None:

@@ -40,6 +40,7 @@ from bus import transports
 from bus.codec import Parser
 from bus.lifecycle import child_env
 from bus.mcaplog.reader import DecodedLog, load_log
+from bus.secoc import load_key
 from bus.ticks import unanswered_ticks
 from bus.transports import Server, start_server
 from dbc import contract, files
@@ -102,6 +103,7 @@ class RunOptions:
     report: bool = True
     on_progress: Callable[[Progress], None] | None = None
     force: bool = False  # replace the outputs of a previous run in out_dir
+    secoc_key: Path | None = None  # both ECUs in the authenticated mode (bus.secoc)
 
 
 @dataclass
@@ -239,6 +241,8 @@ def time_limit(cycles: int) -> float:
 def run(options: RunOptions) -> RunResult:
     """Run one loading session as separate processes and summarise its log."""
     _check(options)
+    if options.secoc_key is not None:  # a bad key file is one line before anything starts
+        load_key(options.secoc_key)
     cfg = scenario.build(options.scenario_file, options.sets)
     check_site(machine_params(cfg.plant), Workplace.from_values(cfg.workplace))
     cycles = (
@@ -401,6 +405,8 @@ class _Processes:
         py, out_dir, paths = sys.executable, self.out_dir, self.paths
         busargv = _bus_argv(spec)
         schedule = ["--schedule", "realtime" if self.options.realtime else "lockstep"]
+        if self.options.secoc_key is not None:  # the same key file for both ECUs
+            schedule += ["--secoc-key", str(Path(self.options.secoc_key).resolve())]
         self._child(
             "logger",
             [

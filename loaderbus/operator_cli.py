@@ -83,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         daemon.check_fmu_arguments(args)
         spec = transports.spec_from_args(args)
         max_ticks = ecu.max_ticks_for(args.duration)
+        key = daemon.secoc_key(args)
     except ValueError as e:
         raise e if isinstance(e, ConfigError) else ConfigError(str(e)) from e
     mode = ecu.Mode(args.schedule)
@@ -95,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     def make_runner(bus: can.BusABC) -> ecu.EcuRunner:
         app = fmu_app or OperatorApplication(params, workplace, cycles=args.cycles or None)
         apps.append(app)
-        return ecu.EcuRunner(bus, app, role=ecu.Role.FOLLOWER, mode=mode)
+        return ecu.EcuRunner(bus, app, role=ecu.Role.FOLLOWER, mode=mode, secoc_key=key)
 
     try:
         code = daemon.run_daemon(

@@ -134,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--without works with the built-in plant, not with --fmu")
         spec = transports.spec_from_args(args)
         max_ticks = ecu.max_ticks_for(args.duration)
+        key = daemon.secoc_key(args)
     except ValueError as e:
         raise e if isinstance(e, ConfigError) else ConfigError(str(e)) from e
     mode = ecu.Mode(args.schedule)
@@ -151,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
             mode=mode,
             lockstep_timeout_s=args.lockstep_timeout,
             startup_timeout_s=args.peer_timeout,
+            secoc_key=key,
         )
 
     try:

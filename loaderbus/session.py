@@ -87,11 +87,13 @@ def run_session(
     cycles: int,
     max_sim_time_s: float,
     listeners: Sequence[can.Listener] = (),
+    secoc_key: bytes | None = None,
 ) -> SessionResult:
     """Run plant and operator in lock-step until ``cycles`` are done or the plant reaches
     ``max_sim_time_s``. ``machine``/``operator``/``workplace`` are plain parameter values
     (``load_machine()``, ``load_operator()``, ``dbc.workplace.load_values()``); every
-    listener gets every frame (timestamped with simulated time) in bus order."""
+    listener gets every frame (timestamped with simulated time) in bus order.
+    ``secoc_key``: both runners in the authenticated mode (:mod:`bus.secoc`)."""
     db = contract.load_database()
     site = Workplace.from_values(workplace)
     period_s = contract.tick_period_s(db)
@@ -106,7 +108,13 @@ def run_session(
         plant_app = PlantApplication(machine, site, tick_period_s=period_s)
         operator_app = OperatorApplication(operator, site, cycles=cycles, db=db)
         plant = EcuRunner(
-            plant_bus, plant_app, role=Role.MASTER, mode=Mode.LOCKSTEP, clock=_frozen_clock, db=db
+            plant_bus,
+            plant_app,
+            role=Role.MASTER,
+            mode=Mode.LOCKSTEP,
+            clock=_frozen_clock,
+            db=db,
+            secoc_key=secoc_key,
         )
         follower = EcuRunner(
             operator_bus,
@@ -115,6 +123,7 @@ def run_session(
             mode=Mode.LOCKSTEP,
             clock=_frozen_clock,
             db=db,
+            secoc_key=secoc_key,
         )
         frames: list[FrameRecord] = []
         ticks: TickAssigner[can.Message] = TickAssigner(db)

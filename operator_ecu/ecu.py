@@ -59,14 +59,15 @@ log = logging.getLogger(__name__)
 
 
 def machine_state_messages(db: Database | None = None) -> tuple[str, ...]:
-    """The machine-state messages the operator reads (from the DBC: sent by a machine
-    node, received by the operator's node)."""
+    """The machine-state messages the operator reads (from the DBC: cyclic, sent by a
+    machine node, received by the operator's node; not the SecOC authenticators, which
+    :mod:`bus.secoc` takes before the parser)."""
     db = db or contract.load_database()
     me = operator_nodes(db)
     return tuple(
         m.name
         for m in contract.messages_sent_by(*machine_nodes(db), db=db)
-        if any(n in m.receivers for n in me)
+        if contract.is_cyclic(m) and any(n in m.receivers for n in me)
     )
 
 

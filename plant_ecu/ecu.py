@@ -163,11 +163,13 @@ class ExternalNodes:
                 f"(one of {', '.join(known)})"
             )
         self.nodes = tuple(n for n in known if n in nodes)
-        #: every message of the external nodes (the plant's parser tracks them)
-        self.messages = tuple(m.name for m in contract.messages_sent_by(*self.nodes))
+        #: every cyclic message of the external nodes (the plant's parser tracks them; not
+        #: their SecOC authenticators, which bus.secoc takes before the parser)
+        sent = [m for m in contract.messages_sent_by(*self.nodes) if contract.is_cyclic(m)]
+        self.messages = tuple(m.name for m in sent)
         #: the cyclic ones that tell a node is there (its DM1 comes only with faults too)
         self._cyclic = {
-            n: [m.name for m in contract.messages_sent_by(n) if m.name != dm1_message_of(n)]
+            n: [m.name for m in sent if n in m.senders and m.name != dm1_message_of(n)]
             for n in self.nodes
         }
         self.timeout_ns = timeout_ns

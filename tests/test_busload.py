@@ -32,7 +32,9 @@ def worst_case_bus_load() -> tuple[float, float]:
     """(load as a fraction of the bitrate, bits per second)."""
     db = contract.load_database()
     bits_per_s = 0.0
-    for m in db.messages:
+    # the cyclic messages: the SecOC authenticators (OnEvent) go only in the optional
+    # authenticated mode, whose load bench/secoc_cost.py and the README state
+    for m in contract.cyclic_messages(db):
         assert m.cycle_time, f"{m.name}: no cycle time, its load is unbounded"
         bits_per_s += worst_case_frame_bits(m.length, m.is_extended_frame) / (m.cycle_time / 1000)
     return bits_per_s / contract.bitrate(db), bits_per_s

@@ -52,7 +52,13 @@ J1939_LAYOUT: dict[int, list[tuple[int, int, float, float]]] = {
     1706: [(47, 1, 1, 0)],  # DM1 SPN conversion method
 }
 # Parts of an identifier (the DTC's SPN), not quantities: no unit.
-UNITLESS = {"DTC1_SPN_Low", "DTC1_SPN_High"}
+UNITLESS = {
+    "DTC1_SPN_Low",
+    "DTC1_SPN_High",
+    "LinkCounter",
+    "LinkPgn",
+    "Mac",
+}  # codes, not quantities
 
 
 def ids(messages: list[Message]) -> list[str]:
@@ -162,7 +168,11 @@ def test_e2e_data_ids_are_distinct() -> None:
 def test_every_message_is_cyclic_on_the_tick_grid() -> None:
     tick_ms = round(contract.tick_period_s() * 1000)
     assert tick_ms > 0
-    for m in MESSAGES:
+    # the only messages sent on event: the SecOC authenticators, one per sending node
+    on_event = [m for m in MESSAGES if not contract.is_cyclic(m)]
+    assert on_event and all(m.name.startswith(contract.SECOC_PREFIX) for m in on_event)
+    assert all(not m.cycle_time for m in on_event)
+    for m in contract.cyclic_messages(DB):
         assert m.cycle_time, f"{m.name}: no GenMsgCycleTime"
         assert m.cycle_time % tick_ms == 0, f"{m.name}: {m.cycle_time} ms not a multiple"
 

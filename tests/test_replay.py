@@ -52,7 +52,9 @@ def test_select_by_node_uses_the_senders_in_the_logs_dbc(logged: Path) -> None:
     ops = select_frames(frames, nodes=["OPERATOR"])
     assert ops
     names = {_name(db, m) for m in ops}
-    assert names == {m.name for m in db.messages if "OPERATOR" in m.senders}
+    # all its cyclic messages (its SecOC authenticator only in the authenticated mode)
+    sent = {m.name for m in contract.cyclic_messages(db) if "OPERATOR" in m.senders}
+    assert names == sent
     controls = select_frames(frames, messages=["MACHINE_CONTROLS", "BJM1"])
     assert {_name(db, m) for m in controls} == {"MACHINE_CONTROLS", "BJM1"}
     assert len(controls) < len(ops) < len(frames.frames)

@@ -58,6 +58,9 @@ def test_due_matches_the_rule_at_any_tick(k: int) -> None:
     s = _machine_schedule()
     due = s.due(k)
     for m in contract.messages_sent_by(*MACHINE):
+        if not contract.is_cyclic(m):  # a SecOC authenticator: sent with its frame only
+            assert m.name not in due and m.name not in s.names
+            continue
         assert (m.name in due) == ((k * s.tick_period_ms) % m.cycle_time == 0)
     assert list(due) == [n for n in s.names if n in due]  # DBC order
 

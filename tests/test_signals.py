@@ -199,7 +199,7 @@ def test_state_round_trip(s: MachineState) -> None:
 
 
 def test_state_messages_are_exactly_the_machine_nodes_messages() -> None:
-    sent = {m.name for m in contract.messages_sent_by(*machine_nodes())}
+    sent = {m.name for m in contract.messages_sent_by(*machine_nodes()) if contract.is_cyclic(m)}
     assert set(state_to_messages(MachineState(), 0.0)) == sent
     assert contract.SIM_TICK not in sent
 

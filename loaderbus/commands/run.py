@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from bus import transports
+from bus.secoc import SecOCKeyError
 from dbc import parameters
 from dbc.errors import exit_code_for_signal
 from loaderbus import launcher
@@ -75,6 +76,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="replace the outputs of a previous run in --out (default: keep them and refuse)",
     )
+    p.add_argument(
+        "--secoc-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="run both ECUs in the authenticated mode (after AUTOSAR SecOC) with the AES-128 "
+        "key in FILE (32 hex digits, mode 600); default: off",
+    )
     p.add_argument("--rerun", action="store_true", help="stream the run live to a Rerun viewer")
     p.add_argument("--no-report", action="store_true", help="do not render the PNG figures")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress display")
@@ -127,10 +136,11 @@ def main(args: argparse.Namespace) -> int:
         report=not args.no_report,
         on_progress=progress,
         force=args.force,
+        secoc_key=args.secoc_key,
     )
     try:
         result = launcher.run(options)
-    except (parameters.ConfigError, launcher.LaunchError) as e:
+    except (parameters.ConfigError, launcher.LaunchError, SecOCKeyError) as e:
         print(f"loaderbus run: {e}", file=sys.stderr)
         return 2
     if progress is not None and progress.tty:
