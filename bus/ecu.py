@@ -119,7 +119,9 @@ class TickInput:
     node its own frames. ``answered``: the peer answered the previous tick (its
     SIM_TICK_ACK of that tick came; always True outside a lock-step master), the
     freshness that an alive counter cannot give: frames replayed in a loop carry old
-    tick numbers.
+    tick numbers. ``restarted``: the source addresses of other nodes that claimed their
+    address again since the previous tick, unasked and with their NAME (J1939-81: they
+    restarted; :mod:`bus.j1939`).
     """
 
     tick: int
@@ -129,6 +131,7 @@ class TickInput:
     received: Mapping[str, int]
     foreign: int = 0
     answered: bool = True
+    restarted: tuple[int, ...] = ()
 
 
 class Application(Protocol):
@@ -228,6 +231,7 @@ class EcuRunner:
         self._claimed = False
         self._last_values: dict[str, Mapping[str, Value]] = {}  # what a Request re-sends
         self._foreign = 0  # frames of our addresses from another sender, since the last tick
+        self._restarted: list[int] = []  # addresses of restarted nodes, since the last tick
         self._foreign_logged: set[int] = set()
         self.stats = RunnerStats()
         self.clock = clock
@@ -320,9 +324,11 @@ class EcuRunner:
 
     def _network_frame(self, msg: can.Message) -> None:
         """A J1939 network-management frame: answered at once (a claim defended, a
-        Request answered or NACKed); a BAM completed goes to the parser as its message."""
+        Request answered or NACKed); a BAM completed goes to the parser as its message; a
+        node that restarted (claimed again unasked) is told at the next tick."""
         t_s = self._net_time_s()
         ev = self.network.on_frame(msg, t_s)
+        self._restarted.extend(ev.restarted)
         for frame in ev.send:
             self._send(frame)
         for name in ev.resend:
@@ -388,8 +394,11 @@ class EcuRunner:
         received = dict(self.received)
         self.received.clear()
         foreign, self._foreign = self._foreign, 0
+        restarted, self._restarted = tuple(dict.fromkeys(self._restarted)), []
         values = self.app.tick(
-            TickInput(k, t_s, now_ns, self.parser, received, foreign, self.cadence.answered)
+            TickInput(
+                k, t_s, now_ns, self.parser, received, foreign, self.cadence.answered, restarted
+            )
         )
         due = self.schedule.due(k)
         for name in due:

@@ -22,7 +22,15 @@ What a node does (the DBC's comment states it for a firmware engineer):
 - a group longer than 8 bytes (DM1 with two DTCs or more) is broadcast with BAM: TP.CM
   at once, TP.DT packets :data:`BAM_INTERVAL_S` apart, priority 7; a BAM received is
   reassembled and handed back whole; one whose next packet is more than
-  :data:`BAM_TIMEOUT_S` late, or out of sequence, is dropped and counted.
+  :data:`BAM_TIMEOUT_S` late, or out of sequence, is dropped and counted;
+- another node that claims again, with the same NAME, the address it already holds, when
+  nobody asked (no Request for Address Claimed from another address in the last
+  :data:`REQUEST_WINDOW_S`) and nobody contended it (no other NAME at that address in
+  that time), has restarted: a node claims at power-up and otherwise only when asked or
+  challenged. Its address is handed up (:attr:`NetworkEvents.restarted`), so that the
+  application never carries on with a peer that is not the one it was. A restarted node
+  that first asks for the claims from the null address looks like a service tool's scan
+  and is not told apart; its peers still see its other signs (ticks, time, state).
 
 Receiving a BAM is :class:`BamReceiver` (pure: frames and times in, groups out, no bus),
 and a group as its DBC message is :func:`reassembled_frame`: the network layer and the
@@ -68,6 +76,9 @@ ACK_NEGATIVE = 1
 BAM_INTERVAL_S = 0.050
 #: J1939-21 T1: a receiver drops a BAM whose next packet is this late.
 BAM_TIMEOUT_S = 0.750
+#: J1939-21's T3 (1.25 s): how long a requester waits for the answer to a Request. A claim
+#: that follows a Request for Address Claimed within it is an answer, not a restart.
+REQUEST_WINDOW_S = 1.25
 #: J1939-73: one state change of a DTC is sent at most this often (s).
 DM1_CHANGE_INTERVAL_S = 1.0
 #: The largest group TP carries: 255 packets of 7 bytes.
@@ -192,6 +203,7 @@ class NetworkStats:
 
     claims_sent: int = 0
     claims_seen: int = 0  # Address Claimed from other NAMEs
+    claims_again: int = 0  # a NAME claimed again its address, unasked: it restarted
     addresses_lost: int = 0  # our addresses taken by a lower NAME
     requests_answered: int = 0
     nacks_sent: int = 0
@@ -205,12 +217,14 @@ class NetworkStats:
 @dataclass
 class NetworkEvents:
     """What a received network frame asks of the ECU: frames to send now, DBC messages
-    to send again now (a Request answered), and groups reassembled from a BAM
-    ``(source address, pgn, payload)``."""
+    to send again now (a Request answered), groups reassembled from a BAM
+    ``(source address, pgn, payload)``, and the addresses of other nodes that restarted
+    (claimed again unasked, see the module doc)."""
 
     send: list[can.Message] = field(default_factory=list)
     resend: list[str] = field(default_factory=list)
     received: list[tuple[int, int, bytes]] = field(default_factory=list)
+    restarted: list[int] = field(default_factory=list)
 
 
 @dataclass
@@ -366,7 +380,8 @@ class NetworkLayer:
         for m in contract.messages_sent_by(*self.nodes, db=self.db):
             if m.is_extended_frame:
                 where = (source_of(m.frame_id), pgn_of(m.frame_id))
-                self._answers[where] = m.name
+                if contract.is_cyclic(m):  # an authenticator (bus.secoc) has no answer
+                    self._answers[where] = m.name
                 self._sent[m.name] = where
         #: DM1 on change (J1939-73): the DTCs each DM1 last went with, and when an
         #: on-change DM1 last went.
@@ -376,6 +391,10 @@ class NetworkLayer:
         self.lost: set[str] = set()
         #: Addresses other nodes claimed: address -> NAME.
         self.claimed: dict[int, Name] = {}
+        #: When a Request for Address Claimed last came from each requester, and when
+        #: another NAME last claimed each address (the claims they explain are no restart).
+        self._claims_asked: dict[int, float] = {}
+        self._contended: dict[int, float] = {}
         self.stats = NetworkStats()
         self._out: dict[int, _BamOut] = {}
         #: BAM reception, counted in :attr:`stats`; ``_in`` its BAMs under way.
@@ -517,8 +536,7 @@ class NetworkLayer:
         node = self._node_at.get(source)
         if node is None or node in self.lost:
             if source != NULL:
-                self.claimed[source] = name
-                self.stats.claims_seen += 1
+                self._other_claim(source, name, t_s, ev)
             return
         ours = self.name[node]
         if name == ours:
@@ -548,12 +566,39 @@ class NetworkLayer:
         self._out.pop(source, None)
         ev.send.append(self._claim_frame(NULL, ours, t_s))  # Cannot Claim
 
+    def _other_claim(self, source: int, name: Name, t_s: float, ev: NetworkEvents) -> None:
+        """Another node's claim of ``source``: noted, and its restart told (module doc)."""
+        self.stats.claims_seen += 1
+        before = self.claimed.get(source)
+        self.claimed[source] = name
+        if before != name:
+            if before is not None:
+                self._contended[source] = t_s  # a contest: the defence that follows is none
+            return
+        if self._within(self._contended.get(source), t_s) or any(
+            self._within(t, t_s) for r, t in self._claims_asked.items() if r != source
+        ):
+            return  # an answer to a Request, or the defence of a contested address
+        self.stats.claims_again += 1
+        log.warning(
+            "address 0x%02X claimed again by its NAME 0x%016X, unasked: that node restarted",
+            source,
+            name.value,
+        )
+        ev.restarted.append(source)
+
+    @staticmethod
+    def _within(since: float | None, t_s: float) -> bool:
+        return since is not None and 0.0 <= t_s - since <= REQUEST_WINDOW_S
+
     def _on_request(
         self, requester: int, dest: int, data: bytes, t_s: float, ev: NetworkEvents
     ) -> None:
         if len(data) < 3:
             return
         pgn = int.from_bytes(data[:3], "little")
+        if pgn == PGN_ADDRESS_CLAIMED:  # whoever it is for: the claims that follow answer it
+            self._claims_asked[requester] = t_s
         targets = (
             [n for n in self.nodes if n not in self.lost]
             if dest == GLOBAL

@@ -98,9 +98,10 @@ class Dtc(IntEnum):
         "engine stalled: restart with neutral, brake, throttle released, levers centred",
     )
 
-    #: Operator side: the machine it drives was restarted (its simulated time ran back) or
-    #: jumped (a pose further than it can move in the time passed); the operator held
-    #: neutral and the brakes and starts its cycle again from what it sees.
+    #: Operator side: the machine it drives was restarted (its simulated time ran back, or
+    #: a machine node claimed its address again unasked, J1939-81) or jumped (a pose
+    #: further than it can move in the time passed); the operator held neutral and the
+    #: brakes and starts its cycle again from what it sees.
     MACHINE_RESTARTED = (
         520200,
         "ERRATIC",
@@ -156,6 +157,16 @@ class Dtc(IntEnum):
         "ABNORMAL_UPDATE_RATE",
         "VEHICLE",
         "a machine node expected on the bus (plant-ecu --without) is silent",
+    )
+
+    #: Plant: the operator's node claimed its address again unasked (J1939-81: it
+    #: restarted). Its controls are not obeyed for one watchdog timeout (safe state), so
+    #: nothing it sent before its restart is carried over; reported meanwhile.
+    OPERATOR_RESTARTED = (
+        520206,
+        "ERRATIC",
+        "VEHICLE",
+        "the operator's node restarted (claimed its address again): safe state",
     )
 
     @property

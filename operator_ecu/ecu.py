@@ -15,11 +15,13 @@ done at the tick whose OPERATOR_STATUS first reports that many completed cycles 
 status frame is still sent); without it, when the model has finished.
 
 A machine that was restarted (simulated time running back, as a plant restarted in
-lock-step does) or whose pose jumps further than it can move (``supervision.max_speed``
-x the time passed + ``position_margin``: a plant restarted in real time is back at its
-start pose) is never driven on in the interrupted phase: the operator holds neutral and
-the brakes for ``supervision.restart_hold``, reports ``Dtc.MACHINE_RESTARTED`` meanwhile,
-then starts its cycle again with a fresh model from what it sees. Completed cycles are
+lock-step does; one of its nodes claiming its address again unasked, J1939-81, as every
+restarted node does, :mod:`bus.j1939`) or whose pose jumps further than it can move
+(``supervision.max_speed`` x the time passed + ``position_margin``: a plant restarted in
+real time is back at its start pose) is never driven on in the interrupted phase: the
+operator holds neutral and the brakes for ``supervision.restart_hold``, reports
+``Dtc.MACHINE_RESTARTED`` meanwhile, then starts its cycle again with a fresh model from
+what it sees (signs seen together are one restart). Completed cycles are
 kept across restarts.
 """
 
@@ -135,6 +137,12 @@ class OperatorApplication:
         #: frames from the operator's address by another sender (a second operator)
         self.foreign = HeldFault(Dtc.FOREIGN_SENDER_OPERATOR, self.supervision.foreign_hold)
         self._last: tuple[float, float, float] | None = None  # t, x, z of the last state
+        #: the machine's nodes by source address (its state and its ticks come from them)
+        db = db or contract.load_database()
+        senders = [n for name in (*self.receives, contract.SIM_TICK)
+                   for n in db.get_message_by_name(name).senders]  # fmt: skip
+        self._machine_at = {contract.source_address(n, db): n for n in dict.fromkeys(senders)}
+        self._claimed_again: str | None = None  # a machine node restarted, not yet acted on
 
     @property
     def status(self) -> OperatorStatus:
@@ -185,9 +193,13 @@ class OperatorApplication:
         self.foreign.update(inp.t_s, inp.foreign > 0)
         valid = inp.rx.all_valid(inp.now_ns, self.receives)
         self.state.update(valid, inp.t_s)
+        nodes = [self._machine_at[sa] for sa in inp.restarted if sa in self._machine_at]
+        if nodes and self._claimed_again is None:
+            self._claimed_again = f"{', '.join(nodes)} claimed its address again"
         if valid:
             state = state_from_values(inp.rx.values, inp.rx.payload)
-            why = self._restarted(inp.t_s, state)
+            why = self._restarted(inp.t_s, state) or self._claimed_again  # one restart
+            self._claimed_again = None
             if why is not None:
                 self._start_again(inp.t_s, why)
             if self._hold_until is not None and inp.t_s < self._hold_until:

@@ -42,7 +42,10 @@ that node reports its own diagnostics.
 One controller: when MACHINE_CONTROLS arrives twice with one alive counter and different
 data (a second sender following the counter: an impostor, a second operator), no
 controls are good for one ``ecu.watchdog_timeout`` after it, so the machine goes to its
-safe state, and ``Dtc.SECOND_CONTROLLER`` is reported meanwhile.
+safe state, and ``Dtc.SECOND_CONTROLLER`` is reported meanwhile. A controller whose node
+claims its address again unasked has restarted (J1939-81, :mod:`bus.j1939`): the machine
+is held in its safe state for one ``ecu.watchdog_timeout`` at once, so nothing from before
+the restart carries over, and ``Dtc.OPERATOR_RESTARTED`` is reported meanwhile.
 """
 
 from __future__ import annotations
@@ -261,6 +264,15 @@ class PlantApplication:
         self._lever_check_ticks = ecu.lever_check_ticks
         self._implausible_run = 0  # ticks in a row of BJM1 disagreeing with its echo
         self.implausible_levers = HeldFault(Dtc.BJM1_IMPLAUSIBLE, self._hold_ns)
+        #: the controller's node claimed its address again (restarted): not obeyed for a
+        #: watchdog timeout after, reported meanwhile
+        self.operator_restarted = HeldFault(Dtc.OPERATOR_RESTARTED, self._hold_ns)
+        db = contract.load_database()
+        self._controller_sources = frozenset(
+            contract.source_address(n, db)
+            for name in CONTROL_MESSAGES
+            for n in db.get_message_by_name(name).senders
+        )
 
     @property
     def done(self) -> bool:
@@ -285,7 +297,10 @@ class PlantApplication:
                 self._second_until = None
         new = int(inp.received.get("MACHINE_CONTROLS", 0))
         clean = inp.rx.counter_faults("MACHINE_CONTROLS") == 0
-        if self.watchdog.update(inp.now_ns, valid, new, clean):
+        obeyed = self.watchdog.update(inp.now_ns, valid, new, clean)
+        if self.operator_restarted.active:
+            return self.safe  # nothing from before the controller's restart carries over
+        if obeyed:
             return self._check_levers(inp, controls_from_values(inp.rx.values))
         return self.safe
 
@@ -305,6 +320,10 @@ class PlantApplication:
 
     def tick(self, inp: TickInput) -> FrameValues:
         self.foreign.update(inp.now_ns, inp.foreign > 0)
+        restarted = self._controller_sources.intersection(inp.restarted)
+        if restarted and not self.operator_restarted.active:
+            log.warning("the operator's node restarted (a new address claim): safe state")
+        self.operator_restarted.update(inp.now_ns, bool(restarted))
         if self.external.nodes:
             self.loader.select_gear(self.external.update(inp.rx, inp.now_ns))
         if self._last_tick is not None:
@@ -328,6 +347,8 @@ class PlantApplication:
             ours.append(foreign)
         if (lost := self.external.lost.fault()) is not None:
             ours.append(lost)
+        if (restarted := self.operator_restarted.fault()) is not None:
+            ours.append(restarted)
         if self._second_until is not None:
             ours.append(Dtc.SECOND_CONTROLLER.fault(occurrences=min(self.second_controllers, 126)))
         if self.watchdog.fault_active:

@@ -10,18 +10,15 @@ import itertools
 import can
 import pytest
 from helpers.dm1 import BusReader
+from helpers.lockstep import operator_runner, plant_runner
 
 from bus.codec import Packer, Parser
-from bus.ecu import EcuRunner, Mode, Role
 from dbc import contract, workplace
 from dbc.diagnostics import Dtc
 from dbc.signals import LeverAxis, checked_levers, controls_to_messages, lever_echo_step
 from dbc.vectors import Controls
 from dbc.workplace import Workplace
-from operator_ecu.ecu import OperatorApplication
-from operator_ecu.params import load_operator
 from plant_ecu.ecu import PlantApplication
-from plant_ecu.params import load_machine
 
 DB = contract.load_database()
 PERIOD_S = contract.tick_period_s(DB)
@@ -46,18 +43,10 @@ def _session(attack: bool) -> tuple[list[tuple[int, float]], list[tuple[int, set
     heights: list[tuple[int, float]] = []
     dm1: list[tuple[int, set[int]]] = []
     try:
-        plant_app = PlantApplication(load_machine(), site, tick_period_s=PERIOD_S)
-        plant = EcuRunner(
-            plant_bus, plant_app, role=Role.MASTER, mode=Mode.LOCKSTEP, clock=lambda: 0, db=DB
-        )
-        operator = EcuRunner(
-            operator_bus,
-            OperatorApplication(load_operator(), site, db=DB),
-            role=Role.FOLLOWER,
-            mode=Mode.LOCKSTEP,
-            clock=lambda: 0,
-            db=DB,
-        )
+        plant = plant_runner(plant_bus, site)
+        plant_app = plant.app
+        assert isinstance(plant_app, PlantApplication)
+        operator = operator_runner(operator_bus, site)
         for k in range(END):
             assert plant.step() and operator.step()
             if attack and k in ATTACK:

@@ -13,16 +13,14 @@ import sys
 import can
 import pytest
 from helpers.dm1 import BusReader
+from helpers.lockstep import operator_runner, plant_runner
 
 from bus.codec import Packer, Parser
-from bus.ecu import EcuRunner, Mode, Role
 from bus.j1939 import is_network_frame
 from dbc import contract, workplace
 from dbc.diagnostics import Dtc, dm1_values
 from dbc.signals import controls_from_values, machine_nodes
 from dbc.workplace import Workplace
-from operator_ecu.ecu import OperatorApplication
-from operator_ecu.params import load_operator
 from plant_ecu.ecu import PlantApplication
 from plant_ecu.params import load_machine, machine_params
 
@@ -64,20 +62,10 @@ def _session() -> dict[str, object]:
     etc2_seen = tcu_sent = 0
     transmission_frames_not_ours = 0
     try:
-        app = PlantApplication(
-            load_machine(), site, tick_period_s=PERIOD_S, external=["TRANSMISSION"]
-        )
-        plant = EcuRunner(
-            plant_bus, app, role=Role.MASTER, mode=Mode.LOCKSTEP, clock=lambda: 0, db=DB
-        )
-        operator = EcuRunner(
-            operator_bus,
-            OperatorApplication(load_operator(), site, db=DB),
-            role=Role.FOLLOWER,
-            mode=Mode.LOCKSTEP,
-            clock=lambda: 0,
-            db=DB,
-        )
+        plant = plant_runner(plant_bus, site, external=["TRANSMISSION"])
+        app = plant.app
+        assert isinstance(app, PlantApplication)
+        operator = operator_runner(operator_bus, site)
         for k in range(END):
             assert plant.step(), k
             assert operator.step(), k
