@@ -445,11 +445,14 @@ class _MessageState:
         "codec",
         "counter",
         "counts",
+        "double_ns",
+        "double_open",
         "faults",
         "last_data",
         "last_ns",
         "payload",
         "raws",
+        "repeats",
         "second_sender_ns",
         "second_senders",
         "stale_noted",
@@ -471,6 +474,9 @@ class _MessageState:
         self.payload: bytes | None = None  # the last accepted, when longer than a frame
         self.second_sender_ns: int | None = None  # when two senders were last seen
         self.second_senders = 0
+        self.double_ns: int | None = None  # when one counter last came with two payloads
+        self.double_open = False  # that double waits for the next frame to tell what it is
+        self.repeats = 0  # frames in a row with the counter of the one before
         self.counts = dict.fromkeys(PARSER_KINDS, 0)
 
 
@@ -614,17 +620,7 @@ class Parser:
             return False
         counter = data[1] & 0x0F
         frame = bytes(data)
-        if counter == st.counter and frame != st.last_data:
-            # one counter value, two payloads: a second sender of this message
-            st.second_sender_ns = self._now_ns
-            st.second_senders += 1
-            self._once(
-                codec.name,
-                "second_sender",
-                "%s: counter %d twice with different data: a second sender",
-                codec.name,
-                counter,
-            )
+        self._check_senders(st, counter, frame)
         st.last_data = frame
         if counter == e2e.COUNTER_INVALID:
             st.counts["bad_counter"] += 1
@@ -646,6 +642,35 @@ class Parser:
             st.faults -= 1
         st.counter = counter
         return st.faults < self.max_counter_faults
+
+    def _check_senders(self, st: _MessageState, counter: int, frame: bytes) -> None:
+        """One counter value with two payloads (a double) is a second sender following the
+        counter, or a counter that stopped; the next frame tells: the counter going on
+        after it is two senders (:meth:`second_sender_ns`), the same value a third time a
+        stuck counter (the counter check rejects those)."""
+        if counter == st.counter:
+            st.repeats += 1
+            if st.repeats == 1 and frame != st.last_data:
+                st.double_ns = self._now_ns
+                st.double_open = True
+            elif st.repeats > 1 and st.double_open:
+                st.double_open = False
+                self._once(
+                    st.codec.name, "stuck_counter", "%s: counter %d stuck", st.codec.name, counter
+                )
+            return
+        if st.double_open and st.counter is not None and counter == e2e.next_counter(st.counter):
+            st.second_sender_ns = st.double_ns
+            st.second_senders += 1
+            self._once(
+                st.codec.name,
+                "second_sender",
+                "%s: counter %d twice with different data, then on: a second sender",
+                st.codec.name,
+                st.counter,
+            )
+        st.double_open = False
+        st.repeats = 0
 
     def _unknown(self, msg: can.Message) -> None:
         self._other["unknown_id"] += 1
@@ -735,9 +760,16 @@ class Parser:
         return self._state(name).last_ns
 
     def second_sender_ns(self, name: str) -> int | None:
-        """When ``name`` last arrived twice with one alive counter and different data
-        (two senders of it: an impostor, a second controller), None if never."""
+        """When ``name`` last arrived twice with one alive counter and different data,
+        and then with the next counter (two senders of it, each following the counter: an
+        impostor, a second controller), None if never."""
         return self._state(name).second_sender_ns
+
+    def double_counter_ns(self, name: str) -> int | None:
+        """When ``name`` last arrived twice with one alive counter and different data: a
+        second sender or a stuck counter, which the next frame tells apart; a receiver
+        that must not wait for it goes safe at once. None if never."""
+        return self._state(name).double_ns
 
     def counter_faults(self, name: str) -> int:
         """The outstanding CRC/counter fault level of ``name`` (0..max_counter_faults)."""

@@ -40,12 +40,15 @@ the gearbox in neutral. The plant's own codes of an external node's DM1 are not 
 that node reports its own diagnostics.
 
 One controller: when MACHINE_CONTROLS arrives twice with one alive counter and different
-data (a second sender following the counter: an impostor, a second operator), no
-controls are good for one ``ecu.watchdog_timeout`` after it, so the machine goes to its
-safe state, and ``Dtc.SECOND_CONTROLLER`` is reported meanwhile. A controller whose node
-claims its address again unasked has restarted (J1939-81, :mod:`bus.j1939`): the machine
-is held in its safe state for one ``ecu.watchdog_timeout`` at once, so nothing from before
-the restart carries over, and ``Dtc.OPERATOR_RESTARTED`` is reported meanwhile.
+data, the machine is in its safe state at once and for one ``ecu.watchdog_timeout``
+after; when the counter then goes on (a second sender following it: an impostor, a
+second operator) ``Dtc.SECOND_CONTROLLER`` is reported meanwhile; the same counter a
+third time is a stuck counter, which the counter check rejects (``CONTROLS_LOST``).
+
+A controller whose node claims its address again unasked has restarted (J1939-81,
+:mod:`bus.j1939`): the machine is held in its safe state for one ``ecu.watchdog_timeout``
+at once, so nothing from before the restart carries over, and ``Dtc.OPERATOR_RESTARTED``
+is reported meanwhile.
 """
 
 from __future__ import annotations
@@ -256,8 +259,10 @@ class PlantApplication:
         self._last_tick: int | None = None
         self._hold_ns = round(ecu.watchdog_timeout * 1e9)
         self._second_until: int | None = None  # no controls are good before this
+        self._double_seen: int | None = None
         self._second_seen: int | None = None
-        self.second_controllers = 0
+        #: two senders of MACHINE_CONTROLS, reported a watchdog timeout after the last sign
+        self.second_controller = HeldFault(Dtc.SECOND_CONTROLLER, self._hold_ns)
         #: frames from the machine's addresses by another sender, reported a timeout after
         self.foreign = HeldFault(Dtc.FOREIGN_SENDER_MACHINE, self._hold_ns)
         self._echo_step = lever_echo_step()
@@ -283,22 +288,27 @@ class PlantApplication:
         # fresh only for a tick the operator answered (lock-step: frames replayed in a
         # loop keep their CRCs and counters good, not their tick numbers)
         valid = inp.answered and inp.rx.all_valid(inp.now_ns, CONTROL_MESSAGES)
+        # one counter with two payloads: a second sender or a stuck counter; either way
+        # no controls are good for a watchdog timeout, from this tick on
+        double = inp.rx.double_counter_ns("MACHINE_CONTROLS")
+        if double is not None and double != self._double_seen:
+            self._double_seen = double
+            self._second_until = double + self._hold_ns
+        # the counter went on after it: two senders (a stuck counter is CONTROLS_LOST)
         seen = inp.rx.second_sender_ns("MACHINE_CONTROLS")
-        if seen is not None and seen != self._second_seen:  # two senders, seen anew
-            if self._second_until is None:
-                self.second_controllers += 1
+        second = seen is not None and seen != self._second_seen
+        if second:
+            if not self.second_controller.active:
                 log.warning("two senders of MACHINE_CONTROLS: obeying neither (safe state)")
             self._second_seen = seen
-            self._second_until = seen + self._hold_ns
-        if self._second_until is not None:
-            if inp.now_ns < self._second_until:
-                valid = False
-            else:
-                self._second_until = None
+        self.second_controller.update(inp.now_ns, second)
+        held = self._second_until is not None and inp.now_ns < self._second_until
+        if held:
+            valid = False
         new = int(inp.received.get("MACHINE_CONTROLS", 0))
         clean = inp.rx.counter_faults("MACHINE_CONTROLS") == 0
         obeyed = self.watchdog.update(inp.now_ns, valid, new, clean)
-        if self.operator_restarted.active:
+        if held or self.operator_restarted.active:
             return self.safe  # nothing from before the controller's restart carries over
         if obeyed:
             return self._check_levers(inp, controls_from_values(inp.rx.values))
@@ -312,6 +322,11 @@ class PlantApplication:
             log.warning("BJM1 disagrees with its echo in MACHINE_CONTROLS: levers held")
         self.implausible_levers.update(inp.now_ns, self._implausible_run >= self._lever_check_ticks)
         return checked
+
+    @property
+    def second_controllers(self) -> int:
+        """Episodes of two senders of MACHINE_CONTROLS."""
+        return self.second_controller.episodes
 
     @property
     def foreign_senders(self) -> int:
@@ -349,8 +364,8 @@ class PlantApplication:
             ours.append(lost)
         if (restarted := self.operator_restarted.fault()) is not None:
             ours.append(restarted)
-        if self._second_until is not None:
-            ours.append(Dtc.SECOND_CONTROLLER.fault(occurrences=min(self.second_controllers, 126)))
+        if (second := self.second_controller.fault()) is not None:
+            ours.append(second)
         if self.watchdog.fault_active:
             ours.append(Dtc.CONTROLS_LOST.fault(occurrences=min(self.watchdog.occurrences, 126)))
         if not ours and levers is None:

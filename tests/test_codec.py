@@ -443,3 +443,42 @@ def test_stale_factor_is_configurable() -> None:
     parser.update(0, frames("ETC2", 1)[0])  # 100 ms cycle
     assert parser.valid("ETC2", 300 * MS)
     assert not parser.valid("ETC2", 301 * MS)
+
+
+def _controls(throttle: float, counter: int) -> can.Message:
+    """MACHINE_CONTROLS with ``throttle`` and the alive counter ``counter`` (CRC right)."""
+    db = load_database()
+    values = {"Direction": "FORWARD", "KickDown": "OFF", "ThrottleRequest": throttle,
+              "ServiceBrake": 0.0, "SteeringLever": 0.0, "GearRequest": "GEAR_2",
+              "LiftLeverEcho": 0.0, "TiltLeverEcho": 0.0}  # fmt: skip
+    m = db.get_message_by_name("MACHINE_CONTROLS")
+    data = bytearray(Packer(db).pack("MACHINE_CONTROLS", values).data)
+    data_id = m.dbc.attributes["E2EDataId"].value if m.dbc is not None else None
+    assert data_id is not None
+    e2e.protect(data_id, data, counter)
+    return can.Message(arbitration_id=m.frame_id, data=data, is_extended_id=True)
+
+
+def test_a_double_counter_is_two_senders_only_when_the_counter_goes_on() -> None:
+    """One alive counter with two payloads is either a second sender following the
+    counter (the counter goes on after it) or a stuck counter (the same value again):
+    both are doubles at once, only the first is a second sender."""
+    db = load_database()
+    follower, stuck = Parser(db, ["MACHINE_CONTROLS"]), Parser(db, ["MACHINE_CONTROLS"])
+    name = "MACHINE_CONTROLS"
+    # a genuine sender at 10, 20, 30 % and an impostor sending the next counter first
+    for t, (throttle, counter) in enumerate([(10, 0), (90, 1), (20, 1), (90, 2), (30, 2)]):
+        follower.update(t * 10_000_000, _controls(throttle, counter))
+        if t == 2:
+            assert follower.double_counter_ns(name) == 20_000_000
+            assert follower.second_sender_ns(name) is None  # not told yet
+        if t == 3:  # the counter went on: two senders, since the double
+            assert follower.second_sender_ns(name) == 20_000_000
+    assert follower.double_counter_ns(name) == 40_000_000  # the next double, still open
+    # one sender whose counter stuck at 0 while its throttle moves
+    for t, throttle in enumerate([10, 20, 30, 40, 50]):
+        stuck.update(t * 10_000_000, _controls(throttle, 0))
+    assert stuck.double_counter_ns(name) == 10_000_000
+    assert stuck.second_sender_ns(name) is None  # a third time: stuck, not two senders
+    assert stuck.stats.messages[name]["bad_counter"] == 4
+    assert stuck.counter_faults(name) == 4  # one more and it is no longer taken

@@ -288,7 +288,8 @@ def _judge_blackout(seen: Seen, start: float, end: float, bucket_moving: bool) -
 def test_a_stuck_alive_counter_is_caught_and_the_machine_held(channel: str) -> None:
     """The operator's MACHINE_CONTROLS keep their CRC right but their alive counter stuck
     for one simulated second (lock-step): the counter check rejects them, the plant goes
-    to its safe state and reports CONTROLS_LOST, and leaves it once the counter runs."""
+    to its safe state and reports CONTROLS_LOST (not SECOND_CONTROLLER: the counter does
+    not go on after its double), and leaves it once the counter runs."""
     start, end = 5.0, 6.0
     faults = [
         {
@@ -311,17 +312,18 @@ def test_a_stuck_alive_counter_is_caught_and_the_machine_held(channel: str) -> N
     assert len(stuck) == 1, "the counter did not stick"
     assert operator_bus.counts["tx stuck_counter"] >= round((end - start) / PERIOD_S) - 1
     assert plant.parser.stats.messages["MACHINE_CONTROLS"]["bad_counter"] >= 40
-    # detected at once: one counter value with two payloads is what a second sender
-    # following the counter looks like too (SECOND_CONTROLLER); the safe state follows a
-    # watchdog timeout later (CONTROLS_LOST, another DTC: its DM1 goes at once)
+    # one counter value with two payloads is what a second sender following the counter
+    # looks like too, but the same value a third time is a stuck counter: never reported
+    # as SECOND_CONTROLLER; the counter check rejects the controls once its tolerance of
+    # isolated faults is used up, and CONTROLS_LOST follows a watchdog timeout later
     watchdog = _machine_value("ecu", "watchdog_timeout")
-    codes = {Dtc.SECOND_CONTROLLER, Dtc.CONTROLS_LOST}
-    first = min(t for t, spns in seen.dm1 if spns & codes)
-    assert start < first <= start + watchdog + 2 * PERIOD_S
+    tolerance = plant.parser.max_counter_faults * PERIOD_S
+    assert not any(Dtc.SECOND_CONTROLLER in spns for _, spns in seen.dm1)
     lost = Dtc.CONTROLS_LOST
     on = [t for t, spns in seen.dm1 if lost in spns]
-    assert on and on[0] <= first + watchdog + 3 * PERIOD_S
-    t_clear = min(t for t, spns in seen.dm1 if t > on[0] and not spns & codes)
+    assert on and start < on[0] <= start + tolerance + watchdog + 3 * PERIOD_S + 1e-9
+    first = on[0]
+    t_clear = min(t for t, spns in seen.dm1 if t > on[0] and lost not in spns)
     assert end < t_clear <= end + DM1_CHANGE_INTERVAL_S + 0.5
     # held: braking while the counter is stuck, the bucket where it was
     speed = seen.series("VEHICLE_MOTION", "Speed", first + watchdog + 2 * PERIOD_S, end)
