@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 import socket
 import stat
+import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -117,6 +118,17 @@ def headless(tmp_path: Path) -> Iterator[tuple[live.RerunLiveListener, int]]:
             live._stop(proc)
 
 
+def _skip_if_it_cannot_render(proc: subprocess.Popen[bytes]) -> None:
+    """The viewer listens before it renders: without a Vulkan driver it exits with
+    ``screenshot.NO_RENDER_CONTEXT`` once it first draws (as the screenshot tests skip)."""
+    try:
+        code = proc.wait(1.0)
+    except subprocess.TimeoutExpired:
+        return
+    if code == screenshot.NO_RENDER_CONTEXT:
+        pytest.skip("the headless viewer cannot render here (no Vulkan driver)")
+
+
 def test_frames_reach_the_real_viewer_headless(
     headless: tuple[live.RerunLiveListener, int], frames: list[can.Message]
 ) -> None:
@@ -132,6 +144,7 @@ def test_frames_reach_the_real_viewer_headless(
     import time
 
     deadline = time.monotonic() + 20.0
+    _skip_if_it_cannot_render(listener.viewer_process)
     state = client.get_state()
     while time.monotonic() < deadline and not (
         state.recordings and not state.loading and len(state.views) == len(blueprint.VIEW_NAMES)
