@@ -169,6 +169,30 @@ class Dtc(IntEnum):
         "the operator's node restarted (claimed its address again): safe state",
     )
 
+    #: Operator side (:mod:`operator_ecu.supervision`): the machine reported a collision;
+    #: the operator stopped (neutral, brakes) and gave up (NO_PROGRESS). Active from then on.
+    OPERATOR_COLLISION_STOP = (
+        520207,
+        "CONDITION_EXISTS",
+        "OPERATOR",
+        "the machine reported a collision: operator stopped and gave up",
+    )
+    #: Operator side: full throttle in gear with the brake released and the machine
+    #: standing for ``supervision.push_time`` outside the pile: stopped, gave up.
+    OPERATOR_PUSHING = (
+        520208,
+        "CONDITION_EXISTS",
+        "OPERATOR",
+        "full throttle in gear at standstill: operator stopped and gave up",
+    )
+    #: Operator side: no phase change for ``session.stall_time``: stopped, gave up.
+    OPERATOR_NO_PROGRESS = (
+        520209,
+        "CONDITION_EXISTS",
+        "OPERATOR",
+        "no phase change for session.stall_time: operator stopped and gave up",
+    )
+
     @property
     def fmi(self) -> int:
         """The FMI number (from the DBC's ``DTC1_FMI`` value table)."""

@@ -36,7 +36,9 @@ pose) nor the last (no return to the bank): ``steady_cycle_s``, ``steady_tonnes_
 ``steady_tonnes_per_hour``, ``steady_litres_per_hour``, ``steady_tonnes_per_litre`` (null
 with fewer than three cycles). ``end``: how the session ended, from the operator's last
 phase: ``finished`` (FINISHED: its cycles done or the receiver full), ``no progress``
-(NO_PROGRESS, with the phase it was stuck in), ``stopped`` (the time limit, an interrupt).
+(NO_PROGRESS, with the phase it was stuck in and, when the operator's last DM1 says so,
+why: a collision or full throttle at standstill), ``stopped`` (the time limit, an
+interrupt).
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from dbc import signals
+from dbc.diagnostics import Dtc, dm1_faults
 from loaderbus import analysis, gaps
 from loaderbus.analysis import DecodedLogLike, PhaseSpan
 
@@ -298,7 +301,24 @@ def _cycle(sig: _Signals, i: int, c0: float, c1: float, spans: list[PhaseSpan]) 
     )
 
 
-def _end(spans: list[PhaseSpan]) -> End:
+#: The codes an operator that gave up reports (operator_ecu.supervision), but the plain
+#: "no phase change", whose detail says for how long.
+_GAVE_UP = {int(d): d for d in (Dtc.OPERATOR_COLLISION_STOP, Dtc.OPERATOR_PUSHING)}
+
+
+def _gave_up(log: DecodedLogLike) -> Dtc | None:
+    """Why the operator gave up, from the last DM1_OPERATOR of the log (None: no code of
+    :data:`_GAVE_UP` in it)."""
+    series = log.messages.get("DM1_OPERATOR")
+    if series is None or len(series.t_s) == 0:
+        return None
+    values = {name: v[-1].item() for name, v in series.signals.items()}
+    payload = getattr(series, "payload", None)  # a multi-DTC DM1, reassembled
+    whole = payload(len(series.t_s) - 1) if callable(payload) else None
+    return next((_GAVE_UP[f.spn] for f in dm1_faults(values, whole) if f.spn in _GAVE_UP), None)
+
+
+def _end(spans: list[PhaseSpan], log: DecodedLogLike) -> End:
     if not spans:
         return End("stopped", "-", "no operator status on the bus")
     last = spans[-1]
@@ -306,6 +326,11 @@ def _end(spans: list[PhaseSpan]) -> End:
         return End("finished", last.name)
     if last.name == NO_PROGRESS:
         before = spans[-2] if len(spans) > 1 else last
+        why = _gave_up(log)
+        if why is not None:
+            return End(
+                "no progress", before.name, f"{why.description} ({why.name}), in {before.name}"
+            )
         return End(
             "no progress",
             before.name,
@@ -358,7 +383,7 @@ def summarize(log: DecodedLogLike) -> SessionSummary:
         spilled_kg=sum(c.spilled_kg for c in cycles),
     )
     _steady(cycles, totals)
-    return SessionSummary(cycles, totals, _end(spans), gaps.link_gaps(log))
+    return SessionSummary(cycles, totals, _end(spans, log), gaps.link_gaps(log))
 
 
 def _fmt(v: float | None, spec: str) -> str:

@@ -187,6 +187,8 @@ class OperatorApplication:
             out.append(foreign)
         if self._hold_until is not None:
             out.append(Dtc.MACHINE_RESTARTED.fault(occurrences=min(self.restarts, 126)))
+        if (gave_up := self.model.supervision.dtc) is not None:  # the operator gave up
+            out.append(gave_up.fault())
         return out + self.state.faults()
 
     def tick(self, inp: TickInput) -> FrameValues:

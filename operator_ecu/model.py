@@ -64,7 +64,8 @@ from operator_ecu.machine import MAX_CHAIN, PhaseMachine, Transition, UnitFactor
 from operator_ecu.params import OperatorParams, operator_params, plain_values
 from operator_ecu.phases import Phase
 from operator_ecu.skills import hold
-from operator_ecu.transitions import NO_PROGRESS, TABLE
+from operator_ecu.supervision import Supervision
+from operator_ecu.transitions import TABLE
 
 __all__ = ["HANDS", "MAX_CHAIN", "Leg", "OperatorModel", "Transition"]
 
@@ -97,6 +98,10 @@ class OperatorModel:
             initial_unit=Initialisation(self.context, 0.0),
         )
         self._t_last: float | None = None
+        #: progress supervision (:mod:`operator_ecu.supervision`) and the controls of the
+        #: step before, which it judges
+        self.supervision = Supervision(self.p)
+        self._commanded: Controls | None = None
 
     # ------------------------------------------------------------------ public API
 
@@ -160,6 +165,7 @@ class OperatorModel:
         dt = 0.0 if self._t_last is None else max(0.0, t_s - self._t_last)
         self._t_last = t_s
         op, machine = self.context, self.machine
+        commanded, self._commanded = self._commanded, None  # set again on a decision
         if self.finished:
             return op.hands.force(t_s, hold())
         if seen is None:
@@ -174,11 +180,13 @@ class OperatorModel:
             op.end_stops.reset()
             # the restart action; the phase carries on afterwards
             return op.hands.force(t_s, hold())
-        if t_s - machine.entered_s > self.p.session.stall_time:
-            machine.give_up(t_s, seen, NO_PROGRESS)
+        event = self.supervision.check(t_s, seen, machine.phase, machine.entered_s, commanded)
+        if event is not None:
+            machine.give_up(t_s, seen, event)
             return op.hands.force(t_s, hold())
         controls = machine.decide(t_s, seen, dt)
         # in the pile a stalled function is the pile, not an end stop: pump the lever
         in_pile = machine.phase is Phase.P1_BUCKET_FILLING
         retry = self.p.filling.retry_time if in_pile else math.inf
-        return op.hands.move(t_s, op.end_stops.apply(t_s, controls, seen, retry))
+        self._commanded = op.hands.move(t_s, op.end_stops.apply(t_s, controls, seen, retry))
+        return self._commanded

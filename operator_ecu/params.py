@@ -226,6 +226,9 @@ class SupervisionParams(Section):
     position_margin: float = param("m")
     restart_hold: float = param("s")
     foreign_hold: float = param("s")
+    push_time: float = param("s", doc="full throttle in gear at standstill this long: stuck")
+    push_throttle: float = param("1", doc="throttle that counts as full for push_time")
+    push_speed: float = param("m/s", doc="below this the machine counts as standing")
 
 
 @dataclass(frozen=True)

@@ -17,9 +17,10 @@ The special edges: from every phase of the cycle to ``WAITING_FOR_MACHINE`` when
 machine's state is missing (no actions run on entering it), and back to the phase that
 was interrupted when it returns (:data:`INTERRUPTIONS`); ``FINISHED`` after the last
 emptying (the session's cycles done, or the receiver full), with no way out; and
-``NO_PROGRESS`` from every phase of the cycle when the engine sees no phase change for
-``session.stall_time`` (:data:`GIVING_UP`: the operator gives up and holds the machine,
-which ends the session with that reason).
+``NO_PROGRESS`` from every phase of the cycle when the engine's supervision sees no
+progress (:data:`GIVING_UP`: no phase change for ``session.stall_time``, full throttle in
+gear at standstill for ``supervision.push_time``, or a collision the machine reports:
+the operator gives up and holds the machine, which ends the session with that reason).
 """
 
 from __future__ import annotations
@@ -156,15 +157,28 @@ CYCLE: tuple[Edge, ...] = (
 
 #: Event of the engine: no phase change for ``session.stall_time`` (liveness).
 NO_PROGRESS = "no_progress"
+#: Event of the engine: full throttle in gear, brake released, and the machine standing
+#: for ``supervision.push_time`` outside the pile (stuck, or against an obstacle).
+PUSHING_AT_STANDSTILL = "pushing_at_standstill"
+#: Event of the engine: the machine reports a collision (VEHICLE_MOTION.Collision).
+COLLISION = "collision"
+#: The supervision's events and what the operator perceived, in the order it checks them.
+SUPERVISION_EVENTS: Mapping[str, str] = {
+    COLLISION: "the machine reports a collision",
+    PUSHING_AT_STANDSTILL: "full throttle in gear at standstill",
+    NO_PROGRESS: "no progress",
+}
 
 #: The phases the machine's state can go missing in: all but the waiting and the ends.
 INTERRUPTIBLE: tuple[Phase, ...] = tuple(
     p for p in Phase if p not in (P.WAITING_FOR_MACHINE, P.FINISHED, P.NO_PROGRESS)
 )
 
-#: The operator gives up (holds the machine for good) when a phase makes no progress.
+#: The operator gives up (holds the machine for good) when its supervision says so.
 GIVING_UP: tuple[Edge, ...] = tuple(
-    Edge(p, P.NO_PROGRESS, NO_PROGRESS, "no progress") for p in INTERRUPTIBLE
+    Edge(p, P.NO_PROGRESS, event, reason)
+    for event, reason in SUPERVISION_EVENTS.items()
+    for p in INTERRUPTIBLE
 )
 
 #: Waiting for the machine, and back to the phase that was interrupted (a shallow-history
