@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import itertools
 import json
+import random
 import struct
 import sys
 import threading
@@ -191,3 +192,52 @@ def test_the_command_refuses_a_bus_that_may_be_physical() -> None:
     )  # fmt: skip
     assert done.returncode == 2
     assert "refusing to send machine state frames onto socketcan" in done.stderr
+
+
+def _envelope_points(n: int, seed: int) -> list[dict[str, float | str]]:
+    """Points drawn inside issue 10's envelope (bench/envelope.py draws the same way)."""
+    rng = random.Random(seed)
+    points = []
+    for _ in range(n):
+        art = round(rng.uniform(30.0, 40.0), 1)
+        points.append(
+            {
+                "lift_control.scale": round(rng.uniform(0.35, 1.0), 3),
+                "engine.torque_scale": round(rng.uniform(0.7, 1.0), 3),
+                "chassis.articulation_max": art,
+                "knowledge.max_articulation": art,
+                "layout.a": round(rng.uniform(4.0, 16.0), 2),
+                "layout.b": round(rng.uniform(7.0, 18.0), 2),
+                "style.mode": rng.choice(["rough", "smooth"]),
+                "style.reaction_time": round(rng.uniform(0.15, 0.4), 2),
+            }
+        )
+    return points
+
+
+def _apply(values: dict[str, Any], point: dict[str, float | str]) -> dict[str, Any]:
+    """``values`` with the point's settings of its own tables."""
+    out = copy.deepcopy(values)
+    for key, value in point.items():
+        table, name = key.split(".")
+        if table in out:
+            assert name in out[table], key
+            out[table][name] = value
+    return out
+
+
+ENVELOPE = _envelope_points(3, seed=13)
+
+
+@pytest.mark.parametrize("point", ENVELOPE, ids=[f"point{i}" for i in range(len(ENVELOPE))])
+def test_plant_and_operator_conform_across_the_envelope(point: dict[str, float | str]) -> None:
+    """The checks judge behaviour (throttle raises engine speed, the lift lever raises the
+    bucket, withdrawn controls or state bring the safe state), not one machine: a slower
+    lift, a weaker engine, another articulation, site and style pass them too."""
+    site = Workplace.from_values(_apply(workplace.load_values(), point))
+    plant = PlantApplication(_apply(load_machine(), point), site, tick_period_s=PERIOD_S)
+    report = _check(plant, Role.MASTER, Mode.LOCKSTEP)
+    assert report.passed, report.text()
+    operator = OperatorApplication(_apply(load_operator(), point), site, db=DB)
+    report = _check(operator, Role.FOLLOWER, Mode.REALTIME)
+    assert report.passed, report.text()
