@@ -16,6 +16,7 @@ import can
 import cantools
 import numpy as np
 import pytest
+from helpers.lockstep import model_session_frames
 from mcap.records import Attachment, Channel
 from mcap.records import Message as McapMessage
 from test_mcap_log import write_log
@@ -39,30 +40,14 @@ from bus.mcaplog.reader import (
 )
 from bus.mcaplog.schema import RAW_TOPIC, frame_from_json
 from dbc import contract
-from loaderbus import scenario
-from loaderbus.session import run_session
 
 SIM_S = 12.0
-
-
-class _Collect(can.Listener):
-    def __init__(self) -> None:
-        self.frames: list[can.Message] = []
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.frames.append(msg)
 
 
 @pytest.fixture(scope="module")
 def session() -> list[can.Message]:
     """The frames of a real lock-step session (plant and operator models)."""
-    cfg = scenario.defaults()
-    collect = _Collect()
-    run_session(
-        cfg.plant, cfg.operator, cfg.workplace, cycles=1, max_sim_time_s=SIM_S,
-        listeners=[collect],
-    )  # fmt: skip
-    return collect.frames
+    return model_session_frames(SIM_S)
 
 
 def reference(path: Path) -> tuple[FrameTable, dict[str, MessageSeries], bool]:

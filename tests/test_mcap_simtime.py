@@ -9,38 +9,23 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from helpers.lockstep import model_session_frames
 
 from bus.mcaplog.reader import load_log
 from bus.mcaplog.simtime import HOLD_S, SimulatedClock
 from bus.mcaplog.writer import McapLogWriter
 from dbc import contract
-from loaderbus import scenario
 from loaderbus.replay import load_frames
-from loaderbus.session import run_session
 
 DB = contract.load_database()
 SIM_S = 3.0
 WALL0 = 1.7e9  # an epoch time, as a bus interface stamps
 
 
-class _Collect(can.Listener):
-    def __init__(self) -> None:
-        self.frames: list[can.Message] = []
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.frames.append(msg)
-
-
 @pytest.fixture(scope="module")
 def session() -> list[can.Message]:
     """A lock-step session's frames, stamped with simulated time by the session."""
-    cfg = scenario.defaults()
-    collect = _Collect()
-    run_session(
-        cfg.plant, cfg.operator, cfg.workplace, cycles=1, max_sim_time_s=SIM_S,
-        listeners=[collect],
-    )  # fmt: skip
-    return collect.frames
+    return model_session_frames(SIM_S)
 
 
 def _arrived(frames: list[can.Message], spacing_s: float = 0.0003) -> list[can.Message]:
