@@ -94,12 +94,14 @@ class Context:
         return Leg.make(False, self.workplace.a, self.b_k, stop, line, self.r_min, margin)
 
     def return_leg(self) -> Leg:
-        """Receiver to bank (mirrored), square on the bank line where phase 10 begins."""
+        """Receiver to bank (mirrored), square on the bank line ``return.final_straight``
+        before phase 10 begins (:meth:`Steering.machine_pose`)."""
         k = self.p.knowledge
         r = self.p.return_
         stop = k.bucket_reach + r.retard_distance
+        line = stop + r.final_straight
         margin = self.p.perception.limit_margin
-        return Leg.make(True, self.b_k, self.workplace.a, stop, stop, self.r_min, margin)
+        return Leg.make(True, self.b_k, self.workplace.a, stop, line, self.r_min, margin)
 
     def edge_height(self, s: MachineState, tilt_deg: float = 0.0) -> float:
         """Height of the bucket's cutting edge as the operator judges it from the bucket

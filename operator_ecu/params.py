@@ -201,6 +201,11 @@ class EmptyingParams(Section):
 @dataclass(frozen=True)
 class ReturnParams(Section):
     retard_distance: float = param("m")
+    final_straight: float = param("m")
+    pursuit_band: float = param("deg")
+    look_ahead: float = param("m")
+    look_ahead_time: float = param("s")
+    closing_margin: float = param("m")
     dig_angle: float = param("deg")
     carry_height: float = param("m")
     dig_height: float = param("m")

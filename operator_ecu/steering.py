@@ -6,14 +6,18 @@ decides the target. All articulations are in degrees; leg-frame unless said othe
 
 - **Reversing** (:class:`ReversingSteer`): steer to the Eq. 5 radius; once the loader aims
   at O (beta = theta) follow that bearing line instead.
-- **Approach** (:meth:`Steering.approach_articulation`): outbound, the operator plans on
-  the whole machine's heading (front and rear frame weighted by their lengths, which
+- **Approach** (:meth:`Steering.approach_articulation`): on both legs the operator plans
+  on the whole machine's heading (front and rear frame weighted by their lengths, which
   articulating alone does not change): the Eq. 8 arc (or the PI path controller's plan)
-  to where the machine is to be square, ``final_straight`` before the stop line, while the
-  heading error is large; within ``approach.terminal_band`` the terminal rule
+  to where the machine is to be square, a final straight before the stop line
+  (``approach.final_straight``, ``return.final_straight``), while the heading error is
+  large. Outbound, within ``approach.terminal_band`` the terminal rule
   (:meth:`Steering.square_up`), which takes the articulation out just as the machine comes
-  square: it arrives with zero articulation, perpendicular. The return leg to the bank
-  steers on the front frame's heading.
+  square: it arrives with zero articulation, perpendicular. Towards the bank, within
+  ``return.pursuit_band`` (or turned past square), pure pursuit of a look-ahead point on
+  the bank line (:meth:`Steering.pursue_line`), which brings the machine onto the line
+  as well as square; never more articulated than can be taken out before the pile, and
+  near it never steeper onto the line than the machine can still come square from.
 """
 
 from __future__ import annotations
@@ -61,9 +65,9 @@ class Steering:
     def machine_pose(
         self, leg: Leg, seen: MachineState, stop: float | None = None
     ) -> tuple[float, float, float]:
-        """Outbound: the hinge's ``x``, its distance to where it is to be straight and
-        square (``final_straight`` before the stop line; ``stop``: that line's z instead
-        of the present one) and the whole machine's heading.
+        """The hinge's ``x``, its distance to where it is to be straight and square (the
+        leg's final straight before the stop line; ``stop``: that line's z instead of the
+        present one) and the whole machine's heading.
 
         The hinge moves along the whole machine's heading (exactly so for a hinge
         centred between the axles), which articulating alone does not change; when the
@@ -75,11 +79,16 @@ class Steering:
         xh = x + self.lf * math.cos(th_front)
         zh = z + self.lf * math.sin(th_front)
         stop_z = self.stop_line(leg, seen) if stop is None else stop
-        # outbound: square a straight run before the stop line; the return leg: square
-        # with the front axle on the line where phase 10 begins (the V was planned so)
-        straight = 0.0 if leg.mirrored else self.p.approach.final_straight
+        # square a straight run before the stop line (the return leg's V was planned so)
+        straight = self.final_straight(leg)
         line = stop_z + self.lf + straight
         return xh, zh - line, th
+
+    def final_straight(self, leg: Leg) -> float:
+        """The straight run (m) before the stop line on which the machine is square."""
+        if leg.mirrored:
+            return self.p.return_.final_straight
+        return self.p.approach.final_straight
 
     def unwind_speed(self, leg: Leg, seen: MachineState, extra: float = 0.0) -> float:
         """The speed (m/s) at which the steering, at the articulation rate the operator
@@ -92,31 +101,29 @@ class Steering:
         return (max(s_left, 0.0) + extra) / max(unwind, 1e-3)
 
     def plan_course(self, leg: Leg, seen: MachineState) -> Course:
-        """The approach's path control from the pose on entry: the return leg from the
-        front axle to its stop line, outbound from the hinge on the whole machine's
-        heading, as steered, to the stop line of a bucket at dump height."""
+        """The approach's path control from the pose on entry: from the hinge on the
+        whole machine's heading, as steered, to the square point (outbound, before the
+        stop line of a bucket at dump height)."""
         pc = self.p.path_control
         pi = PIController(pc.kp, pc.ki, pc.limit)
-        if leg.mirrored:
-            x, z, th = leg.pose(seen)
-            zr = z - self.stop_line(leg, seen)
-        else:
-            x, zr, th = self.machine_pose(leg, seen, self.p.approach.stop_distance)
+        x, zr, th = self.machine_pose(leg, seen, self._plan_stop(leg))
         return Course(PlannedPath.plan(x, zr, th, leg.b), pi)
+
+    def _plan_stop(self, leg: Leg) -> float:
+        """The stop line the path control plans for: outbound, that of a bucket at dump
+        height; on the return leg, the leg's own (where phase 10 begins)."""
+        return leg.stop if leg.mirrored else self.p.approach.stop_distance
 
     def approach_articulation(
         self, leg: Leg, course: Course, seen: MachineState, dt: float
     ) -> float:
         """Leg-frame articulation (deg) on the way to the stop line (phases 5 and 9)."""
         ap = self.p.approach
-        if leg.mirrored:
-            x, z, th_front = leg.pose(seen)
-            return self._return_articulation(
-                leg, course, x, z - self.stop_line(leg, seen), th_front, dt
-            )
         x, s_left, th = self.machine_pose(leg, seen)
         psi = geometry.HALF_PI - th
         machine_error = math.degrees(psi)
+        if leg.mirrored and machine_error <= self.p.return_.pursuit_band:
+            return self.pursue_line(leg, seen)
         square = self.square_up(seen, psi)
         if abs(machine_error) <= ap.terminal_band:
             return square
@@ -138,8 +145,7 @@ class Steering:
         k_heading = ap.heading_gain
         machine_error = math.degrees(geometry.HALF_PI - th)
         if self.p.path_control.enabled and course.plan is not None:
-            stop = ap.stop_distance
-            xp, zp, thp = self.machine_pose(leg, seen, stop)
+            xp, zp, thp = self.machine_pose(leg, seen, self._plan_stop(leg))
             return self._follow_plan(course, xp, zp, thp, dt)
         # the arc ends a straight run before the stop line: room to take the articulation
         # out before the machine stops
@@ -158,8 +164,7 @@ class Steering:
         machine turns along a spiral that enters the arc late (by half that distance for
         a spiral into a fixed arc; less here, since the arc is planned again from each
         pose): the operator starts ``approach.turn_in_share`` of it early. At least
-        ``approach.steer_lead``. Outbound only: on the return leg the early turn-in
-        brought the machine to the bank articulated (bench/envelope.py --random)."""
+        ``approach.steer_lead``."""
         k = self.p.knowledge
         gamma = math.degrees(abs(geometry.articulation_for_radius(r_c, self.lf, self.lr)))
         build = self.p.style.reaction_time + abs(gamma - abs(seen.articulation_deg)) / (
@@ -215,24 +220,61 @@ class Steering:
         g = math.sqrt(2.0 * w * (self.lf + self.lr) * left / v)
         return math.copysign(min(math.degrees(g), self.gamma_max), psi)
 
-    def _return_articulation(
-        self, leg: Leg, course: Course, x: float, zr: float, th: float, dt: float
-    ) -> float:
-        """Leg-frame articulation (deg) towards the bank (phase 9), front frame heading."""
-        ap = self.p.approach
-        machine_error = math.degrees(geometry.HALF_PI - th)
-        k_heading = ap.heading_gain
-        if abs(machine_error) <= ap.final_heading_band:
-            return k_heading * machine_error
-        if self.p.path_control.enabled and course.plan is not None:
-            return self._follow_plan(course, x, zr, th, dt)
-        path = estimation.path_to_receiver(x, zr, th, leg.b)
-        if not path.exists:
-            return clip(k_heading * machine_error, -self.gamma_max, self.gamma_max)
-        if path.straight > ap.steer_lead:
+    def bank_articulation(self, leg: Leg, seen: MachineState) -> float:
+        """Leg-frame articulation (deg) while rolling into the pile (phase 10): the
+        terminal rule on the whole machine's heading (:meth:`square_up`), which takes the
+        articulation out as the machine comes square to the bank; too close to the pile
+        to move onto the bank line any more."""
+        _x, _s_left, th = self.machine_pose(leg, seen)
+        limit = self.straightenable(leg, seen)
+        return clip(self.square_up(seen, geometry.HALF_PI - th), -limit, limit)
+
+    def pursue_line(self, leg: Leg, seen: MachineState) -> float:
+        """Leg-frame articulation (deg) onto the approach line x = b and along it (the
+        return leg's last part, phases 9 and 10): pure pursuit of the point on the line
+        ``return.look_ahead`` (plus ``return.look_ahead_time`` at the present speed) ahead
+        of the hinge, which moves along the whole machine's heading. The arc through that
+        point (curvature ``2 sin eta / D``, eta the angle from the heading to the point,
+        D its distance) flattens as the machine comes onto the line: it arrives on the
+        line, square, with the articulation out; the look-ahead keeps the steering's lag
+        (reaction time, articulation rate) from making it weave."""
+        r = self.p.return_
+        x, _s_left, th = self.machine_pose(leg, seen)
+        ahead = r.look_ahead + abs(seen.speed_mps) * r.look_ahead_time
+        target = math.atan2(ahead, x - leg.b)  # theta of the direction to the point
+        # near the pile, no steeper onto the line than the machine can still come
+        # square from before the bucket reaches the face (an S-bend at the turning limit)
+        cut = self.squarable(leg, seen)
+        target = clip(target, geometry.HALF_PI - cut, geometry.HALF_PI + cut)
+        eta = geometry.angle_difference(target, th)
+        dist = math.hypot(x - leg.b, ahead)
+        curvature = 2.0 * math.sin(eta) / dist
+        if abs(curvature) < 1e-9:
             return 0.0
-        r_c = path.r_c if path.straight == 0.0 else geometry.remaining_path(x, zr, th, leg.b)[0]
-        return math.degrees(geometry.articulation_for_radius(r_c, self.lf, self.lr))
+        gamma = math.degrees(geometry.articulation_for_radius(1.0 / curvature, self.lf, self.lr))
+        limit = min(self.gamma_max, self.straightenable(leg, seen))
+        return clip(gamma, -limit, limit)
+
+    def squarable(self, leg: Leg, seen: MachineState) -> float:
+        """The heading error (rad) from which the machine can still come square, turning
+        back at the articulation limit, before the bucket reaches the pile face: the
+        path left, after a reaction time at the present speed, over twice the tightest
+        radius (in and out of the turn)."""
+        k = self.p.knowledge
+        _x, z, _th = leg.pose(seen)
+        r = geometry.radius_for_articulation(math.radians(self.gamma_max), self.lf, self.lr)
+        left = z - k.bucket_reach - abs(seen.speed_mps) * self.p.style.reaction_time
+        return max(0.0, left) / (2.0 * r)
+
+    def straightenable(self, leg: Leg, seen: MachineState) -> float:
+        """The articulation (deg) the operator can still take out, after a reaction time
+        and at the articulation rate it knows, before the bucket reaches the pile face at
+        the present speed: never more articulated than that on the way in."""
+        k = self.p.knowledge
+        _x, z, _th = leg.pose(seen)
+        v = max(abs(seen.speed_mps), self.p.approach.creep_speed)
+        left = max(0.0, z - k.bucket_reach) / v - self.p.style.reaction_time
+        return k.articulation_rate * max(0.0, left)
 
 
 def _cap(gamma: float, square: float) -> float:

@@ -3,8 +3,11 @@ and reversing (8), towards bank (9), retardation at bank (10).
 
 The same V-manoeuvre as the outbound leg in the mirrored frame (:mod:`operator_ecu.leg`):
 reverse on the mirrored Eq. 5 arc, lower the bucket to carry height once clear of the
-receiver, estimate (mirrored) when the remaining path suffices for the lowering, shift,
-approach the bank by the mirrored Eq. 8, and roll into the pile with the bucket flat.
+receiver, estimate (mirrored) when the remaining path suffices for the lowering (or stop
+reversing once the forward arc begins to tighten again), shift while already steering
+into the turn, approach the bank by the mirrored Eq. 8 and then onto the bank line by a
+look-ahead point on it, square and straight ``return.final_straight`` before phase 10,
+and roll into the pile with the bucket flat, squaring the whole machine.
 """
 
 from __future__ import annotations
@@ -30,11 +33,23 @@ class LeavingReceiver(PhaseUnit):
     """7: reverse, lower the bucket once clear, mirrored Eq. 5 arc.
 
     Left (phase 8) once past the bank line z = a, when the straight-first Eq. 8-11 path to
-    the bank is achievable and long enough for lowering to carry height at the current
-    lowering/driving ratio (the estimation routine, mirrored).
+    the bank (the line where phase 10 begins) is achievable and long enough for lowering
+    to carry height at the current lowering/driving ratio (the estimation routine,
+    mirrored), or once that path's arc, drivable at the articulation limit, begins to
+    tighten again (:meth:`closing`).
     """
 
     phase = Phase.P7_LEAVING_RECEIVER
+
+    def __init__(
+        self,
+        op: Context,
+        t_s: float,
+        seen: MachineState | None = None,
+        interrupted: Unit | None = None,
+    ) -> None:
+        super().__init__(op, t_s, seen, interrupted)
+        self.widest = 0.0  # m, the widest r_c of the path to the bank seen so far
 
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
         op = self.op
@@ -69,11 +84,28 @@ class LeavingReceiver(PhaseUnit):
         op.last_estimate = est
         if est.ready:
             return c, "return_path_suffices_for_lowering"
+        if self.closing(est.path):
+            return c, "return_path_suffices_for_lowering"
         return c, None
+
+    def closing(self, path: estimation.PathToReceiver) -> bool:
+        """True once the forward arc to the bank, drivable at the articulation limit, has
+        begun to tighten again: reversing on would only make it tighter (the reversing
+        turned late: the planned arc was never reached). The operator then goes forward
+        on the widest arc it will get, and lowers on the way (phase 9 lowers to the
+        digging pose)."""
+        drivable = self.op.r_min / self.p.perception.radius_margin  # at the very limit
+        if not path.exists:
+            return self.widest >= drivable
+        if path.r_c > self.widest:
+            self.widest = path.r_c
+            return False
+        return self.widest >= drivable and path.r_c < self.widest - self.p.return_.closing_margin
 
 
 class RetardationAndReversing(PhaseUnit):
-    """8: brake, articulation to zero, then (once slow enough: sub-state) forward."""
+    """8: brake, articulation to zero, then (once slow enough: sub-state) forward, steering
+    into the turn towards the bank."""
 
     phase = Phase.P8_RETARDATION_AND_REVERSING
 
@@ -92,15 +124,21 @@ class RetardationAndReversing(PhaseUnit):
         if not self.shifted and abs(s.speed_mps) <= r.shift_speed:
             self.shifted = True
         lift, tilt = lower_to_carry(self.op, s, True)
+        gamma = 0.0
         if self.shifted:
             throttle, brake, direction = self.skills.engine_throttle(), 0.0, 1
+            # slow enough: the operator already steers into the turn towards the bank (the
+            # articulation phase 9 will want), so that the turn does not begin late
+            op = self.op
+            course = op.steering.plan_course(op.leg, s)
+            gamma = op.leg.steer_sign * op.steering.approach_articulation(op.leg, course, s, dt)
         else:
             throttle, brake, direction = 0.0, r.brake, -1
         c = Controls(
             throttle=throttle,
             brake=brake,
             direction=direction,
-            steering=self.skills.steer(s, 0.0),
+            steering=self.skills.steer(s, gamma),
             lift=lift,
             tilt=tilt,
         )
@@ -125,8 +163,8 @@ class TowardsBank(PhaseUnit):
         op = self.op
         r = self.p.return_
         # a tight turn onto the bank line is driven slowly (as towards the receiver)
-        speed = op.steering.unwind_speed(op.leg, s)
-        speed = min(max(speed, self.p.filling.entry_speed), r.max_speed)
+        speed = op.steering.unwind_speed(op.leg, s, op.steering.final_straight(op.leg))
+        speed = min(max(speed, self.p.approach.creep_speed), r.max_speed)
         throttle, brake = self.skills.drive(s.speed_mps, speed)
         gamma = op.steering.approach_articulation(op.leg, self.course, s, dt)
         c = Controls(
@@ -144,7 +182,8 @@ class TowardsBank(PhaseUnit):
 
 
 class RetardationAtBank(PhaseUnit):
-    """10: roll into the pile at entry speed, bucket flat on the ground."""
+    """10: roll into the pile at entry speed, bucket flat on the ground, the whole machine
+    squared to the bank (:meth:`operator_ecu.steering.Steering.bank_articulation`)."""
 
     phase = Phase.P10_RETARDATION_AT_BANK
 
@@ -152,12 +191,13 @@ class RetardationAtBank(PhaseUnit):
         r = self.p.return_
         f = self.p.filling
         throttle, brake = self.skills.drive(s.speed_mps, f.entry_speed)
-        heading = -self.p.approach.heading_gain * s.theta_deg
+        op = self.op
+        gamma = op.leg.steer_sign * op.steering.bank_articulation(op.leg, s)
         c = Controls(
             throttle=throttle,
             brake=brake,
             direction=1,
-            steering=self.skills.steer(s, heading),
+            steering=self.skills.steer(s, gamma),
             lift=self.skills.lift_to(s, r.dig_height),
             tilt=self.skills.tilt_to(s, r.dig_angle),
         )
