@@ -172,7 +172,6 @@ class ApproachParams(Section):
     stop_distance: float = param("m")
     safe_distance: float = param("m")
     heading_gain: float = param("deg/deg")
-    final_heading_band: float = param("deg")
     terminal_band: float = param("deg")
     square_tolerance: float = param("deg")
     final_straight: float = param("m")
