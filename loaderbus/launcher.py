@@ -38,6 +38,7 @@ import can
 
 from bus import transports
 from bus.codec import Parser
+from bus.j1939 import is_network_frame
 from bus.lifecycle import child_env
 from bus.mcaplog.reader import DecodedLog, load_log
 from bus.secoc import load_key
@@ -224,6 +225,8 @@ class _Monitor(can.Listener):
         self.phase = "-"
 
     def on_message_received(self, msg: can.Message) -> None:
+        if is_network_frame(msg):  # claims, requests, TP: not the cycle's progress
+            return
         name = self.parser.update(time.monotonic_ns(), msg)
         if name == "OPERATOR_STATUS":
             v = self.parser.values(name)

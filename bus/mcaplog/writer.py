@@ -38,6 +38,7 @@ from mcap.writer import CompressionType, Writer
 
 import dbc
 from bus.codec import Parser
+from bus.j1939 import is_network_frame
 from bus.mcaplog.reader import Contents, database_from_text, read_contents, stored_dbc_text
 from bus.mcaplog.schema import (
     CONFIG_ATTACHMENT,
@@ -79,7 +80,8 @@ class WriterStats:
     frames: int = 0  # raw frames written
     decoded: int = 0  # decoded records written (frames the codec accepted)
     rejected: int = 0  # frames of a DBC message the codec refused (length, CRC, counter)
-    unknown: int = 0  # frames whose id is not in the DBC
+    unknown: int = 0  # frames whose id is not in the DBC (J1939 network frames aside)
+    network: int = 0  # J1939 network management (claims, requests, TP): kept raw only
     flushes: int = 0
     per_message: dict[str, int] = field(default_factory=dict)
 
@@ -89,6 +91,7 @@ class WriterStats:
             "decoded": self.decoded,
             "rejected": self.rejected,
             "unknown": self.unknown,
+            "network": self.network,
             "flushes": self.flushes,
             "per_message": dict(self.per_message),
         }
@@ -343,7 +346,10 @@ class McapLogWriter(can.Listener):
         self.stats.frames += 1
         decoder = self._decoders.get(frame_key(msg.arbitration_id, msg.is_extended_id))
         if decoder is None:
-            self.stats.unknown += 1
+            if is_network_frame(msg):
+                self.stats.network += 1
+            else:
+                self.stats.unknown += 1
         elif not (msg.is_error_frame or msg.is_remote_frame):
             name = self._parser.update(t_ns, msg)
             if name is None:

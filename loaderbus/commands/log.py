@@ -213,7 +213,8 @@ def _finish(writer: McapLogWriter, output: Path) -> None:
     log.info("log %s: %s", output, json.dumps(stats.as_dict()))
     print(
         f"loaderbus log: {stats.frames} frames ({stats.decoded} decoded, "
-        f"{stats.rejected} rejected, {stats.unknown} unknown id) in {output}",
+        f"{stats.rejected} rejected, {stats.unknown} unknown id, {stats.network} J1939 "
+        f"network) in {output}",
         file=sys.stderr,
     )
 
