@@ -387,6 +387,9 @@ class NetworkLayer:
         #: on-change DM1 last went.
         self._dm1_names = [n for n in self._sent if is_dm1(self.db, n)]
         self._dm1_sent: dict[str, frozenset[tuple[int, int]]] = {}
+        #: DM1s that could not go this tick (their BAM would start while one from their
+        #: address is still going): their change is not sent yet
+        self._dm1_unsent: set[str] = set()
         self._dm1_change_s: dict[tuple[str, tuple[int, int]], float] = {}
         self.lost: set[str] = set()
         #: Addresses other nodes claimed: address -> NAME.
@@ -419,7 +422,10 @@ class NetworkLayer:
                 return []
             if type(values) is Dm1Values and len(values.faults) > 1:
                 payload = dm1_payload(values.faults, self.db)
-                return self.send_long(where[0], where[1], payload, t_s)
+                frames = self.send_long(where[0], where[1], payload, t_s)
+                if not frames and name in self._dm1_names:
+                    self._dm1_unsent.add(name)
+                return frames
         return [packer.pack(name, values, timestamp=t_s)]
 
     def dm1_on_change(
@@ -428,9 +434,12 @@ class NetworkLayer:
         """The DM1 messages to send now besides those ``due``: J1939-73 sends a DM1 when
         a DTC becomes active or inactive, not only on its 1 s cycle, and at most one state
         change per DTC a second (a DTC that flickers faster waits for the next allowed
-        tick or the cycle; another DTC's change goes at once)."""
+        tick or the cycle; another DTC's change goes at once). A DM1 that goes by BAM waits
+        while a BAM from its address is still going (J1939-21: one at a time), and its
+        change counts as sent only once it went."""
         due = set(due)
         out = []
+        unsent, self._dm1_unsent = self._dm1_unsent, set()
         for name in self._dm1_names:
             v = values.get(name)
             if type(v) is not Dm1Values:
@@ -438,12 +447,18 @@ class NetworkLayer:
             now = frozenset((f.spn, f.fmi) for f in v.faults)
             before = self._dm1_sent.get(name, now)
             changed = now ^ before
+            busy = len(v.faults) > 1 and self._sent[name][0] in self._out
             if name in due:
-                self._note_dm1(name, now, changed, t_s)
-            elif changed and any(
-                t_s - self._dm1_change_s.get((name, dtc), -DM1_CHANGE_INTERVAL_S)
-                >= DM1_CHANGE_INTERVAL_S - 1e-9
-                for dtc in changed
+                if name not in unsent:
+                    self._note_dm1(name, now, changed, t_s)
+            elif (
+                changed
+                and not busy
+                and any(
+                    t_s - self._dm1_change_s.get((name, dtc), -DM1_CHANGE_INTERVAL_S)
+                    >= DM1_CHANGE_INTERVAL_S - 1e-9
+                    for dtc in changed
+                )
             ):
                 out.append(name)
                 self._note_dm1(name, now, changed, t_s)

@@ -628,3 +628,36 @@ def test_dm1_goes_on_a_change_of_a_dtc_at_most_once_a_second_per_dtc_besides_its
         (80, [lost]),  # active at 75, a second after its change went out (tick 30)
         (100, [lost]),  # the cycle
     ]
+
+
+def test_a_dm1_change_during_a_bam_goes_once_the_bam_is_done() -> None:
+    """A third DTC becomes active while the BAM of the first two is still going: its DM1
+    cannot start a second BAM from that address (J1939-21), so it waits, and goes as soon
+    as the first BAM ends, not on the next 1 s cycle (nor never, for a short fault)."""
+    db = contract.load_database()
+    net = j1939.NetworkLayer(["VEHICLE"], db)
+    packer = Packer(db)
+    two = dm1_values([Dtc.CONTROLS_LOST.fault(), Dtc.RECEIVER_COLLISION.fault()])
+    three = dm1_values([*two.faults, Dtc.OPERATOR_RESTARTED.fault()])
+    name = "DM1_VEHICLE"
+    sent: list[tuple[float, int]] = []  # (time, DTCs) of each BAM started
+
+    def send(values: Any, t: float) -> None:
+        for frame in net.frames_of(packer, name, values, t):
+            if j1939.pgn_of(frame.arbitration_id) == j1939.PGN_TP_CM:
+                sent.append((t, len(values.faults)))
+
+    send(two, 0.0)  # its cycle: the BAM of two DTCs starts
+    assert net.dm1_on_change({name: two}, [name], 0.0) == []
+    t, period = 0.0, 0.02
+    while t < 0.9:  # ticks of 20 ms, the BAM's packets going out 50 ms apart
+        t = round(t + period, 6)
+        net.due(t)
+        for extra in net.dm1_on_change({name: three}, [], t):
+            send(three, t)
+            assert extra == name
+    assert sent[0] == (0.0, 2)
+    assert len(sent) == 2 and sent[1][1] == 3
+    # the BAM of two DTCs has 2 packets after its TP.CM, 50 ms apart: it ends by 0.1 s
+    assert 0.1 <= sent[1][0] <= 0.1 + period + 1e-9
+    assert net.stats.bam_skipped == 0
