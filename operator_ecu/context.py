@@ -54,8 +54,12 @@ class Context:
             * p.perception.radius_margin
         )
         self.rated = k.rated_payload
-        self.dump_height = workplace.receiver_height + k.dump_clearance
-        self.steering = Steering(p, self.dump_height)
+        # high enough to tilt out fully over the side board (within the lift's reach), and
+        # the height at which a tilted-back bucket clears it (the stop line over the body)
+        reach = k.max_bucket_height - st.lift_deadband
+        self.dump_height = min(workplace.receiver_height + k.dump_clearance, reach)
+        self.carry_height = min(workplace.receiver_height + k.carry_clearance, self.dump_height)
+        self.steering = Steering(p, self.carry_height)
         self.cycles_target = p.session.cycles
         self.end_stops = EndStops(p)
         # working memory

@@ -76,6 +76,7 @@ class KnowledgeParams(Section):
     hinge_to_rear_axle: float = param("m")
     rated_payload: float = param("kg")
     dump_clearance: float = param("m")
+    carry_clearance: float = param("m")
     bucket_width: float = param("m")
     bucket_reach: float = param("m")
     rollback_angle: float = param("deg")

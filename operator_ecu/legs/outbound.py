@@ -29,7 +29,8 @@ def lift_up(op: Context, s: MachineState, remaining: float | None = None) -> flo
     reaches dump height near the end of the path instead of being carried high all the
     way. While reversing (phases 2-3) the paper's operator lifts all the time: the
     estimation routine judges the reversing point on the height reached."""
-    target = op.dump_height + op.p.approach.lift_overshoot
+    # a little above dump height, never above the height the operator knows is the top
+    target = min(op.dump_height + op.p.approach.lift_overshoot, op.p.knowledge.max_bucket_height)
     if s.bucket_height_m >= target:
         return 0.0
     ratio = op.ratio.ratio(s.speed_mps)
@@ -43,7 +44,9 @@ def lift_up(op: Context, s: MachineState, remaining: float | None = None) -> flo
 
 def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
     """The estimation routine on the path the approach will steer: the hinge on the whole
-    machine's heading to where it is square, then the final straight."""
+    machine's heading to where it is square, then the final straight. The lift it judges
+    is to the carry height (the bucket clears the side board): the rest to dump height is
+    lifted on the approach, paced by :func:`lift_up`, or in 5a."""
     ap = op.p.approach
     x, z, th = op.steering.machine_pose(op.leg, s, ap.stop_distance)
     est = estimation.estimate(
@@ -57,7 +60,7 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
         if abs(s.speed_mps) >= op.p.estimation.min_speed
         else None,
         height=s.bucket_height_m,
-        dump_height=op.dump_height,
+        dump_height=op.carry_height,
         margin=op.p.estimation.margin,
     )
     op.last_estimate = est
