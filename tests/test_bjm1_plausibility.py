@@ -72,9 +72,15 @@ def test_an_impostors_bjm1_moves_no_bucket_and_is_reported() -> None:
     attacked = dict(heights)
     during = [k for k in attacked if ATTACK.start <= k <= ATTACK.stop + 5]
     assert calm[ATTACK.start] > 1.0, "the bucket was not raised: not a test of lowering it"
-    # the bucket stays where the operator keeps it (its lever is neutral here: held)
-    worst = max(abs(attacked[k] - calm[k]) for k in during)
-    assert worst < 0.03, f"the impostor moved the bucket by {worst:.3f} m"
+    # "lower fully" never lowers it: while BJM1 disagrees with its echo both levers are
+    # held neutral, so the bucket holds where it was (the operator may be lifting it on
+    # the approach meanwhile: that lift waits, it is not the impostor's to give)
+    start = attacked[ATTACK.start]
+    lowest = min(attacked[k] for k in during)
+    assert lowest > start - 0.03, f"the impostor lowered the bucket by {start - lowest:.3f} m"
+    held = [attacked[k] for k in during if k >= ATTACK.start + 5]
+    assert max(held) - min(held) < 0.03, "the bucket moved while the levers were held"
+    assert max(attacked[k] - calm[k] for k in during) < 0.03  # never above the operator's
     # BJM1_IMPLAUSIBLE in DM1_IMPLEMENT during the attack, never without it, cleared after
     bad = int(Dtc.BJM1_IMPLAUSIBLE)
     assert not [k for k, spns in calm_dm1 if bad in spns]
