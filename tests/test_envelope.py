@@ -103,6 +103,9 @@ def test_every_point_of_the_envelope_completes_its_cycle_into_the_truck(
     assert c.payload_t > 0.8 * cfg["operator"]["filling"]["full_fraction"] * 7.8 * 0.9
     assert c.spilled_kg < 0.05 * 1000.0 * c.payload_t
     assert c.arrival is not None and abs(c.arrival.z_m - 1.5) < 2.5
+    # points 3 and 4 (the harmony diagram, emptying) hold at every point of the grid
+    misses = check_cycle(c, cfg, last=True)
+    assert [m for m in misses if m[:2] in ("3:", "4:")] == []
 
 
 def test_the_grid_covers_the_envelope() -> None:
@@ -119,9 +122,7 @@ def test_over_the_bus_a_corner_gives_what_the_bus_less_master_gives() -> None:
 @pytest.mark.parametrize("sets", [(), ("layout.b=14",), ("layout.a=16", "layout.b=18")])
 def test_points_1_to_4_hold_on_the_default_machine(sets: tuple[str, ...]) -> None:
     summary, cfg = run_point(sets, cycles=1)
-    misses = check_cycle(summary.cycles[0], cfg, last=True)
-    # point 3's "dump height in the last 30 %" is not met yet (README: the envelope)
-    assert [m for m in misses if not m.startswith("3: dump height")] == []
+    assert check_cycle(summary.cycles[0], cfg, last=True) == []
 
 
 def test_a_truck_above_the_dump_clearance_is_refused_before_the_run() -> None:

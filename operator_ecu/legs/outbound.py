@@ -20,7 +20,8 @@ from operator_ecu.skills import clip
 
 
 def lift_up(op: Context, s: MachineState, remaining: float | None = None) -> float:
-    """Lift towards dump height (full lever when rough), then hold.
+    """Lift towards dump height (full lever when rough), then hold; while reversing
+    (``remaining`` None), to the carry height only.
 
     With ``remaining`` (the path still to drive to the stop line, m; phase 5) the lift is
     paced (the harmony diagram's ideal, paper Fig. 4): the lever is held back while the
@@ -28,9 +29,14 @@ def lift_up(op: Context, s: MachineState, remaining: float | None = None) -> flo
     of the outbound path, at the lifting/driving ratio at full lever, so that the bucket
     reaches dump height near the end of the path instead of being carried high all the
     way. While reversing (phases 2-3) the paper's operator lifts all the time: the
-    estimation routine judges the reversing point on the height reached."""
+    estimation routine judges the reversing point on the height reached. It lifts to the
+    carry height there (the bucket clears the side board), which is what the estimation
+    judges; the rest is the approach's, paced: a fast lift carried on to dump height while
+    reversing would have the bucket high for more than half of the outbound path (issue
+    10, point 3: dump height within its last 30 %)."""
     # a little above dump height, never above the height the operator knows is the top
-    target = min(op.dump_height + op.p.approach.lift_overshoot, op.p.knowledge.max_bucket_height)
+    top = op.dump_height if remaining is not None else op.carry_height
+    target = min(top + op.p.approach.lift_overshoot, op.p.knowledge.max_bucket_height)
     if s.bucket_height_m >= target:
         return 0.0
     ratio = op.ratio.ratio(s.speed_mps)
@@ -167,13 +173,17 @@ class TowardsReceiver(PhaseUnit):
         ap = self.p.approach
         if not self.lift_resumed and s.speed_mps >= self.p.reversing.lift_speed:
             self.lift_resumed = True
-        throttle, brake = self.skills.drive(s.speed_mps, self.approach_speed(s))
+        speed = self.approach_speed(s)
+        throttle, brake = self.skills.drive(s.speed_mps, speed)
         gamma = op.steering.approach_articulation(op.leg, self.course, s, dt)
         lift = lift_up(op, s, self.remaining(s)) if self.lift_resumed else 0.0
         if lift > 0.0 and throttle == 0.0:
-            # lifting needs engine speed: the operator keeps the throttle and brakes instead
+            # lifting needs engine speed: the operator keeps the throttle and brakes
+            # instead, also where it would have let the machine roll at its speed (the
+            # throttle alone would drive it through the stop line)
             throttle = self.skills.engine_throttle()
-            brake = max(brake, self.p.retardation.brake) if brake > 0.0 else 0.0
+            if brake > 0.0 or s.speed_mps >= speed:
+                brake = max(brake, self.p.retardation.brake)
         c = Controls(
             throttle=throttle,
             brake=brake,
@@ -219,11 +229,16 @@ class TowardsReceiver(PhaseUnit):
         return c, None
 
     def remaining(self, s: MachineState) -> float:
-        """The path still to drive to the stop line (Eq. 8-11 from here), m."""
+        """The path still to drive to the stop line (Eq. 8-11 from here), m; once there is
+        no Eq. 8-11 path any more (squaring up on the last metres, or past the line), the
+        straight distance to the stop line of a bucket at dump height. (It was the whole
+        planned V's length, which kept a paced lift waiting to the very end: at a = 4,
+        b = 7 the last 0.7 m were lifted in 5a.)"""
         length = estimate(self.op, s).path.length
         if math.isfinite(length):
             return length
-        return self.op.leg.planned_length
+        _x, z, _th = self.op.leg.pose(s)
+        return max(0.0, z - self.p.approach.stop_distance)
 
     def approach_speed(self, s: MachineState) -> float:
         """Braking to the stop line at ``approach.decel``, within creep and travel speed;
