@@ -288,13 +288,25 @@ class ReversingSteer:
     """Real articulation (deg) while reversing away (phases 2, 2a, 7): the planned
     reversing radius (Eq. 5), then the bearing line once the loader aims at the leg's aim
     point (O on the line where the V ends, :mod:`operator_ecu.leg`; from then on, for this
-    leg)."""
+    leg). A limited V (no aim through O) reverses on the Eq. 1-2 arc planned again from
+    wherever the machine is, to end tangent to the forward arc at the turning limit; after
+    :meth:`replan` (phase 2a of a limited V), to a wider forward arc: reversing on along
+    a straight never widens the forward arc (with the paper's straight-first rule its
+    radius is that of the one circle touching the line and the receiver's approach line
+    at the square point), so a turn that ends a hair short of the limit would be reversed
+    along for ever."""
 
-    __slots__ = ("on_bearing_line", "steering")
+    __slots__ = ("on_bearing_line", "replanned", "steering")
 
     def __init__(self, steering: Steering) -> None:
         self.steering = steering
         self.on_bearing_line = False
+        self.replanned: float | None = None  # the forward arc replanned to, m
+
+    def replan(self, r_forward: float) -> None:
+        """From now on (this leg), reverse on the arc planned again from here to end
+        tangent to a forward arc of ``r_forward`` (m)."""
+        self.replanned = r_forward
 
     def articulation(self, leg: Leg, seen: MachineState) -> float:
         st = self.steering
@@ -310,14 +322,16 @@ class ReversingSteer:
             # limited: no aim through O; the reversing arc goes on until the forward arc
             # is achievable (the estimation routine ends phase 2)
             self.on_bearing_line = ahead >= geometry.bearing(x, z) - tol
-        if self.on_bearing_line:
+        if self.replanned is not None or (leg.limited and not self.on_bearing_line):
+            # the Eq. 1-2 path at the turning limit (or to the forward arc replanned to),
+            # planned again from here
+            r_b = leg.r_forward if self.replanned is None else self.replanned
+            r = geometry.reversing_radius_to_limit(x, z, th, leg.b - leg.aim_x, r_b)
+            gamma = 0.0 if r <= 0.0 else -math.degrees(st.articulation_for(r))
+        elif self.on_bearing_line:
             line = geometry.bearing(x, z)
             err = math.degrees(geometry.angle_difference(line, ahead))
             gamma = -pe.bearing_gain * err
-        elif leg.limited:
-            # the Eq. 1-2 path at the turning limit, planned again from here
-            r = geometry.reversing_radius_to_limit(x, z, th, leg.b - leg.aim_x, leg.r_forward)
-            gamma = 0.0 if r <= 0.0 else -math.degrees(st.articulation_for(r))
         else:
             gamma = -math.degrees(geometry.articulation_for_radius(leg.r_reverse, st.lf, st.lr))
         return leg.steer_sign * gamma

@@ -153,3 +153,30 @@ def test_a_bucket_dumped_half_past_the_bodys_end_spills_half() -> None:
     dropped = 7000.0 - plant.payload.bucket_kg
     assert dropped > 0.9 * 7000.0 and spilled + landed == pytest.approx(dropped, abs=1.0)
     assert spilled == pytest.approx(0.5 * dropped, rel=0.1)
+
+
+def test_a_limited_v_that_turns_a_hair_short_of_its_limit_does_not_reverse_for_ever() -> None:
+    """A limited V (no aim through O) reverses on an arc planned to end tangent to the
+    forward arc at the turning limit; where it ends a hair short of it, the estimation
+    found the arc not drivable while the steering held the machine straight, and phase 2a
+    reversed along that straight until the session gave up (found with bench/envelope.py
+    --random 40 --seed 4 --cycles 3: the third cycle). In 2a the reversing arc is planned
+    again to a wider forward arc."""
+    sets = (
+        "layout.a=6.67",
+        "layout.b=15.65",
+        "lift_control.scale=0.779",
+        "engine.torque_scale=0.956",
+        "chassis.articulation_max=38.9",
+        "knowledge.max_articulation=38.9",
+        "receiver.height=2.83",
+        "style.mode=rough",
+        "style.reaction_time=0.374",
+        "pile.density=2274",
+    )
+    summary, cfg = run_point(sets, cycles=3)
+    assert summary.end.reason == "finished", summary.end
+    assert len(summary.cycles) == 3
+    for c in summary.cycles:
+        assert not [m for m in check_cycle(c, cfg, last=True) if m.startswith("2:")]
+        assert sum(p.end_s - p.start_s for p in c.phases if p.name == "P2A_TURN_LIMITED") < 3.0

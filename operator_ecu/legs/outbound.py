@@ -109,6 +109,18 @@ class TurnLimited(LeavingBank):
 
     phase = Phase.P2A_TURN_LIMITED
 
+    def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
+        # a limited V's reversing arc is planned to end tangent to a forward arc at the
+        # very limit the estimation judges against: a hair short of it (the estimation
+        # judges the whole machine squared up at the stop line, the steering the front
+        # of the hinge), the machine would reverse straight on for ever. Once the
+        # estimation finds the arc not drivable, the operator plans the reversing arc
+        # again to a forward arc with the margin an Eq. 5-7 V must have
+        op = self.op
+        if op.leg.limited:
+            op.reversing.replan(op.r_min * self.p.perception.limit_margin)
+        return super().act(t_s, s, dt)
+
     def judge(self, est: estimation.LiftEstimate) -> str | None:
         return "r_c_achievable" if est.achievable else None
 
