@@ -14,6 +14,12 @@ keeps in mind over the cycle.
 ``passes`` buckets load it evenly (:meth:`dbc.workplace.Workplace.dump_position`, with
 the bucket width the operator knows; ``passes`` the session's cycles, or the receiver's).
 
+**Aim.** Each arrival shows the operator how far past the pass's dump position the bucket
+came to rest; it aims the next approach short by ``perception.aim_learning`` of that
+miss (learnt up to ``perception.aim_learning_limit``), so that a machine which always
+ends a little past its aim, the terminal squaring being tighter than the arc it ends,
+empties where it meant to. ``b_k`` stays the dump position (OPERATOR_STATUS.AimX).
+
 **Receiver capacity.** The operator knows the receiver's capacity and, from the weighing,
 what it has put in: the last bucket is filled only with what still fits, and the session
 ends when the receiver is full (``session.min_room`` of a rated bucket left).
@@ -69,6 +75,7 @@ class Context:
         self.ratio = estimation.LiftDriveRatio(est.window, est.min_speed, est.min_lever)
         self.leg_travel = 0.0  # m, travelled when the leg began
         self.last_estimate: estimation.LiftEstimate | None = None
+        self.aim_correction = 0.0  # m, how far short of b_k the approach aims
         self.b_k = self.dump_position(0)
         self.leg = self.outbound_leg()
         self.reversing = ReversingSteer(self.steering)
@@ -95,7 +102,8 @@ class Context:
         stop = ap.stop_distance
         line = stop + self.p.knowledge.hinge_to_front_axle + ap.final_straight
         margin = self.p.perception.limit_margin
-        return Leg.make(False, self.workplace.a, self.b_k, stop, line, self.r_min, margin)
+        b = self.b_k - self.aim_correction
+        return Leg.make(False, self.workplace.a, b, stop, line, self.r_min, margin)
 
     def return_leg(self) -> Leg:
         """Receiver to bank (mirrored), square on the bank line ``return.final_straight``
@@ -124,6 +132,15 @@ class Context:
     def count_cycle(self, t_s: float, seen: MachineState) -> None:
         """A cycle completes when its bucket has been emptied."""
         self.cycle_count += 1
+
+    def judge_arrival(self, t_s: float, seen: MachineState) -> None:
+        """How far past the dump position the machine arrived: aim the next pass short by
+        the share of it the operator learns (:attr:`aim_correction`)."""
+        pe = self.p.perception
+        limit = pe.aim_learning_limit
+        miss = max(-limit, min(limit, seen.x_m - self.b_k))
+        corrected = self.aim_correction + pe.aim_learning * miss
+        self.aim_correction = max(-limit, min(limit, corrected))
 
     def forget_lift_ratio(self, t_s: float, seen: MachineState) -> None:
         """The lift/drive ratio restarts from fresh samples."""

@@ -94,6 +94,8 @@ class PerceptionParams(Section):
     limit_margin: float = param("1")
     aim_tolerance: float = param("deg")
     bearing_gain: float = param("deg/deg")
+    aim_learning: float = param("1")
+    aim_learning_limit: float = param("m")
     engine_stopped_speed: float = param("rpm")
     hydraulics_engine_speed: float = param("rpm")
 

@@ -110,12 +110,14 @@ CYCLE: tuple[Edge, ...] = (
         P.P6_BUCKET_EMPTYING,
         "at_receiver_bucket_high",
         "at the receiver, bucket high enough",
+        actions=("judge_arrival",),
     ),
     Edge(
         P.P5_TOWARDS_RECEIVER,
         P.P5A_LIFT_AT_RECEIVER,
         "at_receiver_bucket_low",
         "at the receiver, bucket too low",
+        actions=("judge_arrival",),
     ),
     Edge(P.P5A_LIFT_AT_RECEIVER, P.P6_BUCKET_EMPTYING, "bucket_high_enough", "bucket high enough"),
     Edge(
