@@ -5,6 +5,8 @@ each cycle judged against points 1-5 from its frames; prints a table. Not a test
     .venv/bin/python bench/envelope.py --cycles 3 # with returns and steady figures
     .venv/bin/python bench/envelope.py --random 40 --seed 1 --cycles 2
                                                   # points drawn inside the whole envelope
+    .venv/bin/python bench/envelope.py --random 40 --set return.look_ahead=4
+                                                  # the same with a parameter changed
 """
 
 from __future__ import annotations
@@ -68,6 +70,13 @@ def main() -> None:
     ap.add_argument("--random", type=int, default=0, metavar="N", help="N random points")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="a parameter for every point, after the point's own (repeatable): to sweep one",
+    )
     args = ap.parse_args()
     if args.random:
         rng = random.Random(args.seed)
@@ -78,6 +87,7 @@ def main() -> None:
             [f"{k}={v}" for k, v in zip(keys, values, strict=True)]
             for values in itertools.product(*AXES.values())
         ]
+    points = [[*p, *args.set] for p in points]
     n_ok = 0
     with ProcessPoolExecutor(args.jobs) as pool:
         for misses, row in pool.map(judge, points, [args.cycles] * len(points)):
