@@ -189,17 +189,18 @@ class TowardsReceiver(PhaseUnit):
         throttle, brake = self.skills.drive(s.speed_mps, speed)
         gamma = op.steering.approach_articulation(op.leg, self.course, s, dt)
         lift = lift_up(op, s, self.remaining(s)) if self.lift_resumed else 0.0
+        direction = 1
         if lift > 0.0 and throttle == 0.0:
-            # lifting needs engine speed: the operator keeps the throttle and brakes
-            # instead, also where it would have let the machine roll at its speed (the
-            # throttle alone would drive it through the stop line)
+            # lifting needs engine speed where the operator would let the machine roll or
+            # brake: it keeps the throttle for the pump with the drive declutched (the
+            # brake pedal's declutch of a wheel loader), so that the throttle does not
+            # drive the machine through the stop line
             throttle = self.skills.engine_throttle()
-            if brake > 0.0 or s.speed_mps >= speed:
-                brake = max(brake, self.p.retardation.brake)
+            direction = 0
         c = Controls(
             throttle=throttle,
             brake=brake,
-            direction=1,
+            direction=direction,
             steering=self.skills.steer(s, op.leg.steer_sign * gamma),
             lift=lift,
         )
