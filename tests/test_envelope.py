@@ -200,3 +200,30 @@ def test_the_operator_learns_where_its_machine_arrives_and_fills_the_body_to_its
     blind, cfg = run_point(("perception.aim_learning=0",), cycles=4)
     offsets = [c.arrival.lateral_offset_m for c in blind.cycles if c.arrival is not None]
     assert min(offsets) > 0.3, offsets
+
+
+def test_lifting_on_the_last_metres_does_not_drive_the_machine_through_the_stop_line() -> None:
+    """The paced lift may still be lifting on the last metres, where the operator keeps
+    the throttle for the pump. With the drive engaged, that throttle drove the machine
+    0.6 m through its stop line (arrival at z 0.92 m) and into the side board when it
+    left (a collision, the session given up); the drive is declutched instead."""
+    sets = (
+        "layout.a=4.27",
+        "layout.b=14.15",
+        "lift_control.scale=0.356",
+        "engine.torque_scale=0.964",
+        "chassis.articulation_max=33.2",
+        "knowledge.max_articulation=33.2",
+        "receiver.height=2.83",
+        "style.mode=smooth",
+        "style.reaction_time=0.331",
+        "pile.density=2080",
+    )
+    summary, cfg = run_point(sets, cycles=2)
+    assert summary.end.reason == "finished", summary.end
+    stop = cfg["operator"]["approach"]["stop_distance"]
+    tolerance = cfg["operator"]["approach"]["arrival_tolerance"]
+    for c in summary.cycles:
+        assert c.arrival is not None
+        assert c.arrival.z_m >= stop - tolerance - 0.05, c.arrival
+        assert c.wait_at_receiver_s <= 2.0
