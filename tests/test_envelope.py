@@ -155,6 +155,33 @@ def test_a_bucket_dumped_half_past_the_bodys_end_spills_half() -> None:
     assert spilled == pytest.approx(0.5 * dropped, rel=0.1)
 
 
+def _drawn_point(
+    a: float,
+    b: float,
+    lift: float,
+    torque: float,
+    articulation: float,
+    board: float,
+    style: str,
+    reaction: float,
+    density: float,
+) -> tuple[str, ...]:
+    """A point as ``bench/envelope.py --random`` draws it (its parameters, in its order;
+    the articulation limit on the machine and in the operator's knowledge alike)."""
+    return (
+        f"layout.a={a}",
+        f"layout.b={b}",
+        f"lift_control.scale={lift}",
+        f"engine.torque_scale={torque}",
+        f"chassis.articulation_max={articulation}",
+        f"knowledge.max_articulation={articulation}",
+        f"receiver.height={board}",
+        f"style.mode={style}",
+        f"style.reaction_time={reaction}",
+        f"pile.density={density}",
+    )
+
+
 def test_a_limited_v_that_turns_a_hair_short_of_its_limit_does_not_reverse_for_ever() -> None:
     """A limited V (no aim through O) reverses on an arc planned to end tangent to the
     forward arc at the turning limit; where it ends a hair short of it, the estimation
@@ -162,18 +189,7 @@ def test_a_limited_v_that_turns_a_hair_short_of_its_limit_does_not_reverse_for_e
     reversed along that straight until the session gave up (found with bench/envelope.py
     --random 40 --seed 4 --cycles 3: the third cycle). In 2a the reversing arc is planned
     again to a wider forward arc."""
-    sets = (
-        "layout.a=6.67",
-        "layout.b=15.65",
-        "lift_control.scale=0.779",
-        "engine.torque_scale=0.956",
-        "chassis.articulation_max=38.9",
-        "knowledge.max_articulation=38.9",
-        "receiver.height=2.83",
-        "style.mode=rough",
-        "style.reaction_time=0.374",
-        "pile.density=2274",
-    )
+    sets = _drawn_point(6.67, 15.65, 0.779, 0.956, 38.9, 2.83, "rough", 0.374, 2274)
     summary, cfg = run_point(sets, cycles=3)
     assert summary.end.reason == "finished", summary.end
     assert len(summary.cycles) == 3
@@ -207,18 +223,7 @@ def test_lifting_on_the_last_metres_does_not_drive_the_machine_through_the_stop_
     the throttle for the pump. With the drive engaged, that throttle drove the machine
     0.6 m through its stop line (arrival at z 0.92 m) and into the side board when it
     left (a collision, the session given up); the drive is declutched instead."""
-    sets = (
-        "layout.a=4.27",
-        "layout.b=14.15",
-        "lift_control.scale=0.356",
-        "engine.torque_scale=0.964",
-        "chassis.articulation_max=33.2",
-        "knowledge.max_articulation=33.2",
-        "receiver.height=2.83",
-        "style.mode=smooth",
-        "style.reaction_time=0.331",
-        "pile.density=2080",
-    )
+    sets = _drawn_point(4.27, 14.15, 0.356, 0.964, 33.2, 2.83, "smooth", 0.331, 2080)
     summary, cfg = run_point(sets, cycles=2)
     assert summary.end.reason == "finished", summary.end
     stop = cfg["operator"]["approach"]["stop_distance"]
