@@ -61,10 +61,25 @@ def route(item: str, cfg: EffectiveConfig, sides: Sequence[str] = SIDES) -> tupl
         raise parameters.ConfigError(
             f"--set {item!r}: no section {first!r} in the {', '.join(sides)} parameters"
         )
+    # a section both sides have (e.g. emptying): the side whose section has the key
+    rest = key.split(".", 1)[1] if "." in key else ""
+    holders = [s for s in owners if _has(cfg.side(s)[first], rest)]
+    if len(holders) == 1:
+        return holders[0], item
     raise parameters.ConfigError(
         f"--set {item!r}: section {first!r} exists in {' and '.join(owners)}; "
         f"prefix it, e.g. {owners[0]}.{item}"
     )
+
+
+def _has(section: Any, path: str) -> bool:
+    """Whether the dotted ``path`` names a value in ``section`` (a nested mapping)."""
+    node = section
+    for part in path.split(".") if path else ():
+        if not isinstance(node, dict) or part not in node:
+            return False
+        node = node[part]
+    return bool(path)
 
 
 def apply_sets(cfg: EffectiveConfig, sets: Sequence[str]) -> EffectiveConfig:

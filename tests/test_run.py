@@ -234,3 +234,6 @@ def test_set_items_route_to_the_side_that_has_the_section() -> None:
     shared = next(s for s in cfg.plant if s in cfg.operator)
     with pytest.raises(ConfigError, match="prefix it"):
         route(f"{shared}.x=1", cfg)
+    # a section on both sides: the key decides where only one side has it
+    assert route("emptying.shakes_rough=0", cfg) == ("operator", "emptying.shakes_rough=0")
+    assert route("emptying.full_rate=3", cfg) == ("plant", "emptying.full_rate=3")
