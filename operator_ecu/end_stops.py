@@ -53,12 +53,17 @@ class LeverRelease:
         low_end: float = -math.inf,
         high_end: float = math.inf,
         retry_after: float = math.inf,
+        lever: float | None = None,
     ) -> float:
         """The lever to give for ``command`` when the function is at ``position``.
 
         ``low_end``/``high_end``: end positions known to the operator; a lever pushing
         towards an end already reached is released at once. ``retry_after``: a lever
         released because its function stalled is held again after that long.
+        ``lever``: where the hand has the lever now (None: where it was commanded); a
+        function is judged stalled only while the lever really pushes it, not while the
+        hand has yet to move it (a reversal waits a reaction time, a rough stroke its
+        dwell).
         """
         direction = (command > 0.0) - (command < 0.0)
         if direction != self._dir:
@@ -76,7 +81,8 @@ class LeverRelease:
             self._released = False  # try again
             self._t_ref, self._p_ref = t_s, position
             return command
-        if abs(position - self._p_ref) >= self.min_motion:
+        pushed = lever is None or (lever > 0.0) - (lever < 0.0) == direction
+        if not pushed or abs(position - self._p_ref) >= self.min_motion:
             self._t_ref, self._p_ref = t_s, position
         elif t_s - self._t_ref >= self.hold_time:
             self._released = True
@@ -103,14 +109,25 @@ class EndStops:
         self.lift.reset()
         self.tilt.reset()
 
-    def apply(self, t_s: float, c: Controls, s: MachineState, retry_after: float) -> Controls:
-        """``c`` with the lift and tilt levers released where their function has stopped."""
+    def apply(
+        self,
+        t_s: float,
+        c: Controls,
+        s: MachineState,
+        retry_after: float,
+        levers: tuple[float, float] | None = None,
+    ) -> Controls:
+        """``c`` with the lift and tilt levers released where their function has stopped;
+        ``levers``: where the hands have the lift and tilt levers now (see
+        :meth:`LeverRelease.apply`)."""
+        lift_now, tilt_now = (None, None) if levers is None else levers
         lift = self.lift.apply(
             t_s,
             c.lift,
             s.bucket_height_m,
             high_end=self.max_height,
             retry_after=retry_after,
+            lever=lift_now,
         )
         tilt = self.tilt.apply(
             t_s,
@@ -119,6 +136,7 @@ class EndStops:
             low_end=self.dump_angle,
             high_end=self.rollback_angle,
             retry_after=retry_after,
+            lever=tilt_now,
         )
         if lift == c.lift and tilt == c.tilt:
             return c

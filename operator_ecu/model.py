@@ -188,5 +188,7 @@ class OperatorModel:
         # in the pile a stalled function is the pile, not an end stop: pump the lever
         in_pile = machine.phase is Phase.P1_BUCKET_FILLING
         retry = self.p.filling.retry_time if in_pile else math.inf
-        self._commanded = op.hands.move(t_s, op.end_stops.apply(t_s, controls, seen, retry))
+        levers = (op.hands["lift"].position, op.hands["tilt"].position)
+        released = op.end_stops.apply(t_s, controls, seen, retry, levers)
+        self._commanded = op.hands.move(t_s, released)
         return self._commanded

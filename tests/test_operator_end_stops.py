@@ -28,3 +28,19 @@ def test_a_known_end_position_releases_at_once() -> None:
     assert g.apply(0.0, 1.0, 30.0, high_end=45.0) == 1.0
     assert g.apply(0.02, 1.0, 45.0, high_end=45.0) == 0.0
     assert g.apply(0.04, -1.0, 45.0, low_end=-45.0, high_end=45.0) == -1.0
+
+
+def test_a_function_is_not_judged_stalled_while_the_hand_has_yet_to_move_its_lever() -> None:
+    """A reversal waits a reaction time with the lever centred: the function stands
+    still, but not against a stop, and the lever must not be let go for it (it was, with
+    a reaction time above the hold time, and the shake's roll back never came)."""
+    g = LeverRelease(min_motion=0.5, hold_time=0.3)
+    # commanded +1 for 0.4 s while the hand still has the lever centred
+    for k in range(20):
+        assert g.apply(k * 0.02, 1.0, -40.0, lever=0.0) == 1.0
+    # the lever is pushed now: the function moves and keeps it ...
+    for k in range(20, 30):
+        assert g.apply(k * 0.02, 1.0, -40.0 + (k - 19) * 1.0, lever=1.0) == 1.0
+    # ... and a real stall, the lever pushed, still releases it after the hold time
+    out = [g.apply(k * 0.02, 1.0, -29.0, lever=1.0) for k in range(30, 60)]
+    assert 0.0 in out and 0.28 <= out.index(0.0) * 0.02 <= 0.34
