@@ -31,6 +31,7 @@ class Workplace:
     pile_repose_angle: float  # deg
     pile_height: float  # m
     pile_density: float  # kg/m^3
+    pile_sticky_fraction: float  # 1, share of a fill that clings until shaken loose
     start_x: float  # m, front axle x at the start (z = a)
     start_theta: float  # deg
     start_bucket_full: bool
@@ -71,6 +72,7 @@ class Workplace:
                 pile_repose_angle=float(v["pile"]["repose_angle"]),
                 pile_height=float(v["pile"]["height"]),
                 pile_density=float(v["pile"]["density"]),
+                pile_sticky_fraction=float(v["pile"]["sticky_fraction"]),
                 start_x=float(v["start"]["x"]),
                 start_theta=float(v["start"]["theta"]),
                 start_bucket_full=bool(v["start"]["bucket_full"]),
@@ -105,6 +107,11 @@ class Workplace:
         if self.passes < 1:
             raise parameters.ConfigError(
                 f"workplace: receiver.passes = {self.passes}: must be >= 1"
+            )
+        if not 0.0 <= self.pile_sticky_fraction < 1.0:
+            raise parameters.ConfigError(
+                f"workplace: pile.sticky_fraction = {self.pile_sticky_fraction:g}: "
+                "must be at least 0 and below 1"
             )
         if not 0 < self.pile_repose_angle < 90:
             raise parameters.ConfigError(

@@ -24,7 +24,9 @@ Per cycle (all SI, from the signals named in brackets):
   gained (PAYLOAD.ReceiverPayload increments);
 - ``spilled_kg``: what left the bucket (PAYLOAD.BucketPayload decrements) but did not
   reach the receiver (ReceiverPayload increments); ``full_throttle_s``: time with
-  MACHINE_CONTROLS.ThrottleRequest at its maximum;
+  MACHINE_CONTROLS.ThrottleRequest at its maximum; ``carried_back_kg``: what is still in
+  the bucket (PAYLOAD.BucketPayload) when the emptying (phase 6) ends, the carry-back
+  into the next fill (material that clings unless the bucket is shaken);
 - ``arrival`` also holds ``articulation_deg`` (VEHICLE_MOTION.ArticulationAngle),
   ``rear_theta_deg`` (rear frame heading, theta - articulation), ``speed_mps``, the pass's
   aim point ``aim_x_m`` (OPERATOR_STATUS.AimX, b_k) and ``lateral_offset_m`` (x - aim);
@@ -104,6 +106,7 @@ class CycleSummary:
     outbound_distance_m: float = math.nan  # leaving the bank to arrival
     lifted_at: float = math.nan  # share of it driven when the bucket reached arrival height
     emptying_s: float = 0.0  # phase 6
+    carried_back_kg: float = math.nan  # in the bucket when phase 6 ends
     bank_arrival: Pose | None = None  # pose on entering bucket filling after the return
     phases: list[PhaseSpan] = field(default_factory=list)
 
@@ -275,6 +278,7 @@ def _cycle(sig: _Signals, i: int, c0: float, c1: float, spans: list[PhaseSpan]) 
             analysis.wrap_deg(sig.theta.at(filling)),
             sig.articulation.at(filling),
         )
+    emptied_t = next((s.end_s for s in mine if s.name == analysis.EMPTYING), None)
     gained = analysis.positive_increments(sig.receiver, c0, c1)
     dropped = analysis.positive_increments(sig.bucket.map(-sig.bucket.v), c0, c1)
     return CycleSummary(
@@ -296,6 +300,7 @@ def _cycle(sig: _Signals, i: int, c0: float, c1: float, spans: list[PhaseSpan]) 
         outbound_distance_m=outbound,
         lifted_at=lifted,
         emptying_s=sum(s.end_s - s.start_s for s in mine if s.name == analysis.EMPTYING),
+        carried_back_kg=math.nan if emptied_t is None else sig.bucket.at(emptied_t),
         bank_arrival=bank,
         phases=mine,
     )

@@ -198,6 +198,12 @@ class EmptyingParams(Section):
     tilt: float = param("1")
     empty_fraction: float = param("1")
     edge_clearance: float = param("m")
+    shakes_rough: int = param("1", doc="shake pulses after tilting out, rough style")
+    shakes_smooth: int = param("1", doc="shake pulses after tilting out, smooth style")
+    shake_time: float = param("s")
+    extra_shakes: int = param("1", doc="shakes more when the bucket will not empty")
+    stream_window: float = param("s")
+    stream_end: float = param("1/s")
 
 
 @dataclass(frozen=True)

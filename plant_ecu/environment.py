@@ -34,6 +34,7 @@ class Site:
         "rx_max",
         "rx_min",
         "rz_min",
+        "sticky_fraction",
         "workplace",
     )
 
@@ -44,6 +45,7 @@ class Site:
         self.kp = (1.0 + math.sin(rep)) / (1.0 - math.sin(rep))
         self.pile_height = workplace.pile_height
         self.density = workplace.pile_density
+        self.sticky_fraction = workplace.pile_sticky_fraction
         self.rx_min = workplace.receiver_x_min
         self.rx_max = workplace.receiver_x_max
         self.rz_min = -workplace.receiver_width

@@ -113,7 +113,7 @@ class WheelLoader:
             ),
         )
         if wp.start_bucket_full:
-            self.payload.bucket_kg = self.payload.capacity_kg
+            self.payload.load(self.payload.capacity_kg)
         self.contact.place(self.kinematics.pose, self.implement.now)
 
     # ------------------------------------------------------------------ the wiring
@@ -234,16 +234,19 @@ class WheelLoader:
         beta = None if bucket_angle_deg is None else math.radians(bucket_angle_deg)
         self.implement.place(pin_height, beta)
         if payload_kg is not None:
-            self.payload.bucket_kg = _clamp(float(payload_kg), 0.0, self.payload.capacity_kg)
+            self.payload.load(_clamp(float(payload_kg), 0.0, self.payload.capacity_kg))
+        self.payload.settle()
         self.contact.place(pose, self.implement.now)
 
     def set_arm_length(self, length: float) -> None:
         """Set the lift cylinder length directly (clamped to its stroke); bench use."""
         self.implement.set_length(length)
+        self.payload.settle()
 
     def set_tilt(self, delta_deg: float) -> None:
         """Set the tilt (cylinder) angle directly (clamped to its stroke); bench use."""
         self.implement.set_tilt(math.radians(delta_deg))
+        self.payload.settle()
 
     def state(self) -> MachineState:
         eng = self.engine
@@ -339,6 +342,7 @@ class WheelLoader:
             "edge_z_m": edge_z,
             "edge_height_m": edge_y,
             "spilled_kg": self.payload.spilled_kg,
+            "stuck_kg": self.payload.stuck_kg,
             "fuel_used_kg": eng.fuel_used_g / 1000.0,
             "fuel_used_l": eng.fuel_used_g / 1000.0 / density,
             "distance_m": self.kinematics.distance,

@@ -190,6 +190,9 @@ class EmptyingParams(Section):
     full_rate_angle: float = param("deg")
     residual_mass: float = param("kg")
     full_rate: float = param("1/s")
+    tail_fraction: float = param("1")
+    release_acceleration: float = param("rad/s^2")
+    release_speed_change: float = param("rad/s")
 
 
 @dataclass(frozen=True)

@@ -333,19 +333,35 @@ def test_levers_move_like_a_human_no_chatter_no_quick_reversal(style: str) -> No
     _assert_safe(r)
     st = r.plan.params["style"]
     reaction = st["reaction_time"]
+    # the shakes of the emptying (phase 6) are a practised flick of the tilt lever, not a
+    # correction of what the operator saw: there, and only there, it reverses quickly
+    shaking = [p is Phase.P6_BUCKET_EMPTYING for p in r.phases]
+    t_rest = [t for t, sh in zip(r.t, shaking, strict=True) if not sh]
+    tilt_rest = [c.tilt for c, sh in zip(r.controls, shaking, strict=True) if not sh]
+    tilt_shaking = [c.tilt for c, sh in zip(r.controls, shaking, strict=True) if sh]
+    t_shaking = [t for t, sh in zip(r.t, shaking, strict=True) if sh]
+    assert reversals(t_shaking, tilt_shaking, reaction) >= 2  # once a cycle at least
     for lever in ("steering", "lift", "tilt"):
         values = [getattr(c, lever) for c in r.controls]
         assert any(v > 0 for v in values) and any(v < 0 for v in values)  # used both ways
-        assert reversals(r.t, values, reaction) == 0, lever
+        if lever == "tilt":
+            assert reversals(t_rest, tilt_rest, reaction) == 0, lever
+        else:
+            assert reversals(r.t, values, reaction) == 0, lever
     if style == "rough":  # on/off strokes: every position held at least the dwell
         for lever in ("throttle", "brake", "steering", "lift", "tilt"):
             values = [getattr(c, lever) for c in r.controls]
-            assert quick_changes(r.t, values, st["lever_dwell"]) == 0, lever
+            if lever == "tilt":
+                assert quick_changes(t_rest, tilt_rest, st["lever_dwell"]) == 0, lever
+            else:
+                assert quick_changes(r.t, values, st["lever_dwell"]) == 0, lever
     else:  # the hand's rate limit: no lever jumps
         for lever in ("steering", "lift", "tilt"):
             values = [getattr(c, lever) for c in r.controls]
             dt = r.t[1] - r.t[0]
-            steps = [abs(b - a) for a, b in itertools.pairwise(values)]
+            pairs = zip(itertools.pairwise(values), itertools.pairwise(shaking), strict=True)
+            # the shake's flick (phase 6, above) is the one jump of the tilt lever
+            steps = [abs(b - a) for (a, b), sh in pairs if not (lever == "tilt" and any(sh))]
             # on the bus each position is rounded to its signal's resolution
             assert max(steps) <= st["lever_rate"] * dt + _lever_resolution(lever) + 1e-9, lever
 

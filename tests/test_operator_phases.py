@@ -28,9 +28,15 @@ class Script:
     """A scripted machine: a mutable MachineState and a clock."""
 
     def __init__(self, sets: Sequence[str] = (), wp_sets: Sequence[str] = ()) -> None:
-        # the decisions themselves: no reaction time, no dwell of the hands (tested apart)
+        # the decisions themselves: no reaction time, no dwell of the hands, no shaking
+        # of the bucket after emptying (each tested apart)
         self.params = load_operator(
-            sets=["style.reaction_time=0.0", "style.lever_dwell=0.0", *sets]
+            sets=[
+                "style.reaction_time=0.0",
+                "style.lever_dwell=0.0",
+                "emptying.shakes_rough=0",
+                *sets,
+            ]
         )
         self.wp = load_workplace(sets=wp_sets)
         self.model = OperatorModel(self.params, self.wp)
@@ -392,6 +398,32 @@ def test_emptying_then_cycle_counted_and_leaving_receiver() -> None:
     assert sc.model.cycle_count == 1
     assert sc.model.status.cycle_count == 1
     assert sc.model.status.phase == "P7_LEAVING_RECEIVER"
+
+
+def test_tilted_out_the_rough_style_shakes_the_bucket_before_leaving() -> None:
+    sc = Script(sets=["emptying.shakes_rough=2"])
+    shake_time = sc.params["emptying"]["shake_time"]
+    sc.to_emptying()
+    assert sc.step().tilt == -1.0
+    # at the dump stop, the loose material gone: roll back, dump again, twice
+    stop = sc.params["knowledge"]["dump_angle"]
+    sc.set(bucket_payload_kg=100.0, bucket_angle_deg=stop)
+    for _ in range(2):
+        c = sc.step()
+        assert c.tilt == 1.0 and sc.phase is Phase.P6_BUCKET_EMPTYING
+        sc.set(bucket_angle_deg=stop + 8.0)
+        n = 0
+        while sc.step().tilt == 1.0:
+            n += 1
+            assert n * DT < shake_time + 2 * DT
+        assert sc.last.tilt == -1.0 and n * DT >= shake_time - DT
+        assert sc.phase is Phase.P6_BUCKET_EMPTYING
+        sc.stays(Phase.P6_BUCKET_EMPTYING, 5)  # on the way back to the stop
+        assert sc.last.tilt == -1.0
+        sc.set(bucket_angle_deg=stop)
+    sc.step()
+    assert sc.phase is Phase.P7_LEAVING_RECEIVER
+    assert sc.model.cycle_count == 1
 
 
 def test_cycles_target_finishes_after_emptying() -> None:
