@@ -218,6 +218,7 @@ class ReturnParams(Section):
     carry_height: float = param("m")
     dig_height: float = param("m")
     max_speed: float = param("m/s")
+    stop_decel: float = param("m/s^2")
 
 
 @dataclass(frozen=True)

@@ -232,3 +232,17 @@ def test_lifting_on_the_last_metres_does_not_drive_the_machine_through_the_stop_
         assert c.arrival is not None
         assert c.arrival.z_m >= stop - tolerance - 0.05, c.arrival
         assert c.wait_at_receiver_s <= 2.0
+
+
+def test_the_default_session_meets_points_1_to_5_in_every_cycle() -> None:
+    """Four passes onto the default truck, returns included (point 5: the bank reached
+    on its line, square, straight). The return judges its phase 8 where the machine will
+    stand once braked (``return.stop_decel``): judged where it was, the first return,
+    with the shaken emptying's timing, stopped past its forward arc and reached the bank
+    6.1 deg off square."""
+    summary, cfg = run_point((), cycles=4)
+    assert summary.end.reason == "finished", summary.end
+    n = len(summary.cycles)
+    assert n == 4
+    for i, c in enumerate(summary.cycles):
+        assert check_cycle(c, cfg, last=i == n - 1) == [], i

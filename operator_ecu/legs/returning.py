@@ -12,6 +12,8 @@ and roll into the pile with the bucket flat, squaring the whole machine.
 
 from __future__ import annotations
 
+import math
+
 from dbc.vectors import Controls, MachineState
 from operator_ecu import estimation
 from operator_ecu.context import Context
@@ -36,7 +38,8 @@ class LeavingReceiver(PhaseUnit):
     the bank (the line where phase 10 begins) is achievable and long enough for lowering
     to carry height at the current lowering/driving ratio (the estimation routine,
     mirrored), or once that path's arc, drivable at the articulation limit, begins to
-    tighten again (:meth:`closing`).
+    tighten again (:meth:`closing`). All judged where the machine will stand once braked
+    to the shift (``return.stop_decel``), not where it is.
     """
 
     phase = Phase.P7_LEAVING_RECEIVER
@@ -66,6 +69,10 @@ class LeavingReceiver(PhaseUnit):
             tilt=tilt,
         )
         x, z, th = op.leg.pose(s)
+        # judged where the machine will stand once braked to the shift (phase 8): it
+        # rolls on backwards along its heading meanwhile
+        d = s.speed_mps * s.speed_mps / (2.0 * r.stop_decel)
+        x, z = x + d * math.cos(th), z + d * math.sin(th)
         if x <= op.leg.b + self.p.estimation.pass_offset:
             return c, None
         # the estimation routine, mirrored: the remaining path must suffice for lowering
