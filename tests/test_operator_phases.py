@@ -460,8 +460,12 @@ def test_return_leg_phases_7_to_10_and_back_to_filling() -> None:
         f = 0.5 + 0.005 * i
         sc.set(x_m=xc * f, z_m=zc * f, theta_deg=90.0 - math.degrees(alpha2), speed_mps=-3.0)
         xl, zl, tl = leg.pose(sc.s)
+        # judged where the machine will stand once braked (return.stop_decel)
+        d = 3.0**2 / (2.0 * sc.params["return"]["stop_decel"])
+        xl, zl = xl + d * math.cos(tl), zl + d * math.sin(tl)
         path = estimation.path_to_receiver(xl, zl - leg.stop, tl, leg.b)
-        event = zl > leg.b and path.exists and path.r_c >= sc.model.r_min
+        offset = sc.params["estimation"]["pass_offset"]
+        event = xl > leg.b + offset and path.exists and path.r_c >= sc.model.r_min
         sc.step()
         assert (sc.phase is Phase.P8_RETARDATION_AND_REVERSING) == event
         if event:
