@@ -73,6 +73,10 @@ class Hand:
         """Sign of the present lever position (-1, 0, +1)."""
         return _sign(self.position)
 
+    def held_for(self, t_s: float) -> float:
+        """How long (s) the lever has been where it is at ``t_s``."""
+        return t_s - self._t_changed
+
     def force(self, t_s: float, position: float) -> float:
         """Put the lever at ``position`` now, whatever the rules say."""
         if position != self.position:

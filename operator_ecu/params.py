@@ -204,6 +204,8 @@ class EmptyingParams(Section):
     extra_shakes: int = param("1", doc="shakes more when the bucket will not empty")
     stream_window: float = param("s")
     stream_end: float = param("1/s")
+    shake_fraction: float = param("1")
+    carry_fraction: float = param("1")
 
 
 @dataclass(frozen=True)

@@ -4,13 +4,14 @@ The operator creeps to the dump line, lifts and tilts forward together while the
 cutting edge stays above the receiver's side board (a smooth hand feathers the last
 degrees). Tilted out fully (past half the known dump angle and tilting no further, at
 the stop or where the edge may go; or the bucket nearly empty), the style's
-``emptying.shakes_rough`` / ``shakes_smooth`` shakes follow: roll back for
+``emptying.shakes_rough`` / ``shakes_smooth`` shakes follow once the stream thins
+(below ``shake_fraction`` of rated payload): roll back for
 ``shake_time``, dump into the stop again, each a flick of the lever
 (:meth:`BucketEmptying._flick`), so that what clings to the bucket falls out. The
 bucket counts as emptied below ``emptying.empty_fraction`` of rated payload, or, tilted
 out, once the stream of material has stopped (less than ``stream_end`` of rated payload
 per second over ``stream_window``), with the shakes done; that completes the cycle. A
-bucket whose stream stopped with more than ``empty_fraction`` still in it (material
+bucket whose stream stopped with more than ``carry_fraction`` still in it (material
 that clings, carried back from pass to pass) is shaken once more, up to
 ``extra_shakes`` times, in either style.
 """
@@ -70,9 +71,11 @@ class BucketEmptying(PhaseUnit):
             return None
         return (p0 - payload) / (t_s - t0)
 
-    def _shake(self, t_s: float, s: MachineState, tilt: float, tilted_out: bool) -> float:
+    def _shake(
+        self, t_s: float, s: MachineState, tilt: float, flick: float, tilted_out: bool
+    ) -> float:
         """The tilt lever while shaking (``tilt``: the dump rule's, also what is given
-        when not shaking)."""
+        when not shaking; ``flick``: the dump rule's for a lever moved at once)."""
         if self.shakes_left <= 0:
             return tilt
         e = self.p.emptying
@@ -89,15 +92,17 @@ class BucketEmptying(PhaseUnit):
         # flick into the stop again, where the edge may go; back at the stop, the next
         back = s.bucket_angle_deg <= self._stop_deg + AT_STOP_DEG
         timed_out = self._stroke_s is not None and t_s - self._stroke_s > SHAKE_STROKE_S
-        if tilt == 0.0 or back or timed_out:
+        if flick == 0.0 or back or timed_out:
             self.shakes_left -= 1
             self._stroke = 1 if self.shakes_left > 0 else 0
+            if not self._stroke:  # the stream is judged afresh (a roll back paused it)
+                self._seen.clear()
             self._stroke_s, self._stop_deg = None, min(self._stop_deg, s.bucket_angle_deg)
             if self._stroke:
                 self._stroke_s = t_s
                 return self._flick(t_s, e.tilt)
             return tilt
-        return self._flick(t_s, tilt)
+        return self._flick(t_s, flick)
 
     def _flick(self, t_s: float, tilt: float) -> float:
         """A shake is a practised flick of the wrist, not a response to what is seen:
@@ -121,25 +126,30 @@ class BucketEmptying(PhaseUnit):
         lift = e.lift if s.bucket_height_m < k.max_bucket_height else 0.0
         # tilt forward while the bucket's cutting edge stays above the side board, also
         # for the stroke the hand needs to let go of the lever (the dump rate is known):
-        # a rough stroke's dwell; a smooth hand centring the lever from where it is
-        # (p / rate at a falling speed: 0.5 p^2 / rate), so that it feathers the last
-        # degrees instead of stopping a full stroke short
+        # a rough stroke's dwell (a lever held longer stops at once); a smooth hand
+        # centring the lever from where it is (p / rate at a falling speed: 0.5 p^2 /
+        # rate), so that it feathers the last degrees instead of stopping a stroke short
         edge_floor = op.workplace.receiver_height + e.edge_clearance
-        if self.skills.rough:
-            ahead = self.skills.stroke_time() * k.dump_rate
+        if self.skills.rough:  # a stroke begun lasts the dwell; one held that long, not
+            hand = op.hands["tilt"]
+            held = hand.position < 0.0 and hand.held_for(t_s) >= self.skills.stroke_time()
+            ahead = (FEATHER_S if held else self.skills.stroke_time()) * k.dump_rate
         else:
             p = min(0.0, op.hands["tilt"].position)  # dumping; a roll back carries none
             ahead = (0.5 * p * p * self.skills.stroke_time() + FEATHER_S) * k.dump_rate
         tilt = -e.tilt if op.edge_height(s, -ahead) > edge_floor else 0.0
+        flick = -e.tilt if op.edge_height(s, -FEATHER_S * k.dump_rate) > edge_floor else 0.0
         # tilted out: past half the dump angle and tilting no further (the edge's rule or
         # the stop); emptied: below empty_fraction, or tilted out and the stream stopped
         tipped = s.bucket_angle_deg < 0.5 * k.dump_angle
         tilted_out = tipped and (tilt == 0.0 or op.end_stops.tilt.released)
-        below = s.bucket_payload_kg <= e.empty_fraction * op.rated
-        stream = self._stream(t_s, s.bucket_payload_kg)
+        payload = s.bucket_payload_kg
+        below = payload <= e.empty_fraction * op.rated
+        stream = self._stream(t_s, payload)
         stopped = tilted_out and stream is not None and stream < e.stream_end * op.rated
         shaking = self.shakes_left > 0 or self._stroke != 0
-        if stopped and not below and not shaking and self.extra_left > 0:
+        clinging = payload > e.carry_fraction * op.rated
+        if stopped and clinging and not shaking and self.extra_left > 0:
             self.extra_left -= 1  # it will not come out: shake it once more
             self.shakes_left = 1
             self._seen.clear()
@@ -147,7 +157,9 @@ class BucketEmptying(PhaseUnit):
         if not self.skills.engine_ready(s):  # rev up first, then lift and dump
             lift, tilt = 0.0, 0.0
         else:
-            tilt = self._shake(t_s, s, tilt, tilted_out or below)
+            # the shakes once the stream thins (the loose material keeps falling first)
+            thinning = payload <= e.shake_fraction * op.rated
+            tilt = self._shake(t_s, s, tilt, flick, (tilted_out and thinning) or below)
         c = Controls(
             throttle=throttle,
             brake=brake,
