@@ -221,6 +221,9 @@ class ReturnParams(Section):
     dig_height: float = param("m")
     max_speed: float = param("m/s")
     stop_decel: float = param("m/s^2")
+    shunt_heading: float = param("deg")
+    shunt_speed: float = param("m/s")
+    shunt_distance: float = param("m")
 
 
 @dataclass(frozen=True)

@@ -246,3 +246,19 @@ def test_the_default_session_meets_points_1_to_5_in_every_cycle() -> None:
     assert n == 4
     for i, c in enumerate(summary.cycles):
         assert check_cycle(c, cfg, last=i == n - 1) == [], i
+
+
+def test_a_return_that_comes_in_off_square_backs_off_and_reaches_the_pile_square() -> None:
+    """A receiver near the bank (b below 11 m): the return's limited V leaves the last
+    approach too little room, and it came onto the bank line 10 deg off square. The
+    operator now backs off straight (``return.shunt_distance``) and comes in again: the
+    first return meets point 5; with the back-off disabled it does not."""
+    sets = _drawn_point(5.39, 8.84, 0.507, 0.923, 34.2, 2.55, "smooth", 0.352, 2097)
+    summary, cfg = run_point(sets, cycles=2)
+    assert summary.end.reason == "finished", summary.end
+    first = summary.cycles[0]
+    assert check_cycle(first, cfg, last=False) == []
+    bank = first.bank_arrival
+    assert bank is not None and abs(bank.theta_deg) <= 5.0
+    control, cfg0 = run_point((*sets, "return.shunt_heading=90"), cycles=2)
+    assert any(m.startswith("5:") for m in check_cycle(control.cycles[0], cfg0, last=False))

@@ -499,6 +499,64 @@ def test_return_leg_phases_7_to_10_and_back_to_filling() -> None:
     assert sc.phase is Phase.P1_BUCKET_FILLING
 
 
+def _to_retardation_at_bank(sc: Script, theta_deg: float) -> None:
+    """From emptying through the return to phase 10, entered on the bank line with the
+    (straight) machine at ``theta_deg`` to square."""
+    sc.to_leaving_receiver()
+    leg = sc.model.leg
+    sc.set(bucket_height_m=sc.params["return"]["carry_height"], speed_mps=-3.0)
+    for i in range(400):  # reverse out until the operator stops (phase 8)
+        sc.set(z_m=1.5 + 0.05 * i, x_m=leg.b + 0.02 * i, theta_deg=90.0 - 0.15 * i)
+        sc.step()
+        if sc.phase is Phase.P8_RETARDATION_AND_REVERSING:
+            break
+    assert sc.phase is Phase.P8_RETARDATION_AND_REVERSING
+    sc.set(speed_mps=0.3)
+    sc.step()
+    assert sc.phase is Phase.P9_TOWARDS_BANK
+    stop = sc.params["knowledge"]["bucket_reach"] + sc.params["return"]["retard_distance"]
+    sc.set(x_m=stop - 0.01, z_m=sc.wp.a, theta_deg=theta_deg, articulation_deg=0.0)
+    sc.set(speed_mps=1.0)
+    sc.step()
+    assert sc.phase is Phase.P10_RETARDATION_AT_BANK
+
+
+def test_coming_in_off_square_the_operator_backs_off_and_comes_in_again() -> None:
+    sc = Script()
+    _to_retardation_at_bank(sc, theta_deg=10.0)  # more than return.shunt_heading off
+    c = sc.step()
+    assert c.direction == 1 and c.brake > 0 and c.throttle == 0.0  # stop first
+    sc.set(speed_mps=0.0)
+    c = sc.step()
+    assert c.direction == -1 and c.throttle > 0  # back off, straight
+    dt = 0.02
+    backed = 0.0
+    x = sc.s.x_m
+    while sc.step().direction == -1:
+        assert sc.phase is Phase.P10_RETARDATION_AT_BANK
+        sc.set(speed_mps=-1.0, x_m=x + backed)
+        backed += 1.0 * dt
+        assert backed < sc.params["return"]["shunt_distance"] + 0.5
+        assert sc.last.steering == 0.0
+    assert backed >= sc.params["return"]["shunt_distance"] - 0.1
+    # in again, braking the reverse motion first, then forward towards the pile
+    assert sc.last.direction == 1 and sc.last.brake > 0
+    sc.set(speed_mps=0.5)
+    assert sc.step().direction == 1
+    assert sc.phase is Phase.P10_RETARDATION_AT_BANK
+    sc.set(x_m=sc.params["knowledge"]["bucket_reach"], theta_deg=0.0)
+    sc.step()
+    assert sc.phase is Phase.P1_BUCKET_FILLING
+
+
+def test_coming_in_square_the_operator_rolls_straight_into_the_pile() -> None:
+    sc = Script()
+    _to_retardation_at_bank(sc, theta_deg=2.0)  # within return.shunt_heading
+    for _ in range(50):
+        c = sc.step()
+        assert c.direction == 1 and sc.phase is Phase.P10_RETARDATION_AT_BANK
+
+
 def test_second_cycle_dumps_further_along_the_receiver() -> None:
     sc = Script()
     b0 = sc.model.dump_position(0)

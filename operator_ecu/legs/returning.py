@@ -15,11 +15,12 @@ from __future__ import annotations
 import math
 
 from dbc.vectors import Controls, MachineState
-from operator_ecu import estimation
+from operator_ecu import estimation, geometry
 from operator_ecu.context import Context
 from operator_ecu.legs.unit import PhaseUnit
 from operator_ecu.machine import Unit
 from operator_ecu.phases import Phase
+from operator_ecu.steering import Course
 
 
 def lower_to_carry(op: Context, s: MachineState, clear: bool) -> tuple[float, float]:
@@ -190,16 +191,78 @@ class TowardsBank(PhaseUnit):
 
 class RetardationAtBank(PhaseUnit):
     """10: roll into the pile at entry speed, bucket flat on the ground, the whole machine
-    squared to the bank (:meth:`operator_ecu.steering.Steering.bank_articulation`)."""
+    squared to the bank (:meth:`operator_ecu.steering.Steering.bank_articulation`).
+
+    Entered with the whole machine more than ``return.shunt_heading`` off square (the
+    pile too near to take it out rolling in), the operator first backs off (sub-states):
+    stops, reverses straight at ``return.shunt_speed`` for ``return.shunt_distance``,
+    stops, and drives in again as towards the bank (phase 9's steering onto the bank line
+    and square, on a course planned from there) until it is back at this phase's line,
+    then rolls in."""
 
     phase = Phase.P10_RETARDATION_AT_BANK
+
+    def __init__(
+        self,
+        op: Context,
+        t_s: float,
+        seen: MachineState | None = None,
+        interrupted: Unit | None = None,
+    ) -> None:
+        super().__init__(op, t_s, seen, interrupted)
+        self.backing = False  # the back-off (sub-state) under way
+        self.backed = 0.0  # m reversed in it
+        self.course: Course | None = None  # the re-approach after it (sub-state)
+        if seen is not None:
+            self.backing = abs(self._off_square(seen)) > math.radians(op.p.return_.shunt_heading)
+
+    def _off_square(self, s: MachineState) -> float:
+        """The whole machine's heading error to square on the bank (rad, leg frame)."""
+        _x, _s_left, th = self.op.steering.machine_pose(self.op.leg, s)
+        return geometry.angle_difference(geometry.HALF_PI, th)
+
+    def _back_off(self, s: MachineState, dt: float) -> Controls | None:
+        """The back-off's controls; None once it is over (far enough)."""
+        r = self.p.return_
+        if s.speed_mps < 0.0:
+            self.backed -= s.speed_mps * dt
+        if self.backed >= r.shunt_distance:
+            self.backing = False
+            self.course = self.op.steering.plan_course(self.op.leg, s)
+            return None
+        if s.speed_mps > self.p.reversing.forward_speed:  # still rolling in: stop first
+            throttle, brake, direction = 0.0, self.p.retardation.brake, 1
+        else:
+            throttle, brake = self.skills.drive(-s.speed_mps, r.shunt_speed)
+            direction = -1
+        return Controls(
+            throttle=throttle,
+            brake=brake,
+            direction=direction,
+            steering=self.skills.steer(s, 0.0),
+            lift=self.skills.lift_to(s, r.dig_height),
+            tilt=self.skills.tilt_to(s, r.dig_angle),
+        )
 
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
         r = self.p.return_
         f = self.p.filling
-        throttle, brake = self.skills.drive(s.speed_mps, f.entry_speed)
+        if self.backing:
+            backing = self._back_off(s, dt)
+            if backing is not None:
+                return backing, None
         op = self.op
-        gamma = op.leg.steer_sign * op.steering.bank_articulation(op.leg, s)
+        if s.speed_mps < -self.p.reversing.forward_speed:  # backed off: stop, then in
+            throttle, brake = 0.0, self.p.retardation.brake
+        else:
+            throttle, brake = self.skills.drive(s.speed_mps, f.entry_speed)
+        _x, z, _th = op.leg.pose(s)
+        if self.course is not None and z - op.leg.stop > 0.0:  # in again, as in phase 9
+            gamma = op.steering.approach_articulation(op.leg, self.course, s, dt)
+        else:
+            self.course = None
+            gamma = op.steering.bank_articulation(op.leg, s)
+        gamma *= op.leg.steer_sign
         c = Controls(
             throttle=throttle,
             brake=brake,
