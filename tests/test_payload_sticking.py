@@ -55,6 +55,17 @@ def _ramp_tilt(wl: WheelLoader, start: float, end: float, seconds: float) -> Non
         wl.step(C(throttle=1.0, tilt=start + (end - start) * i / n), TICK_S)
 
 
+def _tip_gently(wl: WheelLoader) -> None:
+    """Tilt out with a proportional lever and let it go before the dump stop (no jolt),
+    then wait 8 s: the loose material has long gone."""
+    _ramp_tilt(wl, 0.0, -1.0, 0.3)
+    while wl.state().bucket_angle_deg > -28.0:
+        wl.step(C(throttle=1.0, tilt=-1.0), TICK_S)
+    _ramp_tilt(wl, -1.0, 0.0, 0.3)
+    assert wl.state().bucket_angle_deg > -40.0  # short of the stop
+    wl.step(C(throttle=1.0), 8.0)
+
+
 def _bucket(wl: WheelLoader) -> float:
     return wl.state().bucket_payload_kg
 
@@ -67,13 +78,7 @@ def _conserved(wl: WheelLoader) -> float:
 def test_tipped_gently_the_clinging_share_stays_in_the_bucket(machine: MachineParams) -> None:
     wl, _ = _at_receiver(machine, 0.05)
     clinging = 0.05 * LOAD_KG
-    # tilt out with a proportional lever and let go before the dump stop: no jolt
-    _ramp_tilt(wl, 0.0, -1.0, 0.3)
-    while wl.state().bucket_angle_deg > -28.0:
-        wl.step(C(throttle=1.0, tilt=-1.0), TICK_S)
-    _ramp_tilt(wl, -1.0, 0.0, 0.3)
-    assert wl.state().bucket_angle_deg > -40.0  # short of the stop
-    wl.step(C(throttle=1.0), 8.0)  # the loose material has long gone
+    _tip_gently(wl)
     assert _bucket(wl) == pytest.approx(clinging, rel=0.02)
     assert wl.internals()["stuck_kg"] == pytest.approx(clinging, rel=0.02)
     assert _conserved(wl) == pytest.approx(LOAD_KG)
@@ -129,11 +134,7 @@ def test_jolts_with_the_bucket_rolled_back_release_nothing(machine: MachineParam
 
 def test_without_sticky_material_tipping_empties_the_bucket(machine: MachineParams) -> None:
     wl, _ = _at_receiver(machine, 0.0)
-    _ramp_tilt(wl, 0.0, -1.0, 0.3)
-    while wl.state().bucket_angle_deg > -28.0:
-        wl.step(C(throttle=1.0, tilt=-1.0), TICK_S)
-    _ramp_tilt(wl, -1.0, 0.0, 0.3)
-    wl.step(C(throttle=1.0), 8.0)
+    _tip_gently(wl)
     assert _bucket(wl) == 0.0
     assert wl.state().receiver_payload_kg == pytest.approx(LOAD_KG)
 
@@ -142,11 +143,7 @@ def test_clinging_material_is_carried_back_into_the_next_fill(machine: MachinePa
     """What stays in the bucket takes room from the next fill: a fill after a gentle
     tip holds no more than the heaped capacity in all."""
     wl, site = _at_receiver(machine, 0.1)
-    _ramp_tilt(wl, 0.0, -1.0, 0.3)
-    while wl.state().bucket_angle_deg > -28.0:
-        wl.step(C(throttle=1.0, tilt=-1.0), TICK_S)
-    _ramp_tilt(wl, -1.0, 0.0, 0.3)
-    wl.step(C(throttle=1.0), 8.0)
+    _tip_gently(wl)
     carried = _bucket(wl)
     assert carried == pytest.approx(0.1 * LOAD_KG, rel=0.02)
     capacity = machine.bucket.heaped_capacity * site.pile_density
