@@ -224,6 +224,7 @@ class ReturnParams(Section):
     shunt_heading: float = param("deg")
     shunt_speed: float = param("m/s")
     shunt_distance: float = param("m")
+    shunts: int = param("1", doc="back-offs at most before the pile, per return")
 
 
 @dataclass(frozen=True)

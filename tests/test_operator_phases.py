@@ -549,6 +549,38 @@ def test_coming_in_off_square_the_operator_backs_off_and_comes_in_again() -> Non
     assert sc.phase is Phase.P1_BUCKET_FILLING
 
 
+def _backs_off(sc: Script) -> None:
+    """One back-off in phase 10: stopped, it reverses straight return.shunt_distance."""
+    sc.set(speed_mps=0.0)
+    c = sc.step()
+    assert c.direction == -1 and c.steering == 0.0
+    x, backed = sc.s.x_m, 0.0
+    while sc.step().direction == -1:
+        sc.set(speed_mps=-1.0, x_m=x + backed)
+        backed += 0.02
+        assert backed < sc.params["return"]["shunt_distance"] + 0.5
+    assert sc.phase is Phase.P10_RETARDATION_AT_BANK
+
+
+def test_still_off_square_back_at_its_line_it_backs_off_again_up_to_return_shunts() -> None:
+    sc = Script()
+    assert sc.params["return"]["shunts"] == 2
+    _to_retardation_at_bank(sc, theta_deg=10.0)
+    stop = sc.params["knowledge"]["bucket_reach"] + sc.params["return"]["retard_distance"]
+    for _ in range(2):
+        sc.step()  # rolling in: it stops first
+        _backs_off(sc)
+        sc.set(speed_mps=1.0)
+        assert sc.step().direction == 1  # in again, still 10 deg off ...
+        sc.set(x_m=stop - 0.01)  # ... back at phase 10's line
+        c = sc.step()
+    # two back-offs done: it rolls in as it is
+    assert c.direction == 1
+    sc.set(speed_mps=0.0)
+    for _ in range(25):
+        assert sc.step().direction == 1
+
+
 def test_coming_in_square_the_operator_rolls_straight_into_the_pile() -> None:
     sc = Script()
     _to_retardation_at_bank(sc, theta_deg=2.0)  # within return.shunt_heading

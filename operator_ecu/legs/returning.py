@@ -198,7 +198,8 @@ class RetardationAtBank(PhaseUnit):
     stops, reverses straight at ``return.shunt_speed`` for ``return.shunt_distance``,
     stops, and drives in again as towards the bank (phase 9's steering onto the bank line
     and square, on a course planned from there) until it is back at this phase's line,
-    then rolls in."""
+    then rolls in; still off square there, it backs off again, ``return.shunts`` times
+    in all at most."""
 
     phase = Phase.P10_RETARDATION_AT_BANK
 
@@ -210,11 +211,13 @@ class RetardationAtBank(PhaseUnit):
         interrupted: Unit | None = None,
     ) -> None:
         super().__init__(op, t_s, seen, interrupted)
-        self.backing = False  # the back-off (sub-state) under way
+        self.backing = False  # a back-off (sub-state) under way
         self.backed = 0.0  # m reversed in it
         self.course: Course | None = None  # the re-approach after it (sub-state)
-        if seen is not None:
+        self.shunts = 0
+        if seen is not None and op.p.return_.shunts > 0:
             self.backing = abs(self._off_square(seen)) > math.radians(op.p.return_.shunt_heading)
+            self.shunts = int(self.backing)  # back-offs begun
 
     def _off_square(self, s: MachineState) -> float:
         """The whole machine's heading error to square on the bank (rad, leg frame)."""
@@ -260,7 +263,15 @@ class RetardationAtBank(PhaseUnit):
         if self.course is not None and z - op.leg.stop > 0.0:  # in again, as in phase 9
             gamma = op.steering.approach_articulation(op.leg, self.course, s, dt)
         else:
-            self.course = None
+            if self.course is not None:  # back at this phase's line: square now?
+                self.course = None
+                off = abs(self._off_square(s)) > math.radians(r.shunt_heading)
+                if off and self.shunts < r.shunts:
+                    self.shunts += 1
+                    self.backing, self.backed = True, 0.0
+                    backing = self._back_off(s, dt)
+                    if backing is not None:
+                        return backing, None
             gamma = op.steering.bank_articulation(op.leg, s)
         gamma *= op.leg.steer_sign
         c = Controls(
