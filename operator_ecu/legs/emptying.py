@@ -21,7 +21,6 @@ from __future__ import annotations
 from collections import deque
 
 from dbc.vectors import Controls, MachineState
-from operator_ecu.context import Context
 from operator_ecu.legs.unit import PhaseUnit
 from operator_ecu.machine import Unit
 from operator_ecu.phases import Phase
@@ -43,14 +42,7 @@ class BucketEmptying(PhaseUnit):
 
     phase = Phase.P6_BUCKET_EMPTYING
 
-    def __init__(
-        self,
-        op: Context,
-        t_s: float,
-        seen: MachineState | None = None,
-        interrupted: Unit | None = None,
-    ) -> None:
-        super().__init__(op, t_s, seen, interrupted)
+    def enter(self, seen: MachineState | None, interrupted: Unit | None) -> None:
         e = self.p.emptying
         self.shakes_left = e.shakes_rough if self.skills.rough else e.shakes_smooth
         self.extra_left = e.extra_shakes  # when the bucket will not empty

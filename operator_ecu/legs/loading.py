@@ -9,7 +9,6 @@ machine leaves the bank.
 from __future__ import annotations
 
 from dbc.vectors import Controls, MachineState
-from operator_ecu.context import Context
 from operator_ecu.legs.unit import PhaseUnit
 from operator_ecu.machine import Unit
 from operator_ecu.phases import Phase
@@ -108,14 +107,7 @@ class TiltBack(PhaseUnit):
 
     phase = Phase.P1A_TILT_BACK
 
-    def __init__(
-        self,
-        op: Context,
-        t_s: float,
-        seen: MachineState | None = None,
-        interrupted: Unit | None = None,
-    ) -> None:
-        super().__init__(op, t_s, seen, interrupted)
+    def enter(self, seen: MachineState | None, interrupted: Unit | None) -> None:
         tb = self.p.tilt_back
         self.stall = StallDetector(tb.stall_rate, tb.stall_time)
 

@@ -172,11 +172,9 @@ class TowardsReceiver(PhaseUnit):
 
     phase = Phase.P5_TOWARDS_RECEIVER
 
-    def __init__(
-        self, op: Context, t_s: float, seen: MachineState, interrupted: Unit | None = None
-    ) -> None:
-        super().__init__(op, t_s, seen, interrupted)
-        self.course = op.steering.plan_course(op.leg, seen)
+    def enter(self, seen: MachineState | None, interrupted: Unit | None) -> None:
+        assert seen is not None  # entered on an edge, never the first phase
+        self.course = self.op.steering.plan_course(self.op.leg, seen)
         resumed = isinstance(interrupted, TowardsReceiver) and interrupted.lift_resumed
         self.lift_resumed: bool = resumed
 

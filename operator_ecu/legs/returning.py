@@ -45,14 +45,7 @@ class LeavingReceiver(PhaseUnit):
 
     phase = Phase.P7_LEAVING_RECEIVER
 
-    def __init__(
-        self,
-        op: Context,
-        t_s: float,
-        seen: MachineState | None = None,
-        interrupted: Unit | None = None,
-    ) -> None:
-        super().__init__(op, t_s, seen, interrupted)
+    def enter(self, seen: MachineState | None, interrupted: Unit | None) -> None:
         self.widest = 0.0  # m, the widest r_c of the path to the bank seen so far
 
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
@@ -117,14 +110,7 @@ class RetardationAndReversing(PhaseUnit):
 
     phase = Phase.P8_RETARDATION_AND_REVERSING
 
-    def __init__(
-        self,
-        op: Context,
-        t_s: float,
-        seen: MachineState | None = None,
-        interrupted: Unit | None = None,
-    ) -> None:
-        super().__init__(op, t_s, seen, interrupted)
+    def enter(self, seen: MachineState | None, interrupted: Unit | None) -> None:
         self.shifted = False
 
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
@@ -161,11 +147,9 @@ class TowardsBank(PhaseUnit):
 
     phase = Phase.P9_TOWARDS_BANK
 
-    def __init__(
-        self, op: Context, t_s: float, seen: MachineState, interrupted: Unit | None = None
-    ) -> None:
-        super().__init__(op, t_s, seen, interrupted)
-        self.course = op.steering.plan_course(op.leg, seen)
+    def enter(self, seen: MachineState | None, interrupted: Unit | None) -> None:
+        assert seen is not None  # entered on an edge, never the first phase
+        self.course = self.op.steering.plan_course(self.op.leg, seen)
 
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
         op = self.op
@@ -203,20 +187,14 @@ class RetardationAtBank(PhaseUnit):
 
     phase = Phase.P10_RETARDATION_AT_BANK
 
-    def __init__(
-        self,
-        op: Context,
-        t_s: float,
-        seen: MachineState | None = None,
-        interrupted: Unit | None = None,
-    ) -> None:
-        super().__init__(op, t_s, seen, interrupted)
+    def enter(self, seen: MachineState | None, interrupted: Unit | None) -> None:
         self.backing = False  # a back-off (sub-state) under way
         self.backed = 0.0  # m reversed in it
         self.course: Course | None = None  # the re-approach after it (sub-state)
         self.shunts = 0
-        if seen is not None and op.p.return_.shunts > 0:
-            self.backing = abs(self._off_square(seen)) > math.radians(op.p.return_.shunt_heading)
+        r = self.p.return_
+        if seen is not None and r.shunts > 0:
+            self.backing = abs(self._off_square(seen)) > math.radians(r.shunt_heading)
             self.shunts = int(self.backing)  # back-offs begun
 
     def _off_square(self, s: MachineState) -> float:
