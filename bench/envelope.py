@@ -7,6 +7,12 @@ each cycle judged against points 1-5 from its frames; prints a table. Not a test
                                                   # points drawn inside the whole envelope
     .venv/bin/python bench/envelope.py --random 40 --set return.look_ahead=4
                                                   # the same with a parameter changed
+    .venv/bin/python bench/envelope.py --random 40 --seeds 1-5 --cycles 2
+                                                  # five draws and their total
+
+A change to the operator moves single points both ways (at the edges of the envelope
+the cycle is sensitive to a few centimetres at the reversing point): judge it on the
+total over several seeds, not on one draw.
 """
 
 from __future__ import annotations
@@ -69,6 +75,13 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=1)
     ap.add_argument("--random", type=int, default=0, metavar="N", help="N random points")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--seeds",
+        type=seed_list,
+        metavar="A-B|A,B,...",
+        help="with --random: one draw per seed (overrides --seed); prints each seed's count "
+        "and the total",
+    )
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument(
         "--set",
@@ -78,22 +91,49 @@ def main() -> None:
         help="a parameter for every point, after the point's own (repeatable): to sweep one",
     )
     args = ap.parse_args()
-    if args.random:
-        rng = random.Random(args.seed)
-        points = [random_point(rng) for _ in range(args.random)]
-    else:
-        keys = list(AXES)
-        points = [
-            [f"{k}={v}" for k, v in zip(keys, values, strict=True)]
-            for values in itertools.product(*AXES.values())
-        ]
-    points = [[*p, *args.set] for p in points]
-    n_ok = 0
+    if args.seeds and not args.random:
+        ap.error("--seeds needs --random N")
+    seeds = args.seeds or [args.seed]
+    counts = []
     with ProcessPoolExecutor(args.jobs) as pool:
-        for misses, row in pool.map(judge, points, [args.cycles] * len(points)):
-            n_ok += not misses
-            print(row, flush=True)
-    print(f"{n_ok} of {len(points)} points meet points 1-5")
+        for seed in seeds:
+            points = [[*p, *args.set] for p in draw(args.random, seed)]
+            n_ok = 0
+            for misses, row in pool.map(judge, points, [args.cycles] * len(points)):
+                n_ok += not misses
+                print(row, flush=True)
+            counts.append(n_ok)
+            label = f" (seed {seed})" if args.seeds else ""
+            print(f"{n_ok} of {len(points)} points meet points 1-5{label}", flush=True)
+    if args.seeds:
+        per = ", ".join(f"{s}: {n}" for s, n in zip(seeds, counts, strict=True))
+        print(f"total {sum(counts)} of {len(seeds) * args.random} over seeds {per}")
+
+
+def draw(random_points: int, seed: int) -> list[list[str]]:
+    """The points of one run: ``random_points`` drawn with ``seed``, or (0) the grid of
+    :data:`AXES`."""
+    if random_points:
+        rng = random.Random(seed)
+        return [random_point(rng) for _ in range(random_points)]
+    keys = list(AXES)
+    return [
+        [f"{k}={v}" for k, v in zip(keys, values, strict=True)]
+        for values in itertools.product(*AXES.values())
+    ]
+
+
+def seed_list(text: str) -> list[int]:
+    """``1-5`` -> [1, 2, 3, 4, 5]; ``1,3,7`` -> [1, 3, 7]."""
+    try:
+        if "-" in text:
+            lo, hi = (int(v) for v in text.split("-", 1))
+            if hi < lo:
+                raise ValueError
+            return list(range(lo, hi + 1))
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: seeds as A-B or A,B,...") from None
 
 
 if __name__ == "__main__":
