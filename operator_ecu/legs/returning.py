@@ -194,13 +194,14 @@ class RetardationAtBank(PhaseUnit):
         self.shunts = 0
         r = self.p.return_
         if seen is not None and r.shunts > 0:
-            self.backing = abs(self._off_square(seen)) > math.radians(r.shunt_heading)
+            self.backing = self._off_square(seen)
             self.shunts = int(self.backing)  # back-offs begun
 
-    def _off_square(self, s: MachineState) -> float:
-        """The whole machine's heading error to square on the bank (rad, leg frame)."""
+    def _off_square(self, s: MachineState) -> bool:
+        """The whole machine is more than ``return.shunt_heading`` off square to the bank."""
         _x, _s_left, th = self.op.steering.machine_pose(self.op.leg, s)
-        return geometry.angle_difference(geometry.HALF_PI, th)
+        error = geometry.angle_difference(geometry.HALF_PI, th)
+        return abs(error) > math.radians(self.p.return_.shunt_heading)
 
     def _back_off(self, s: MachineState, dt: float) -> Controls | None:
         """The back-off's controls; None once it is over (far enough)."""
@@ -243,8 +244,7 @@ class RetardationAtBank(PhaseUnit):
         else:
             if self.course is not None:  # back at this phase's line: square now?
                 self.course = None
-                off = abs(self._off_square(s)) > math.radians(r.shunt_heading)
-                if off and self.shunts < r.shunts:
+                if self._off_square(s) and self.shunts < r.shunts:
                     self.shunts += 1
                     self.backing, self.backed = True, 0.0
                     backing = self._back_off(s, dt)
