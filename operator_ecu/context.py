@@ -100,10 +100,12 @@ class Context:
         before the front axle's stop line (:meth:`Steering.machine_pose`)."""
         ap = self.p.approach
         stop = ap.stop_distance
-        line = stop + self.p.knowledge.hinge_to_front_axle + ap.final_straight
+        straight = ap.final_straight
+        line = stop + self.p.knowledge.hinge_to_front_axle + straight
         margin = self.p.perception.limit_margin
         b = self.b_k - self.aim_correction
-        return Leg.make(False, self.workplace.a, b, stop, line, self.r_min, margin)
+        a = self.workplace.a
+        return Leg.make(False, a, b, stop, line, self.r_min, margin, straight)
 
     def return_leg(self) -> Leg:
         """Receiver to bank (mirrored), square on the bank line ``return.final_straight``
@@ -113,7 +115,8 @@ class Context:
         stop = k.bucket_reach + r.retard_distance
         line = stop + r.final_straight
         margin = self.p.perception.limit_margin
-        return Leg.make(True, self.b_k, self.workplace.a, stop, line, self.r_min, margin)
+        a, b = self.b_k, self.workplace.a
+        return Leg.make(True, a, b, stop, line, self.r_min, margin, r.final_straight)
 
     def edge_height(self, s: MachineState, tilt_deg: float = 0.0) -> float:
         """Height of the bucket's cutting edge as the operator judges it from the bucket

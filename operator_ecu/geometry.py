@@ -102,9 +102,14 @@ def plan_v(
     if not limited:
         return r_a, r_b, alpha, 0.0, False
     r_a, r_b, alpha = forward_limited(a, b, r_min)
+    return r_a, r_b, alpha, tangent_crossing(a, b, r_a, alpha), True
+
+
+def tangent_crossing(a: float, b: float, r_a: float, alpha: float) -> float:
+    """x where the V's shared tangent (through the cusp, angle alpha) crosses z = 0: the
+    point a limited V aims at while reversing (O itself for Eq. 5-7)."""
     cx, cz = cusp(a, b, r_a, alpha)
-    aim_x = cx - cz * math.cos(alpha) / math.sin(alpha)
-    return r_a, r_b, alpha, aim_x, True
+    return cx - cz * math.cos(alpha) / math.sin(alpha)
 
 
 def reversing_radius_to_limit(x: float, z: float, theta: float, b: float, r_b: float) -> float:

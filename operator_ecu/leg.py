@@ -39,6 +39,7 @@ class Leg:
     alpha: float = math.pi / 4.0  # rad, the arcs' shared tangent (Eq. 7)
     aim_x: float = 0.0  # x' of the point on z' = line aimed at while reversing
     limited: bool = False  # the Eq. 5-7 path is not drivable: Eq. 1-2 at the limit
+    straight: float = 0.0  # m, of the run square before the stop line (within line)
 
     @classmethod
     def make(
@@ -50,9 +51,11 @@ class Leg:
         line: float = 0.0,
         r_min: float = 0.0,
         limit_margin: float = 1.0,
+        straight: float = 0.0,
     ) -> Leg:
+        """``line`` includes the final ``straight``."""
         r_a, r_b, alpha, aim_x, limited = geometry.plan_v(a - line, b, r_min, limit_margin)
-        return cls(mirrored, a, b, stop, r_a, r_b, line, alpha, aim_x, limited)
+        return cls(mirrored, a, b, stop, r_a, r_b, line, alpha, aim_x, limited, straight)
 
     @property
     def planned_length(self) -> float:

@@ -74,21 +74,20 @@ class Steering:
         machine is straight and square, the hinge is on the front axle's line x = b.
         """
         x, z, th_front = leg.pose(seen)
-        art = leg.steer_sign * math.radians(seen.articulation_deg)  # leg frame
-        th = th_front - self.lr / (self.lf + self.lr) * art
+        th = self.machine_heading(leg, seen)
         xh = x + self.lf * math.cos(th_front)
         zh = z + self.lf * math.sin(th_front)
         stop_z = self.stop_line(leg, seen) if stop is None else stop
         # square a straight run before the stop line (the return leg's V was planned so)
-        straight = self.final_straight(leg)
-        line = stop_z + self.lf + straight
+        line = stop_z + self.lf + leg.straight
         return xh, zh - line, th
 
-    def final_straight(self, leg: Leg) -> float:
-        """The straight run (m) before the stop line on which the machine is square."""
-        if leg.mirrored:
-            return self.p.return_.final_straight
-        return self.p.approach.final_straight
+    def machine_heading(self, leg: Leg, seen: MachineState) -> float:
+        """The whole machine's heading (rad, leg frame): the front frame's, less the
+        rear's share of the articulation (front and rear weighted by their lengths)."""
+        _x, _z, th_front = leg.pose(seen)
+        art = leg.steer_sign * math.radians(seen.articulation_deg)  # leg frame
+        return th_front - self.lr / (self.lf + self.lr) * art
 
     def unwind_speed(self, leg: Leg, seen: MachineState, extra: float = 0.0) -> float:
         """The speed (m/s) at which the steering, at the articulation rate the operator

@@ -60,7 +60,7 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
         z,
         th,
         op.leg.b,
-        straight_after=ap.final_straight,
+        straight_after=op.leg.straight,
         r_min=op.r_min,
         ratio=op.ratio.ratio(s.speed_mps)
         if abs(s.speed_mps) >= op.p.estimation.min_speed
@@ -261,7 +261,7 @@ class TowardsReceiver(PhaseUnit):
         _x, z, _th = op.leg.pose(s)
         remaining = max(0.0, z - op.steering.stop_line(op.leg, s))
         target = math.sqrt(2.0 * ap.decel * remaining)
-        target = min(target, op.steering.unwind_speed(op.leg, s, ap.final_straight))
+        target = min(target, op.steering.unwind_speed(op.leg, s, op.leg.straight))
         return clip(target, ap.creep_speed, ap.max_speed)
 
 

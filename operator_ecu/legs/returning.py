@@ -155,7 +155,7 @@ class TowardsBank(PhaseUnit):
         op = self.op
         r = self.p.return_
         # a tight turn onto the bank line is driven slowly (as towards the receiver)
-        speed = op.steering.unwind_speed(op.leg, s, op.steering.final_straight(op.leg))
+        speed = op.steering.unwind_speed(op.leg, s, op.leg.straight)
         speed = min(max(speed, self.p.approach.creep_speed), r.max_speed)
         throttle, brake = self.skills.drive(s.speed_mps, speed)
         gamma = op.steering.approach_articulation(op.leg, self.course, s, dt)
