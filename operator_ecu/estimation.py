@@ -82,9 +82,12 @@ class PathToReceiver:
     exists: bool
 
 
-def path_to_receiver(x: float, z: float, theta: float, b: float) -> PathToReceiver:
-    """Eq. 8-11 from ``(x, z, theta)`` to the line x = b, straight first while L_d < 0."""
-    path = geometry.straight_first_path(x, z, theta, b)
+def path_to_receiver(
+    x: float, z: float, theta: float, b: float, turning_back: bool = False
+) -> PathToReceiver:
+    """Eq. 8-11 from ``(x, z, theta)`` to the line x = b, straight first while L_d < 0
+    (``turning_back``: see :func:`operator_ecu.geometry.straight_first_path`)."""
+    path = geometry.straight_first_path(x, z, theta, b, turning_back)
     if path is None:
         return PathToReceiver(math.nan, 0.0, math.inf, False)
     s, r_c, length = path
@@ -115,18 +118,21 @@ def estimate(
     dump_height: float,
     margin: float,
     straight_after: float = 0.0,
+    turning_back: bool = False,
 ) -> LiftEstimate:
     """Evaluate the routine at one pose.
 
     ``r_min`` is the smallest radius the operator believes achievable; ``z`` is measured
     to the line where the loader is to stop. ``ready`` needs an achievable path and a
     remaining path of at least ``margin * lift_distance``; ``straight_after`` is driven
-    straight after the path (it counts in the path's length, not for the turn).
+    straight after the path (it counts in the path's length, not for the turn);
+    ``turning_back``: a machine turned past square may come back along an arc the other
+    way (:func:`operator_ecu.geometry.straight_first_path`).
     """
-    path = path_to_receiver(x, z, theta, b)
+    path = path_to_receiver(x, z, theta, b, turning_back)
     if straight_after:
         path = PathToReceiver(path.r_c, path.straight, path.length + straight_after, path.exists)
-    achievable = path.exists and path.r_c >= r_min
+    achievable = path.exists and abs(path.r_c) >= r_min  # r_c < 0: turning back
     remaining = dump_height - height
     if remaining <= 0.0:
         lift_distance = 0.0

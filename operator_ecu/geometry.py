@@ -159,7 +159,7 @@ def remaining_path(x: float, z: float, theta: float, b: float) -> tuple[float, f
 
 
 def straight_first_path(
-    x: float, z: float, theta: float, b: float
+    x: float, z: float, theta: float, b: float, turning_back: bool = False
 ) -> tuple[float, float, float] | None:
     """The paper's phase-5 strategy when ``L_d < 0``: ``(s, r_c, L)`` or None.
 
@@ -168,9 +168,21 @@ def straight_first_path(
     ``L_d``, zero unless no straight was needed first): ``L = s + L_c + L_d``.
     None when no such path exists (the straight would cross the approach line first,
     or the pose is already past it).
+
+    ``turning_back``: turned past square (theta > 90 deg) short of the line (x < b), the
+    arc turns back (clockwise, ``r_c < 0``, of radius ``|r_c|``): going forward such a
+    machine closes on the line while it squares up, where reversing on only takes it
+    further away. (Past square and past the line, ``r_c > 0`` as without it: the
+    formula's arc is then no path, but its radius is wide, and the approach's terminal
+    rule squares the machine up a little past the line.)
     """
+    back = turning_back and theta > HALF_PI
+
+    def wrong_way(r: float) -> bool:
+        return r == 0.0 if back else r <= 0.0
+
     r_c, _, L_d, L = remaining_path(x, z, theta, b)
-    if not math.isfinite(L) or r_c <= 0.0:
+    if not math.isfinite(L) or wrong_way(r_c):
         return None
     if L_d >= 0.0:
         return 0.0, r_c, L
@@ -178,7 +190,7 @@ def straight_first_path(
     xs = x + s * heading(theta)[0]
     zs = z + s * heading(theta)[1]
     r_c2, L_c2, _, _ = remaining_path(xs, zs, theta, b)
-    if not math.isfinite(r_c2) or r_c2 <= 0.0:
+    if not math.isfinite(r_c2) or wrong_way(r_c2):
         return None
     return s, r_c2, s + L_c2
 

@@ -327,6 +327,11 @@ class ReversingSteer:
             r_b = leg.r_forward if self.replanned is None else self.replanned
             r = geometry.reversing_radius_to_limit(x, z, th, leg.b - leg.aim_x, r_b)
             gamma = 0.0 if r <= 0.0 else -math.degrees(st.articulation_for(r))
+            # outbound, square to the receiver or past it, reversing on in a turn only
+            # takes the machine further past (a V's tangent is short of square):
+            # straight back (the return has its own rule: phase 7's closing arc)
+            if not leg.mirrored and st.machine_heading(leg, seen) >= geometry.HALF_PI:
+                gamma = max(gamma, 0.0)
         elif self.on_bearing_line:
             line = geometry.bearing(x, z)
             err = math.degrees(geometry.angle_difference(line, ahead))

@@ -176,6 +176,36 @@ def test_straight_first_reaches_line_with_no_straight_left(
         assert length == pytest.approx(L)
 
 
+@settings(max_examples=60)
+@given(
+    st.floats(min_value=0.2, max_value=5.0),
+    st.floats(min_value=-3.0, max_value=30.0),
+    st.floats(min_value=91.0, max_value=130.0),
+)
+def test_turned_past_square_short_of_the_line_the_arc_turns_back(
+    d: float, extra: float, theta_deg: float
+) -> None:
+    theta, b = D(theta_deg), 10.0
+    # z: the arc's own depth, and ``extra`` (< 0: a straight first, on which the arc
+    # comes nearer, and fits)
+    z = d * -math.cos(theta) / (1.0 - math.sin(theta)) + max(extra, 0.0)
+    if extra < 0.0:
+        d += extra * math.cos(theta)  # where the straight first would start
+        z -= extra * math.sin(theta)
+    assert g.straight_first_path(b - d, z, theta, b) is None  # unless asked to
+    path = g.straight_first_path(b - d, z, theta, b, turning_back=True)
+    assert path is not None
+    s, r_c, length = path
+    assert r_c < 0.0  # clockwise
+    fx, fz = g.heading(theta)
+    xs, zs = b - d + s * fx, z + s * fz
+    # driven forward, the arc takes the heading back to square on the line x = b
+    xe, ze, te = _drive_arc(xs, zs, theta, r_c, abs(r_c) * (theta - math.pi / 2))
+    assert te == pytest.approx(math.pi / 2, abs=1e-9)
+    assert xe == pytest.approx(b, abs=1e-6 * (1 + abs(r_c)))
+    assert ze >= -1e-6 * (1 + abs(r_c)) and length >= s
+
+
 def test_theta_90_degenerate_cases() -> None:
     assert g.remaining_path(10.0, 5.0, D(90), 10.0) == (math.inf, 0.0, 5.0, 5.0)
     r_c, L_c, _, L = g.remaining_path(12.0, 5.0, D(90), 10.0)

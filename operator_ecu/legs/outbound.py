@@ -68,6 +68,7 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
         height=s.bucket_height_m,
         dump_height=op.carry_height,
         margin=op.p.estimation.margin,
+        turning_back=True,
     )
     op.last_estimate = est
     return est
