@@ -95,17 +95,23 @@ class Context:
         is in it."""
         return self.workplace.receiver_capacity - seen.receiver_payload_kg
 
-    def outbound_leg(self) -> Leg:
-        """Bank to receiver: the whole machine square with its hinge ``final_straight``
-        before the front axle's stop line (:meth:`Steering.machine_pose`)."""
+    def outbound_leg(self, seen: MachineState | None = None) -> Leg:
+        """Bank to receiver: the whole machine square with its hinge
+        ``approach.final_straight`` before the front axle's stop line
+        (:meth:`Steering.machine_pose`); a limited V is planned from where the hinge is
+        (``seen``), with less of that straight where it needs the room."""
         ap = self.p.approach
         stop = ap.stop_distance
+        lf = self.p.knowledge.hinge_to_front_axle
         straight = ap.final_straight
-        line = stop + self.p.knowledge.hinge_to_front_axle + straight
+        line = stop + lf + straight
         margin = self.p.perception.limit_margin
         b = self.b_k - self.aim_correction
+        start = None
+        if seen is not None:
+            start = seen.x_m + lf * math.cos(math.radians(seen.theta_deg))
         a = self.workplace.a
-        return Leg.make(False, a, b, stop, line, self.r_min, margin, straight)
+        return Leg.make(False, a, b, stop, line, self.r_min, margin, straight, start)
 
     def return_leg(self) -> Leg:
         """Receiver to bank (mirrored), square on the bank line ``return.final_straight``
@@ -152,7 +158,7 @@ class Context:
     def plan_outbound_leg(self, t_s: float, seen: MachineState) -> None:
         """This cycle's dump position b_k and the leg from the bank to it."""
         self.b_k = self.dump_position(self.cycle_count)
-        self.leg = self.outbound_leg()
+        self.leg = self.outbound_leg(seen)
         self.leg_travel = self.travel
         self.last_estimate = None
 

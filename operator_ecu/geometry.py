@@ -112,6 +112,42 @@ def tangent_crossing(a: float, b: float, r_a: float, alpha: float) -> float:
     return cx - cz * math.cos(alpha) / math.sin(alpha)
 
 
+def limited_alpha_range(
+    a: float, b: float, r_forward: float, r_reverse: float
+) -> tuple[float, float]:
+    """The tangent angles ``(lo, hi)`` (rad) of the Eq. 1-2 V's for (a, b) whose forward
+    arc is at least ``r_forward`` and whose reversing arc is at least ``r_reverse``: the
+    forward arc (Eq. 2) widens with alpha, the reversing arc (Eq. 1) tightens. ``lo`` is
+    :func:`forward_limited`'s; ``hi`` solves Eq. 1 for ``r_a = r_reverse``:
+    ``(1 + cos a) / sin a = cot(a / 2) = (2 r_reverse + a - b) / (a + b)``. No such V
+    exists when ``lo > hi``."""
+    lo = forward_limited(a, b, r_forward)[2]
+    hi = 2.0 * math.atan2(a + b, 2.0 * r_reverse + a - b)
+    return lo, hi
+
+
+def drivable_drop(a: float, b: float, r_forward: float, r_reverse: float, most: float) -> float:
+    """How far (m, at most ``most``) the line where the V ends must come nearer the
+    receiver (``a`` grows by as much) for a V with its forward arc at ``r_forward`` and
+    its reversing arc no tighter than ``r_reverse`` to exist
+    (:func:`limited_alpha_range`): 0 when one exists as planned, ``most`` when none does
+    even then. Bisection: the range of tangent angles only widens as ``a`` grows."""
+
+    def drivable(drop: float) -> bool:
+        lo, hi = limited_alpha_range(a + drop, b, r_forward, r_reverse)
+        return lo <= hi
+
+    if most <= 0.0 or drivable(0.0):
+        return 0.0
+    if not drivable(most):
+        return most
+    lo, hi = 0.0, most
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if drivable(mid) else (mid, hi)
+    return hi
+
+
 def reversing_radius_to_limit(x: float, z: float, theta: float, b: float, r_b: float) -> float:
     """The reversing arc from ``(x, z, theta)`` that ends tangent to the forward arc of
     radius ``r_b`` which arrives square on ``x = b`` at ``z = 0``: the Eq. 1-2 path at

@@ -52,9 +52,21 @@ class Leg:
         r_min: float = 0.0,
         limit_margin: float = 1.0,
         straight: float = 0.0,
+        start: float | None = None,
     ) -> Leg:
-        """``line`` includes the final ``straight``."""
+        """``line`` includes the final ``straight``. ``start``: the x' on the bank line
+        where the hinge begins the V, when the operator plans a limited V from there.
+        It then gives up as much of the straight as it must for such a V, with the
+        forward arc at the turning limit, to have a reversing arc ``limit_margin`` wider
+        than that limit (:func:`operator_ecu.geometry.drivable_drop`): close to the
+        receiver line (small b) the V from the bank pose is otherwise not drivable."""
         r_a, r_b, alpha, aim_x, limited = geometry.plan_v(a - line, b, r_min, limit_margin)
+        if limited and start is not None:
+            bank, receiver = a - line, b - start
+            drop = geometry.drivable_drop(bank, receiver, r_min, limit_margin * r_min, straight)
+            line, straight = line - drop, straight - drop
+            r_a, r_b, alpha = geometry.forward_limited(bank + drop, receiver, r_min)
+            aim_x = start + geometry.tangent_crossing(bank + drop, receiver, r_a, alpha)
         return cls(mirrored, a, b, stop, r_a, r_b, line, alpha, aim_x, limited, straight)
 
     @property

@@ -17,6 +17,7 @@ from dbc.parameters import ConfigError
 from dbc.vectors import Controls
 from dbc.workplace import load_workplace
 from loaderbus.envelope import check_cycle, run_point
+from loaderbus.summary import CycleSummary
 from plant_ecu.environment import Site
 from plant_ecu.loader import WheelLoader
 from plant_ecu.params import load_machine, machine_params
@@ -73,26 +74,7 @@ GRID = [
 ]
 
 
-#: Points that miss today (strict: a fix shows as XPASS and the marker must go): the
-#: nearest corner with the slowest lift and weakest engine, where the V's forward arc is
-#: planned at the turning limit. (Starting the arc early by the steering's build-up,
-#: approach.turn_in_share, fixed the three small-a points that came square short of the
-#: aim point.)
-_SHORT_OF_AIM = {
-    (*CORNERS[0], *MACHINES[1], *SITES[1], *STYLES[1]): "4.03 t into the truck",
-}
-
-
-def _grid_param(sets: tuple[str, ...]) -> object:
-    reason = _SHORT_OF_AIM.get(sets)
-    if reason is None:
-        return sets
-    return pytest.param(
-        sets, marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason)
-    )
-
-
-@pytest.mark.parametrize("sets", [_grid_param(s) for s in GRID], ids=lambda s: " ".join(s))
+@pytest.mark.parametrize("sets", GRID, ids=lambda s: " ".join(s))
 def test_every_point_of_the_envelope_completes_its_cycle_into_the_truck(
     sets: tuple[str, ...],
 ) -> None:
@@ -240,12 +222,18 @@ def test_the_default_session_meets_points_1_to_5_in_every_cycle() -> None:
     stand once braked (``return.stop_decel``): judged where it was, the first return,
     with the shaken emptying's timing, stopped past its forward arc and reached the bank
     6.1 deg off square."""
-    summary, cfg = run_point((), cycles=4)
+    _every_cycle_meets_points_1_to_5((), 4)
+
+
+def _every_cycle_meets_points_1_to_5(sets: tuple[str, ...], cycles: int) -> list[CycleSummary]:
+    """Run ``sets`` for ``cycles`` cycles, all completed, each meeting points 1-5 (the
+    last judged as the last): the cycles."""
+    summary, cfg = run_point(sets, cycles=cycles)
     assert summary.end.reason == "finished", summary.end
-    n = len(summary.cycles)
-    assert n == 4
+    assert len(summary.cycles) == cycles
     for i, c in enumerate(summary.cycles):
-        assert check_cycle(c, cfg, last=i == n - 1) == [], i
+        assert check_cycle(c, cfg, last=i == cycles - 1) == [], i
+    return summary.cycles
 
 
 def test_a_return_that_comes_in_off_square_backs_off_and_reaches_the_pile_square() -> None:
@@ -262,3 +250,28 @@ def test_a_return_that_comes_in_off_square_backs_off_and_reaches_the_pile_square
     assert bank is not None and abs(bank.theta_deg) <= 5.0
     control, cfg0 = run_point((*sets, "return.shunt_heading=90"), cycles=2)
     assert any(m.startswith("5:") for m in check_cycle(control.cycles[0], cfg0, last=False))
+
+
+def test_a_limited_v_close_to_the_receiver_line_gives_up_straight_instead_of_running_away() -> None:
+    """Close to the receiver line (b = 7.3 m, a = 4.43 m) no V at the turning limit is
+    drivable from where the hinge leaves the bank with the whole final straight: the
+    reversing arc would have to be tighter than the machine turns. Planned as if it
+    were, the reversing turn held full lock past the V's tangent, reversed 22 m and came
+    in 1.9 m past its aim, the whole bucket over the truck's end (found with
+    bench/envelope.py --random 40 --seed 1 --cycles 2). The operator gives up part of
+    the straight before the stop line instead (:meth:`operator_ecu.leg.Leg.make`)."""
+    sets = _drawn_point(4.43, 7.30, 0.652, 0.796, 32.7, 2.68, "rough", 0.290, 1760)
+    for c in _every_cycle_meets_points_1_to_5(sets, 2):
+        assert c.reverse_distance_m < 12.0
+
+
+def test_a_limited_v_on_its_tangent_is_judged_against_the_machines_own_turn() -> None:
+    """A limited V's forward arc is planned at the turning limit the operator plans on;
+    on the V's tangent the straight-first Eq. 8 arc is that same radius wherever the
+    machine is, so judged against it the second cycle here found it not drivable a hair
+    off the tangent, reversed 46 m in phase 2a and came in 22 m past its aim (found with
+    bench/envelope.py --random 40 --seed 2 --cycles 2). The estimation judges a limited V
+    against the turn the operator knows the machine has, without its planning margin."""
+    sets = _drawn_point(7.90, 8.50, 0.682, 1.0, 30.2, 2.82, "rough", 0.399, 1990)
+    for c in _every_cycle_meets_points_1_to_5(sets, 2):
+        assert sum(p.end_s - p.start_s for p in c.phases if p.name == "P2A_TURN_LIMITED") < 3.0

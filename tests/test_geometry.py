@@ -259,3 +259,40 @@ def test_theoretical_path(a: float, b: float) -> None:
     # points advance monotonically along the path (no jumps)
     steps = [math.dist(p, q) for p, q in itertools.pairwise(pts)]
     assert max(steps) < 3 * sum(steps) / len(steps)
+
+
+@given(
+    st.floats(min_value=-1.0, max_value=12.0),
+    st.floats(min_value=3.0, max_value=16.0),
+    st.floats(min_value=4.0, max_value=9.0),
+    st.floats(min_value=1.0, max_value=1.5),
+)
+def test_limited_alpha_range_bounds_both_arcs(a: float, b: float, r: float, k: float) -> None:
+    lo, hi = g.limited_alpha_range(a, b, r, k * r)
+    assume(1e-2 < lo < hi - 1e-3 and hi < math.pi / 2 - 1e-2)
+    # at lo the forward arc is at the limit, at hi the reversing arc (Eq. 1-2)
+    assert g.arc_radii(a, b, lo)[1] == pytest.approx(r, rel=1e-6)
+    assert g.arc_radii(a, b, hi)[0] == pytest.approx(k * r, rel=1e-6)
+    # and in between both are wider than their limits
+    r_a, r_b = g.arc_radii(a, b, 0.5 * (lo + hi))
+    assert r_a > k * r and r_b > r
+
+
+def test_a_v_too_close_to_the_receiver_line_is_drivable_only_without_part_of_its_straight() -> None:
+    # a = 4.43 m, b = 7.30 m (bench/envelope.py --random 40 --seed 1): the hinge leaves the
+    # bank 2.3 m out, the square line 4.275 m from the receiver's side (1 m of it the
+    # final straight); turning limit 6.66 m, the reversing arc 1.2 times wider
+    a, b, r, rr = 4.43 - 4.275, 7.30 - 2.295, 6.655, 1.2 * 6.655
+    lo, hi = g.limited_alpha_range(a, b, r, rr)
+    assert lo > hi  # no such V from the bank pose as planned
+    drop = g.drivable_drop(a, b, r, rr, 1.0)
+    assert 0.0 < drop < 1.0
+    lo, hi = g.limited_alpha_range(a + drop, b, r, rr)
+    assert lo == pytest.approx(hi, abs=1e-6)
+    r_a, r_b = g.arc_radii(a + drop, b, lo)
+    assert r_a == pytest.approx(rr, rel=1e-5) and r_b == pytest.approx(r, rel=1e-6)
+    lo, hi = g.limited_alpha_range(a + drop - 0.01, b, r, rr)
+    assert lo > hi
+    # a V that exists as planned keeps its straight; one that cannot be had gives it all
+    assert g.drivable_drop(a + 1.0, b + 5.0, r, rr, 1.0) == 0.0
+    assert g.drivable_drop(a, 1.0, r, rr, 1.0) == 1.0

@@ -55,13 +55,20 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
     lifted on the approach, paced by :func:`lift_up`, or in 5a."""
     ap = op.p.approach
     x, z, th = op.steering.machine_pose(op.leg, s, ap.stop_distance)
+    # a limited V's forward arc is planned at r_min itself, and on the V's tangent the
+    # straight-first Eq. 8 arc is that same r_min wherever the machine is: judged
+    # against it, a hair off the tangent and 2a reversed on (20-50 m). It is judged
+    # against the turn the operator knows the machine has (without
+    # perception.radius_margin), so that the margin it was planned with is room for the
+    # steering's lag, as the return's closing rule has it
+    r_min = op.r_min / op.p.perception.radius_margin if op.leg.limited else op.r_min
     est = estimation.estimate(
         x,
         z,
         th,
         op.leg.b,
         straight_after=op.leg.straight,
-        r_min=op.r_min,
+        r_min=r_min,
         ratio=op.ratio.ratio(s.speed_mps)
         if abs(s.speed_mps) >= op.p.estimation.min_speed
         else None,
@@ -111,10 +118,11 @@ class TurnLimited(LeavingBank):
     phase = Phase.P2A_TURN_LIMITED
 
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
-        # a limited V's reversing arc is planned to end tangent to a forward arc at the
-        # very limit the estimation judges against: a hair short of it (the estimation
-        # judges the whole machine squared up at the stop line, the steering the front
-        # of the hinge), the machine would reverse straight on for ever. Once the
+        # a limited V's reversing arc is planned to end tangent to a forward arc at
+        # r_min, which the estimation judges against the machine's turn without the
+        # radius margin (estimate); a reversing turn that still ends short of that (the
+        # estimation judges the whole machine squared up at the stop line, the steering
+        # the front of the hinge) would reverse straight on for ever. Once the
         # estimation finds the arc not drivable, the operator plans the reversing arc
         # again to a forward arc with the margin an Eq. 5-7 V must have
         op = self.op
