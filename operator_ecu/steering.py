@@ -13,7 +13,10 @@ decides the target. All articulations are in degrees; leg-frame unless said othe
   (``approach.final_straight``, ``return.final_straight``), while the heading error is
   large. Outbound, within ``approach.terminal_band`` the terminal rule
   (:meth:`Steering.square_up`), which takes the articulation out just as the machine comes
-  square: it arrives with zero articulation, perpendicular. Towards the bank, within
+  square: it arrives with zero articulation, perpendicular; while the machine is short of
+  square and an Eq. 8 arc onto the approach line is wider, it follows that arc until the
+  rule, with its reaction time, takes over (so it comes square on the line, not wherever
+  it was). Towards the bank, within
   ``return.pursuit_band`` (or turned past square), pure pursuit of a look-ahead point on
   the bank line (:meth:`Steering.pursue_line`), which brings the machine onto the line
   as well as square; never more articulated than can be taken out before the pile, and
@@ -125,7 +128,10 @@ class Steering:
             return self.pursue_line(leg, seen)
         square = self.square_up(seen, psi)
         if abs(machine_error) <= ap.terminal_band:
-            return square
+            arc = None if leg.mirrored else self._closing_arc(leg, x, s_left, th)
+            if arc is None:
+                return square
+            return min(arc, self.square_up(seen, psi, reacting=True))
         return _cap(self._arc_articulation(leg, course, seen, x, s_left, th, dt), square)
 
     def _arc_articulation(
@@ -155,6 +161,20 @@ class Steering:
             return 0.0
         r_c = path.r_c if path.straight == 0.0 else geometry.remaining_path(x, s_left, th, leg.b)[0]
         return math.degrees(geometry.articulation_for_radius(r_c, self.lf, self.lr))
+
+    def _closing_arc(self, leg: Leg, x: float, s_left: float, th: float) -> float | None:
+        """Outbound within ``approach.terminal_band``: the articulation (deg, towards the
+        receiver) of the Eq. 8 arc from the hinge pose onto the approach line, square at
+        its end, when the machine is short of square and turns onto the line without a
+        straight first; None otherwise (the terminal rule alone). Squaring up alone
+        there, the machine came square wherever it was: from a wide arc's start, 1-2 m
+        before the line."""
+        if th >= geometry.HALF_PI:
+            return None
+        path = estimation.path_to_receiver(x, s_left, th, leg.b)
+        if not path.exists or path.r_c <= 0.0 or path.straight > 0.0:
+            return None
+        return math.degrees(geometry.articulation_for_radius(path.r_c, self.lf, self.lr))
 
     def turn_in_lead(self, seen: MachineState, r_c: float) -> float:
         """How far (m) before the straight's end the operator starts the arc ``r_c``
@@ -201,7 +221,7 @@ class Steering:
         direction = 1.0 if seen.speed_mps >= 0.0 else -1.0
         return math.copysign(turn, g) * direction
 
-    def square_up(self, seen: MachineState, psi: float) -> float:
+    def square_up(self, seen: MachineState, psi: float, reacting: bool = False) -> float:
         """The terminal rule: the articulation (deg) from which straightening out at the
         steering's speed turns the whole machine just the remaining ``psi`` (rad).
 
@@ -209,14 +229,19 @@ class Steering:
         by about ``v g^2 / (2 w L)`` (``L`` the wheelbase): the operator holds
         ``g = sqrt(2 w L |psi| / v)`` towards the receiver, which comes down to zero
         articulation just as the machine is square (within ``approach.square_tolerance``,
-        taken off ``|psi|``).
+        taken off ``|psi|``). ``reacting``: the operator holds ``g`` until it decides to
+        straighten out and begins a reaction time ``tau`` later, in which the machine
+        turns ``v g tau / L`` more: ``g^2 + 2 w tau g = 2 w L |psi| / v`` (an arc held
+        at its articulation to the end; articulation already coming down with the
+        machine's heading, as under the rule alone, needs no such allowance).
         """
         k = self.p.knowledge
         ap = self.p.approach
         w = math.radians(k.articulation_rate)
         v = max(abs(seen.speed_mps), ap.creep_speed)
         left = max(0.0, abs(psi) - math.radians(ap.square_tolerance))
-        g = math.sqrt(2.0 * w * (self.lf + self.lr) * left / v)
+        wt = w * self.p.style.reaction_time if reacting else 0.0
+        g = math.sqrt(wt * wt + 2.0 * w * (self.lf + self.lr) * left / v) - wt
         return math.copysign(min(math.degrees(g), self.gamma_max), psi)
 
     def bank_articulation(self, leg: Leg, seen: MachineState) -> float:

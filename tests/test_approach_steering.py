@@ -1,0 +1,95 @@
+"""The outbound approach's steering within ``approach.terminal_band`` (issue 10, point 1):
+onto the approach line and square there, not square wherever the machine happens to be."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from dbc.vectors import MachineState
+from operator_ecu import geometry
+from operator_ecu.leg import Leg
+from operator_ecu.params import load_operator, operator_params
+from operator_ecu.steering import Steering
+
+B = 9.0  # the approach line x = b of the leg
+
+
+def _setup(
+    theta_deg: float, off_line: float, to_square: float, speed: float = 2.5
+) -> tuple[Steering, Leg, MachineState]:
+    """A straight machine on the outbound approach, its whole machine ``theta_deg``, its
+    hinge ``off_line`` metres from the approach line and ``to_square`` before the line
+    where it is to be square, the bucket at dump height."""
+    p = operator_params(load_operator())
+    st = Steering(p, dump_height=4.0)
+    ap = p.approach
+    line = ap.stop_distance + st.lf + ap.final_straight
+    leg = Leg(False, 12.0, B, ap.stop_distance, 20.0, 8.0, line, straight=ap.final_straight)
+    th = math.radians(theta_deg)
+    xh, zh = B + off_line, line + to_square
+    seen = MachineState(
+        x_m=xh - st.lf * math.cos(th),
+        z_m=zh - st.lf * math.sin(th),
+        theta_deg=theta_deg,
+        speed_mps=speed,
+        bucket_height_m=4.5,
+    )
+    return st, leg, seen
+
+
+def _lands_at(st: Steering, x: float, theta: float, gamma_deg: float) -> float:
+    """x where the hinge comes square (theta = 90 deg) holding ``gamma_deg``: a
+    counter-clockwise circle of the articulation's radius, tangent to the heading."""
+    r = geometry.radius_for_articulation(math.radians(gamma_deg), st.lf, st.lr)
+    return x - r * (1.0 - math.sin(theta))
+
+
+def _articulation(st: Steering, leg: Leg, seen: MachineState) -> float:
+    return st.approach_articulation(leg, st.plan_course(leg, seen), seen, 0.02)
+
+
+def test_within_the_terminal_band_a_wide_arc_is_followed_onto_the_line() -> None:
+    # 20 deg short of square (inside the 30 deg band), 1.5 m off the line, room to turn
+    st, leg, seen = _setup(70.0, 1.5, 12.0)
+    x, _s_left, th = st.machine_pose(leg, seen)
+    gamma = _articulation(st, leg, seen)
+    assert gamma > 0.0
+    assert _lands_at(st, x, th, gamma) == pytest.approx(B, abs=1e-3)
+    # squaring up alone there comes square well before the line: the arrivals 1-2 m
+    # past their aim of bench/envelope.py --random 40 (a reversal that ended with a
+    # wide arc left)
+    square = st.square_up(seen, geometry.HALF_PI - th)
+    assert square > gamma
+    assert _lands_at(st, x, th, square) - B > 1.0
+
+
+def test_near_square_the_rule_with_its_reaction_time_takes_over_from_the_arc() -> None:
+    # 5 deg short of square, 5 cm off the line: the arc onto it is tighter than the
+    # operator can straighten out of in time
+    st, leg, seen = _setup(85.0, 0.05, 6.0)
+    _x, _s_left, th = st.machine_pose(leg, seen)
+    psi = geometry.HALF_PI - th
+    gamma = _articulation(st, leg, seen)
+    reacting = st.square_up(seen, psi, reacting=True)
+    assert gamma == pytest.approx(reacting)
+    assert 0.0 < reacting < st.square_up(seen, psi)
+    # held for a reaction time, then taken out at the articulation rate, that
+    # articulation turns the machine just the heading left (small angles, L the wheelbase)
+    p, g = st.p, math.radians(reacting)
+    w, tau, wheelbase = (
+        math.radians(p.knowledge.articulation_rate),
+        p.style.reaction_time,
+        st.lf + st.lr,
+    )
+    turned = seen.speed_mps * (g * tau + g * g / (2.0 * w)) / wheelbase
+    assert turned == pytest.approx(psi - math.radians(p.approach.square_tolerance), rel=1e-9)
+
+
+def test_turned_past_square_the_rule_alone_turns_it_back() -> None:
+    st, leg, seen = _setup(93.0, -0.3, 6.0)
+    _x, _s_left, th = st.machine_pose(leg, seen)
+    gamma = _articulation(st, leg, seen)
+    assert gamma < 0.0
+    assert gamma == pytest.approx(st.square_up(seen, geometry.HALF_PI - th))
