@@ -55,6 +55,16 @@ class Steering:
         self.lf = k.hinge_to_front_axle
         self.lr = k.hinge_to_rear_axle
         self.dump_height = dump_height
+        st = p.style
+        # the smooth hand ramps the lever (1/lever_rate from centre to full) and closes
+        # on its target proportionally (the servo's time constant, 1/(steering_gain x
+        # articulation_rate)): its articulation comes that much later than a lever
+        # thrown at once (the rough hand)
+        self.hand_lag = (
+            0.0
+            if st.rough
+            else 1.0 / (st.steering_gain * k.articulation_rate) + 1.0 / st.lever_rate
+        )
 
     def stop_line(self, leg: Leg, seen: MachineState) -> float:
         """z' of the stop line of ``leg``: the safe line while the bucket is low."""
@@ -157,7 +167,7 @@ class Steering:
         path = estimation.path_to_receiver(x, s_left, th, leg.b)
         if not path.exists:
             return clip(k_heading * machine_error, -self.gamma_max, self.gamma_max)
-        if path.straight > self.turn_in_lead(seen, path.r_c):
+        if path.straight > self.turn_in_lead(seen, path.r_c, not leg.mirrored):
             return 0.0
         r_c = path.r_c if path.straight == 0.0 else geometry.remaining_path(x, s_left, th, leg.b)[0]
         return math.degrees(geometry.articulation_for_radius(r_c, self.lf, self.lr))
@@ -176,19 +186,25 @@ class Steering:
             return None
         return math.degrees(geometry.articulation_for_radius(path.r_c, self.lf, self.lr))
 
-    def turn_in_lead(self, seen: MachineState, r_c: float) -> float:
+    def turn_in_lead(self, seen: MachineState, r_c: float, hand: bool = True) -> float:
         """How far (m) before the straight's end the operator starts the arc ``r_c``
         (the paper's rule while L_d < 0): the steering needs a reaction time and then
-        ``gamma / articulation_rate`` to reach the arc's articulation, during which the
-        machine turns along a spiral that enters the arc late (by half that distance for
-        a spiral into a fixed arc; less here, since the arc is planned again from each
-        pose): the operator starts ``approach.turn_in_share`` of it early. At least
-        ``approach.steer_lead``."""
+        ``gamma / articulation_rate`` to reach the arc's articulation (the smooth hand
+        :attr:`hand_lag` more), during which the machine turns along a spiral that
+        enters the arc late (by half that distance for a spiral into a fixed arc; less
+        here, since the arc is planned again from each pose): the operator starts
+        ``approach.turn_in_share`` of it early. At least ``approach.steer_lead``.
+        ``hand``: count the hand's lag (outbound; the return's turn onto the bank line
+        ends in its pure pursuit, whose look-ahead allows for the lag: counted there as
+        well, the smooth default's first return turned in early, came 4 deg off square
+        and backed off, a cycle 15 s longer)."""
         k = self.p.knowledge
         gamma = math.degrees(abs(geometry.articulation_for_radius(r_c, self.lf, self.lr)))
         build = self.p.style.reaction_time + abs(gamma - abs(seen.articulation_deg)) / (
             k.articulation_rate
         )
+        if hand:
+            build += self.hand_lag
         ap = self.p.approach
         return max(ap.steer_lead, ap.turn_in_share * abs(seen.speed_mps) * build)
 

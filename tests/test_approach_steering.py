@@ -93,3 +93,17 @@ def test_turned_past_square_the_rule_alone_turns_it_back() -> None:
     gamma = _articulation(st, leg, seen)
     assert gamma < 0.0
     assert gamma == pytest.approx(st.square_up(seen, geometry.HALF_PI - th))
+
+
+def test_the_smooth_hand_turns_in_earlier_by_its_lever_and_servo_lag() -> None:
+    rough = Steering(operator_params(load_operator(sets=["style.mode=rough"])), 4.0)
+    smooth = Steering(operator_params(load_operator(sets=["style.mode=smooth"])), 4.0)
+    assert rough.hand_lag == 0.0
+    st = smooth.p.style
+    rate = smooth.p.knowledge.articulation_rate
+    # 0.25 s to throw the lever from centre to full, 0.56 s the servo's time constant
+    assert smooth.hand_lag == pytest.approx(1.0 / st.lever_rate + 1.0 / (st.steering_gain * rate))
+    seen = MachineState(speed_mps=2.0)
+    share = smooth.p.approach.turn_in_share
+    gained = smooth.turn_in_lead(seen, 8.0) - rough.turn_in_lead(seen, 8.0)
+    assert gained == pytest.approx(share * 2.0 * smooth.hand_lag)

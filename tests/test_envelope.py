@@ -276,3 +276,15 @@ def test_a_limited_v_on_its_tangent_is_judged_against_the_machines_own_turn() ->
     sets = _drawn_point(7.90, 8.50, 0.682, 1.0, 30.2, 2.82, "rough", 0.399, 1990)
     for c in _every_cycle_meets_points_1_to_5(sets, 2):
         assert sum(p.end_s - p.start_s for p in c.phases if p.name == "P2A_TURN_LIMITED") < 3.0
+
+
+def test_the_smooth_hand_turns_in_as_early_as_its_steering_lags() -> None:
+    """The smooth hand ramps the steering lever and closes on the articulation it wants
+    proportionally, so its articulation builds later than a lever thrown at once. Turning
+    in as early as the rough hand must, a smooth limited V at the turning limit came in
+    late, overshot square and stopped 0.68 m past its first aim, the cutting edge beyond
+    the body's near end (found with bench/envelope.py --random 40 --seed 2 --cycles 2).
+    The operator counts its own hand's lag (``Steering.hand_lag``)."""
+    sets = _drawn_point(8.48, 14.88, 0.441, 0.803, 31.2, 2.93, "smooth", 0.180, 1589)
+    for c in _every_cycle_meets_points_1_to_5(sets, 2):
+        assert c.arrival is not None and abs(c.arrival.lateral_offset_m) < 0.4
