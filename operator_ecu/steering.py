@@ -4,8 +4,9 @@ for while reversing away (phases 2, 2a, 7) and on the way to the stop line (phas
 How the lever gets there is a skill (:meth:`operator_ecu.skills.Skills.steer`); this module
 decides the target. All articulations are in degrees; leg-frame unless said otherwise.
 
-- **Reversing** (:class:`ReversingSteer`): steer to the Eq. 5 radius; once the loader aims
-  at O (beta = theta) follow that bearing line instead.
+- **Reversing** (:class:`ReversingSteer`): outbound, the reversing arc planned again from
+  each pose to end tangent to the V's forward arc; on the return, steer to the Eq. 5
+  radius and, once the loader aims at O (beta = theta), follow that bearing line instead.
 - **Approach** (:meth:`Steering.approach_articulation`): on both legs the operator plans
   on the whole machine's heading (front and rear frame weighted by their lengths, which
   articulating alone does not change): the Eq. 8 arc (or the PI path controller's plan)
@@ -325,16 +326,22 @@ def _cap(gamma: float, square: float) -> float:
 
 
 class ReversingSteer:
-    """Real articulation (deg) while reversing away (phases 2, 2a, 7): the planned
-    reversing radius (Eq. 5), then the bearing line once the loader aims at the leg's aim
-    point (O on the line where the V ends, :mod:`operator_ecu.leg`; from then on, for this
-    leg). A limited V (no aim through O) reverses on the Eq. 1-2 arc planned again from
-    wherever the machine is, to end tangent to the forward arc at the turning limit; after
+    """Real articulation (deg) while reversing away (phases 2, 2a, 7).
+
+    Outbound, every V's reversing arc is planned again from wherever the machine is, to
+    end tangent to the V's forward arc (Eq. 6, or the turning limit for a limited V):
+    driven open-loop, the Eq. 5 arc lagged behind the steering, met the bearing line to
+    O early at a flatter heading than the V's tangent, and reversing along that line
+    never made the forward arc drivable (a = 8.12, b = 15.76: 67 m reversed). After
     :meth:`replan` (phase 2a of a limited V), to a wider forward arc: reversing on along
     a straight never widens the forward arc (with the paper's straight-first rule its
     radius is that of the one circle touching the line and the receiver's approach line
     at the square point), so a turn that ends a hair short of the limit would be reversed
-    along for ever."""
+    along for ever.
+
+    The return (mirrored) reverses on the planned radius (Eq. 5), then on the bearing
+    line once the loader aims at the leg's aim point (O on the line where the V ends,
+    :mod:`operator_ecu.leg`; from then on, for this leg), the paper's rule."""
 
     __slots__ = ("on_bearing_line", "replanned", "steering")
 
@@ -358,11 +365,13 @@ class ReversingSteer:
         tol = math.radians(pe.aim_tolerance)
         # the operator judges the heading the machine will have once straightened out
         ahead = th + st.unwind_turn(seen) * leg.steer_sign
-        if not self.on_bearing_line and not leg.limited:
-            # limited: no aim through O; the reversing arc goes on until the forward arc
-            # is achievable (the estimation routine ends phase 2)
+        # outbound (and a limited V, with no aim through O): the reversing arc goes on,
+        # planned again, until the forward arc is achievable (the estimation routine
+        # ends phase 2)
+        replans = leg.limited or not leg.mirrored
+        if not self.on_bearing_line and not replans:
             self.on_bearing_line = ahead >= geometry.bearing(x, z) - tol
-        if self.replanned is not None or (leg.limited and not self.on_bearing_line):
+        if self.replanned is not None or (replans and not self.on_bearing_line):
             # the Eq. 1-2 path at the turning limit (or to the forward arc replanned to),
             # planned again from here
             r_b = leg.r_forward if self.replanned is None else self.replanned

@@ -202,27 +202,40 @@ def test_tilt_back_until_fully_tilted_or_at_its_end_stop() -> None:
     assert steps * DT == pytest.approx(stall + DT, abs=DT)
 
 
-def test_leaving_bank_reverses_lifts_and_steers_to_the_eq5_radius() -> None:
+def test_leaving_bank_reverses_lifts_and_steers_onto_the_vs_forward_arc() -> None:
     sc = Script()
     sc.to_leaving_bank()
     c = sc.step()
     assert (c.direction, c.lift) == (-1, 1.0)
     assert c.throttle == 1.0  # rough style
     assert c.steering == -1.0  # reversing: negative articulation turns theta up
-    r_a = sc.model.leg.r_reverse  # Eq. 5 for the bank line above where the V ends
-    assert r_a == pytest.approx(
-        geometry.aim_at_origin(sc.wp.a - sc.model.leg.line, sc.model.b_k)[0]
-    )
+    leg = sc.model.leg
+    r_a = leg.r_reverse  # Eq. 5 for the bank line above where the V ends
+    assert r_a == pytest.approx(geometry.aim_at_origin(sc.wp.a - leg.line, leg.b)[0])
     k = sc.params["knowledge"]
-    gamma_a = math.degrees(
-        geometry.articulation_for_radius(r_a, k["hinge_to_front_axle"], k["hinge_to_rear_axle"])
-    )
-    sc.set(articulation_deg=-gamma_a)
-    assert sc.step().steering == 0.0  # holds the Eq. 5 articulation
-    # premature aim at O: follow the bearing line instead (articulation back to ~0)
-    x, z = 6.0, 11.0
-    sc.set(x_m=x, z_m=z, theta_deg=math.degrees(geometry.bearing(x, z)), speed_mps=-2.0)
-    assert sc.step().steering == 1.0
+    lf, lr = k["hinge_to_front_axle"], k["hinge_to_rear_axle"]
+    gamma_a = math.degrees(geometry.articulation_for_radius(r_a, lf, lr))
+
+    def on_arc_a(phi_deg: float, heading_deg: float) -> None:
+        """The hinge on the planned reversing arc, turned ``phi_deg`` along it; the front
+        frame at ``heading_deg``, articulated to the Eq. 5 arc."""
+        phi, th = math.radians(phi_deg), math.radians(heading_deg)
+        xh, zh = r_a * math.sin(phi), sc.wp.a + r_a * (1.0 - math.cos(phi))
+        sc.set(
+            x_m=xh - lf * math.cos(th),
+            z_m=zh - lf * math.sin(th),
+            theta_deg=heading_deg,
+            articulation_deg=-gamma_a,
+            speed_mps=-2.0,
+        )
+
+    # on the planned arc, the arc planned again from there is the Eq. 5 arc: held
+    on_arc_a(10.0, 10.0)
+    assert sc.step().steering == 0.0
+    # lagging behind it (the heading 5 deg flatter), it must turn tighter to still end
+    # tangent to the forward arc; the paper's bearing line from there would only lag on
+    on_arc_a(10.0, 5.0)
+    assert sc.step().steering == -1.0
     assert sc.phase is Phase.P2_LEAVING_BANK
 
 
