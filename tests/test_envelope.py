@@ -183,10 +183,11 @@ def test_a_limited_v_that_turns_a_hair_short_of_its_limit_does_not_reverse_for_e
 def test_the_operator_learns_where_its_machine_arrives_and_fills_the_body_to_its_ends() -> None:
     """Every arrival used to end 0.4-0.5 m past its aim point (the terminal squaring turns
     tighter than the arc it ends), which put the last pass of a 4-pass spread with its
-    edge past the body's end; following the arc within the terminal band left 0.2-0.3 m
-    of it (the steering's lag). The operator sees each miss and aims the next pass short
-    by it (perception.aim_learning): from the second pass on, each arrives near its aim,
-    and every pass has its whole cutting edge over the body."""
+    edge past the body's end; following the arc within the terminal band, and the
+    reversing arc planned again from each pose, left 0.14-0.26 m of it (the steering's
+    lag). The operator sees each miss and aims the next pass short by it
+    (perception.aim_learning): from the second pass on, each arrives near its aim, and
+    every pass has its whole cutting edge over the body."""
     summary, cfg = run_point((), cycles=4)
     assert summary.end.reason == "finished", summary.end
     offsets = [c.arrival.lateral_offset_m for c in summary.cycles if c.arrival is not None]
@@ -195,10 +196,12 @@ def test_the_operator_learns_where_its_machine_arrives_and_fills_the_body_to_its
     for i, c in enumerate(summary.cycles):
         misses = check_cycle(c, cfg, last=i == 3)
         assert not [m for m in misses if m.startswith("1:")], misses
-    # and without the learning the first pass's miss repeats: the last pass spills over
+    # and without the learning the first pass's miss repeats, every pass past its aim,
+    # by more in all than the learning leaves
     blind, cfg = run_point(("perception.aim_learning=0",), cycles=4)
-    offsets = [c.arrival.lateral_offset_m for c in blind.cycles if c.arrival is not None]
-    assert min(offsets) > 0.15, offsets
+    unlearnt = [c.arrival.lateral_offset_m for c in blind.cycles if c.arrival is not None]
+    assert len(unlearnt) == 4 and min(unlearnt) > 0.1, unlearnt
+    assert sum(map(abs, offsets[1:])) < 0.8 * sum(unlearnt[1:]), (offsets, unlearnt)
 
 
 def test_lifting_on_the_last_metres_does_not_drive_the_machine_through_the_stop_line() -> None:
