@@ -5,6 +5,7 @@ connections bounded, reconnection after a restart, nothing left behind by a SIGK
 from __future__ import annotations
 
 import os
+import select
 import signal
 import socket
 import struct
@@ -127,15 +128,18 @@ class Raw:
         self.sock.sendall(wire.hello("raw"))
 
     def closed_by_peer(self, timeout: float = 10.0) -> bool:
-        self.sock.settimeout(timeout)
-        try:
-            while True:
-                if not self.sock.recv(65536):
-                    return True
-        except ConnectionResetError:
-            return True
-        except TimeoutError:
-            return False
+        """Whether the broker closes this connection within ``timeout`` s, judged from
+        the socket's hang-up without reading: a read would take frames, and a stalled
+        client that takes frames before the stall time has passed is no longer stalled
+        (on a quick machine the sender was done, and this read, well inside it)."""
+        poller = select.poll()
+        poller.register(self.sock, select.POLLRDHUP)
+        hung_up = select.POLLRDHUP | select.POLLHUP | select.POLLERR
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0.0:
+            if any(ev & hung_up for _fd, ev in poller.poll(left * 1000.0)):
+                return True
+        return False
 
     def close(self) -> None:
         self.sock.close()
