@@ -11,16 +11,20 @@ there is one:
 - a stalled client: a fifth client that connects and never reads; do the four still
   get everything, and how fast (no client may stall the others).
 
-Usage: ``.venv/bin/python bench/transports.py [--pings 2000] [--burst 50000] [--json PATH]``;
+Usage: ``.venv/bin/python bench/transports.py [--pings 2000] [--burst 50000] [--placement]
+[--json PATH]``;
 prints a table and the transport issue's budgets for the default bus (T1 round trip at
 most 100 µs, T2 at least 50 000 frames/s to four clients, T3 the same with a stalled
 fifth client, nothing lost) and writes ``runs/bench/transports.json``. Run it on a quiet
-machine: the figures are wall-clock.
+machine: the figures are wall-clock. ``--placement`` adds the broker's round trip with the
+three processes pinned to each placement over two CPUs (what a wake-up across CPUs costs,
+the reason the unpinned round trip comes out at either of two levels).
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import socket
@@ -112,9 +116,17 @@ def _stop(proc: subprocess.Popen[str]) -> None:
             proc.wait()
 
 
-def round_trip(interface: str, channel: str, pings: int) -> dict[str, float]:
+def round_trip(
+    interface: str, channel: str, pings: int, cpus: tuple[int, int] | None = None
+) -> dict[str, float]:
+    """p50 and p99 of ``pings`` round trips; ``cpus``: pin this process (the sender) and
+    the echo to these CPUs for the measurement."""
     echo = _spawn(ECHO, interface, channel)
     bus = can.Bus(interface=interface, channel=channel)
+    mine = os.sched_getaffinity(0)
+    if cpus is not None:
+        os.sched_setaffinity(0, {cpus[0]})
+        os.sched_setaffinity(echo.pid, {cpus[1]})
     try:
         msg = can.Message(arbitration_id=0x18FF0000, data=bytes(8))
         rtt = []
@@ -135,8 +147,27 @@ def round_trip(interface: str, channel: str, pings: int) -> dict[str, float]:
             "rtt_p99_us": rtt[int(0.99 * len(rtt))],
         }
     finally:
+        os.sched_setaffinity(0, mine)
         bus.shutdown()
         _stop(echo)
+
+
+def placements(pings: int) -> list[dict[str, Any]]:
+    """The broker's round trip with the sender, the echo and the broker each pinned to a
+    CPU, for every placement over the first two CPUs: what a cross-CPU wake-up costs."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.sock"
+        with BrokerProcess(path) as process:
+            assert process.pid is not None
+            sender = 0  # the mirror images (sender on CPU 1) measure the same
+            for echo, hub in itertools.product((0, 1), repeat=2):
+                os.sched_setaffinity(process.pid, {hub})
+                r = round_trip("loaderbus", str(path), pings, (sender, echo))
+                crossings = (sender != hub) * 2 + (echo != hub) * 2
+                rows.append({"sender": sender, "echo": echo, "broker": hub,
+                             "cross_cpu_wakeups": crossings, **r})  # fmt: skip
+    return rows
 
 
 def fan_out(interface: str, channel: str, burst: int, staller: bool) -> dict[str, float]:
@@ -244,6 +275,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--pings", type=int, default=2000)
     p.add_argument("--burst", type=int, default=50_000)
+    p.add_argument(
+        "--placement",
+        action="store_true",
+        help="also measure the broker's round trip with the sender, the echo and the "
+        "broker pinned to each placement over two CPUs",
+    )
     add_json_argument(p)
     args = p.parse_args(argv)
     rows = [
@@ -251,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
         measure("python-can-remote hub (-i remote)", hub, args.pings, args.burst),
     ]
     z = zmq_round_trip(args.pings)
+    pinned = placements(args.pings) if args.placement and len(os.sched_getaffinity(0)) > 1 else []
     print(f"load average at the start: {os.getloadavg()[0]:.2f} (cores: {os.cpu_count()})")
     head = (
         f"{'transport':36} {'rtt p50':>8} {'p99':>7} {'fan-out f/s':>12} {'lost':>6} "
@@ -268,6 +306,13 @@ def main(argv: list[str] | None = None) -> int:
         name = "zmq XSUB/XPUB proxy (raw, reference)"
         print(f"{name:36} {z['rtt_p50_us']:8.0f} {z['rtt_p99_us']:7.0f}")
     print("(round trip in µs; fan-out: the slowest of four receiving processes, frames/s)")
+    if pinned:
+        print("\nthe broker's round trip pinned (CPU of the sender, the echo, the broker):")
+        for r in pinned:
+            print(
+                f"  {r['sender']} {r['echo']} {r['broker']}  {r['cross_cpu_wakeups']} of 4 "
+                f"wake-ups across CPUs: p50 {r['rtt_p50_us']:.0f} µs, p99 {r['rtt_p99_us']:.0f} µs"
+            )
     default = rows[0]
     lost = default["fanout_lost"] + default["stalled_lost"]
     budgets = [
@@ -281,11 +326,13 @@ def main(argv: list[str] | None = None) -> int:
                f"{default['stalled_lost']} lost"),
         Budget("T4", "frames lost in both fan-outs", lost, 0, "frames", "lower"),
     ]  # fmt: skip
-    report("transports", budgets, {"rows": rows, "zmq": z}, args.json)
+    report("transports", budgets, {"rows": rows, "zmq": z, "placements": pinned}, args.json)
     out = ROOT / "runs" / "bench"
     out.mkdir(parents=True, exist_ok=True)
     (out / "transports.json").write_text(
-        json.dumps({"rows": rows, "zmq": z, "host": socket.gethostname()}, indent=2)
+        json.dumps(
+            {"rows": rows, "zmq": z, "placements": pinned, "host": socket.gethostname()}, indent=2
+        )
     )
     return 0
 
