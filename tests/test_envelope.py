@@ -291,3 +291,18 @@ def test_the_smooth_hand_turns_in_as_early_as_its_steering_lags() -> None:
     sets = _drawn_point(8.48, 14.88, 0.441, 0.803, 31.2, 2.93, "smooth", 0.180, 1589)
     for c in _every_cycle_meets_points_1_to_5(sets, 2):
         assert c.arrival is not None and abs(c.arrival.lateral_offset_m) < 0.4
+
+
+def test_a_machine_that_pulls_away_at_the_stop_line_is_braked_before_it_counts_as_arrived() -> None:
+    """The smooth hand waits at the safe line while the bucket rises; once it is high the
+    stop line moves on over the body and the machine pulls away again, gaining 0.06 m/s a
+    tick. Seeing frames a tick old at 0.19 m/s, the operator counted the fifth of six
+    passes arrived while the machine ran at 0.31 m/s (found with bench/envelope.py
+    --random 40 --seeds 1-2 --cycles 6). It now judges the speed it will have by the time
+    it acts, and brakes first (the truck is full after five)."""
+    sets = _drawn_point(14.17, 15.40, 0.516, 0.849, 31.3, 2.72, "smooth", 0.347, 1603)
+    summary, _cfg = run_point(sets, cycles=6)
+    assert summary.end.reason == "finished", summary.end
+    arrivals = [c.arrival for c in summary.cycles]
+    assert len(arrivals) >= 5 and all(a is not None for a in arrivals)  # the truck full
+    assert max(abs(a.speed_mps) for a in arrivals if a is not None) < 0.3, arrivals

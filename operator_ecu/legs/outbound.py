@@ -186,6 +186,7 @@ class TowardsReceiver(PhaseUnit):
         self.course = self.op.steering.plan_course(self.op.leg, seen)
         resumed = isinstance(interrupted, TowardsReceiver) and interrupted.lift_resumed
         self.lift_resumed: bool = resumed
+        self.last_speed = seen.speed_mps  # m/s, as seen the tick before
 
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
         op = self.op
@@ -214,9 +215,14 @@ class TowardsReceiver(PhaseUnit):
         _x, z, _th = op.leg.pose(s)
         remaining = z - op.steering.stop_line(op.leg, s)
         at_line = remaining <= ap.arrival_tolerance
-        if at_line and abs(s.speed_mps) >= ap.arrival_speed:
-            # at the line still rolling: the operator brakes to a stop first (arrives
-            # below approach.arrival_speed), lifting on if it was
+        # the speed the machine will have by the time the operator acts: the frames a
+        # tick old, a machine that pulls away again (the stop line moved on as the bucket
+        # rose) gains 0.06 m/s a tick at a tenth of the throttle
+        rising = max(0.0, s.speed_mps - self.last_speed)
+        self.last_speed = s.speed_mps
+        if at_line and abs(s.speed_mps) + rising >= ap.arrival_speed:
+            # at the line still rolling (or about to be): the operator brakes to a stop
+            # first (arrives below approach.arrival_speed), lifting on if it was
             brake = 1.0
             throttle = self.skills.engine_throttle() if lift > 0.0 else 0.0
             c = Controls(
