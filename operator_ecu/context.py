@@ -75,6 +75,7 @@ class Context:
         self.ratio = estimation.LiftDriveRatio(est.window, est.min_speed, est.min_lever)
         self.leg_travel = 0.0  # m, travelled when the leg began
         self.last_estimate: estimation.LiftEstimate | None = None
+        self.widest_arc = 0.0  # m, the widest forward arc found reversing away (phases 2, 2a)
         self.aim_correction = 0.0  # m, how far short of b_k the approach aims
         self.b_k = self.dump_position(0)
         self.leg = self.outbound_leg()
@@ -161,6 +162,7 @@ class Context:
         self.leg = self.outbound_leg(seen)
         self.leg_travel = self.travel
         self.last_estimate = None
+        self.widest_arc = 0.0
 
     def plan_return_leg(self, t_s: float, seen: MachineState) -> None:
         """The mirrored leg from the receiver back to the bank."""

@@ -343,12 +343,13 @@ class ReversingSteer:
     line once the loader aims at the leg's aim point (O on the line where the V ends,
     :mod:`operator_ecu.leg`; from then on, for this leg), the paper's rule."""
 
-    __slots__ = ("on_bearing_line", "replanned", "steering")
+    __slots__ = ("on_bearing_line", "out_of_reach", "replanned", "steering")
 
     def __init__(self, steering: Steering) -> None:
         self.steering = steering
         self.on_bearing_line = False
         self.replanned: float | None = None  # the forward arc replanned to, m
+        self.out_of_reach = False  # within the forward arc's circle (last step)
 
     def replan(self, r_forward: float) -> None:
         """From now on (this leg), reverse on the arc planned again from here to end
@@ -375,7 +376,10 @@ class ReversingSteer:
             # the Eq. 1-2 path at the turning limit (or to the forward arc replanned to),
             # planned again from here
             r_b = leg.r_forward if self.replanned is None else self.replanned
-            r = geometry.reversing_radius_to_limit(x, z, th, leg.b - leg.aim_x, r_b)
+            b = leg.b - leg.aim_x
+            r = geometry.reversing_radius_to_limit(x, z, th, b, r_b)
+            # within the forward arc's circle no reversing arc reaches its tangent
+            self.out_of_reach = r <= 0.0 and math.hypot(x - b - r_b, z) < r_b
             gamma = 0.0 if r <= 0.0 else -math.degrees(st.articulation_for(r))
             # outbound, square to the receiver or past it, reversing on in a turn only
             # takes the machine further past (a V's tangent is short of square):

@@ -103,6 +103,18 @@ CYCLE: tuple[Edge, ...] = (
         "path_suffices_for_lift",
         "remaining path suffices for the lift",
     ),
+    Edge(
+        P.P2_LEAVING_BANK,
+        P.P3_RETARDATION,
+        "forward_arc_closing",
+        "reversing on only tightens the forward arc",
+    ),
+    Edge(
+        P.P2A_TURN_LIMITED,
+        P.P3_RETARDATION,
+        "forward_arc_closing",
+        "reversing on only tightens the forward arc",
+    ),
     Edge(P.P3_RETARDATION, P.P4_REVERSING, "slow_enough_to_shift", "speed low enough to shift"),
     Edge(P.P4_REVERSING, P.P5_TOWARDS_RECEIVER, "moving_forward", "moving forward"),
     Edge(

@@ -306,3 +306,15 @@ def test_a_machine_that_pulls_away_at_the_stop_line_is_braked_before_it_counts_a
     arrivals = [c.arrival for c in summary.cycles]
     assert len(arrivals) >= 5 and all(a is not None for a in arrivals)  # the truck full
     assert max(abs(a.speed_mps) for a in arrivals if a is not None) < 0.3, arrivals
+
+
+def test_a_v_whose_forward_arc_tightens_as_it_reverses_on_goes_forward_instead() -> None:
+    """Three passes at a = 4.43 m, b = 7.30 m: the second, aimed at 7.3 m, reversed at
+    the turning limit with its steering lagging; the tangent it was planned for was out
+    of reach and the forward arc only tightened as it reversed on. It reversed 37 m in
+    phase 2a, until it was square, and came down 7.3 m beside its aim (found with
+    bench/envelope.py --random 40 --seeds 1-2 --cycles 6). The operator goes forward
+    once the forward arc begins to tighten (``outbound.closing``), as on the return."""
+    sets = _drawn_point(4.43, 7.30, 0.652, 0.796, 32.7, 2.68, "rough", 0.290, 1760)
+    for c in _every_cycle_meets_points_1_to_5(sets, 3):
+        assert c.reverse_distance_m < 12.0

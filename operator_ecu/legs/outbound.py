@@ -104,10 +104,13 @@ class LeavingBank(PhaseUnit):
         return c, self.judge(estimate(op, s))
 
     def judge(self, est: estimation.LiftEstimate) -> str | None:
-        if not est.achievable:
-            return "r_c_not_achievable"
+        tightening = closing(self.op, est)
         if est.ready:
             return "path_suffices_for_lift"
+        if tightening:
+            return "forward_arc_closing"
+        if not est.achievable:
+            return "r_c_not_achievable"
         return None
 
 
@@ -131,7 +134,36 @@ class TurnLimited(LeavingBank):
         return super().act(t_s, s, dt)
 
     def judge(self, est: estimation.LiftEstimate) -> str | None:
-        return "r_c_achievable" if est.achievable else None
+        tightening = closing(self.op, est)
+        if est.achievable:
+            return "r_c_achievable"
+        return "forward_arc_closing" if tightening else None
+
+
+def closing(op: Context, est: estimation.LiftEstimate) -> bool:
+    """Phases 2 and 2a, past the receiver: the tangent the V was planned for is out of
+    reach (the reversing hinge is within the forward arc's circle, so no reversing arc
+    of the V's sense touches it: :attr:`ReversingSteer.out_of_reach`) and the forward
+    arc to the receiver has begun to tighten (``return.closing_margin`` below the widest
+    it was, or gone after there was one). Reversing on would only make it tighter, so
+    the operator goes forward now on the widest arc it will get, as the return's closing
+    rule has it (phase 7), and lifts the rest on the approach or in 5a.
+
+    The steering lags behind a V planned at the turning limit (a bank and receiver close
+    together, a pass aimed short of b): reversing on, the heading only turned further
+    towards square while the arc tightened until no forward path was left. Such a V
+    (a = 4.43, b = 7.30, the second of three passes) reversed 37 m in phase 2a, until it
+    was square, and came down 7.3 m beside its line. While the tangent is still within
+    reach, a tightening arc is left to the reversing arc planned again (phase 2a): a
+    slow lift's V at a = 4, b = 7 recovers from such a dip and arrives with the bucket up,
+    where going forward at once left it 3-7 s of lifting at the receiver."""
+    path = est.path
+    if not path.exists:
+        return op.reversing.out_of_reach and op.widest_arc > 0.0
+    if path.r_c > op.widest_arc:
+        op.widest_arc = path.r_c
+        return False
+    return op.reversing.out_of_reach and path.r_c < op.widest_arc - op.p.return_.closing_margin
 
 
 class Retardation(PhaseUnit):
