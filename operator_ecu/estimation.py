@@ -104,6 +104,8 @@ class LiftEstimate:
     remaining_height: float  # m still to lift to dump height
     lift_distance: float  # m of travel the lift needs at the current ratio
     ready: bool  # reverse now (enter phase 3)
+    r_min: float = math.nan  # m, the tightest arc judged achievable
+    theta: float = math.nan  # rad, the heading judged from
 
 
 def estimate(
@@ -141,4 +143,4 @@ def estimate(
     else:
         lift_distance = remaining / ratio
     ready = achievable and path.length >= margin * lift_distance
-    return LiftEstimate(path, achievable, ratio, remaining, lift_distance, ready)
+    return LiftEstimate(path, achievable, ratio, remaining, lift_distance, ready, r_min, theta)

@@ -155,6 +155,8 @@ class EstimationParams(Section):
     min_lever: float = param("1")
     margin: float = param("1")
     harmony_margin: float = param("1")
+    closing_offset: float = param("m")
+    closing_wait: float = param("s")
     pass_offset: float = param("m")
 
 

@@ -349,7 +349,7 @@ class ReversingSteer:
         self.steering = steering
         self.on_bearing_line = False
         self.replanned: float | None = None  # the forward arc replanned to, m
-        self.out_of_reach = False  # within the forward arc's circle (last step)
+        self.out_of_reach = False  # has been within the forward arc's circle (this leg)
 
     def replan(self, r_forward: float) -> None:
         """From now on (this leg), reverse on the arc planned again from here to end
@@ -378,8 +378,9 @@ class ReversingSteer:
             r_b = leg.r_forward if self.replanned is None else self.replanned
             b = leg.b - leg.aim_x
             r = geometry.reversing_radius_to_limit(x, z, th, b, r_b)
-            # within the forward arc's circle no reversing arc reaches its tangent
-            self.out_of_reach = r <= 0.0 and math.hypot(x - b - r_b, z) < r_b
+            # within the forward arc's circle no reversing arc reaches its tangent (once
+            # so, the V planned has been lost for this leg)
+            self.out_of_reach |= r <= 0.0 and math.hypot(x - b - r_b, z) < r_b
             gamma = 0.0 if r <= 0.0 else -math.degrees(st.articulation_for(r))
             # outbound, square to the receiver or past it, reversing on in a turn only
             # takes the machine further past (a V's tangent is short of square):

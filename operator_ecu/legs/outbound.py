@@ -141,29 +141,39 @@ class TurnLimited(LeavingBank):
 
 
 def closing(op: Context, est: estimation.LiftEstimate) -> bool:
-    """Phases 2 and 2a, past the receiver: the tangent the V was planned for is out of
-    reach (the reversing hinge is within the forward arc's circle, so no reversing arc
-    of the V's sense touches it: :attr:`ReversingSteer.out_of_reach`) and the forward
-    arc to the receiver has begun to tighten (``return.closing_margin`` below the widest
-    it was, or gone after there was one). Reversing on would only make it tighter, so
-    the operator goes forward now on the widest arc it will get, as the return's closing
-    rule has it (phase 7), and lifts the rest on the approach or in 5a.
+    """Phases 2 and 2a, past the receiver: go forward now on the widest arc the
+    reversing found, as the return's closing rule has it (phase 7), once
+
+    - the tangent the V was planned for has been out of reach on this leg (the reversing
+      hinge within the forward arc's circle, where no reversing arc of the V's sense
+      touches it: :attr:`ReversingSteer.out_of_reach`);
+    - the forward arc has begun to tighten (``return.closing_margin`` below the widest
+      it was, or gone after there was one): reversing on only makes it tighter;
+    - that widest arc, driven at the turning limit where it was tighter, ends at most
+      ``estimation.closing_offset`` beside the approach line
+      (``(r_min - r_c)(1 - sin theta)``, little near square);
+    - and the lift still to do fits the path along it and ``estimation.closing_wait``
+      at the judging speed (``estimation.min_speed``).
 
     The steering lags behind a V planned at the turning limit (a bank and receiver close
     together, a pass aimed short of b): reversing on, the heading only turned further
     towards square while the arc tightened until no forward path was left. Such a V
     (a = 4.43, b = 7.30, the second of three passes) reversed 37 m in phase 2a, until it
-    was square, and came down 7.3 m beside its line. While the tangent is still within
-    reach, a tightening arc is left to the reversing arc planned again (phase 2a): a
-    slow lift's V at a = 4, b = 7 recovers from such a dip and arrives with the bucket up,
-    where going forward at once left it 3-7 s of lifting at the receiver."""
+    was square, and came down 7.3 m beside its line. Otherwise a tightening arc is left
+    to the reversing arc planned again (phase 2a): a slow lift's V at a = 4, b = 7
+    recovers from such a dip with the bucket up, where going forward at once left it
+    3-7 s of lifting at the receiver."""
     path = est.path
-    if not path.exists:
-        return op.reversing.out_of_reach and op.widest_arc > 0.0
-    if path.r_c > op.widest_arc:
+    if path.exists and path.r_c > op.widest_arc:
         op.widest_arc = path.r_c
+        op.widest_offset = max(0.0, est.r_min - path.r_c) * (1.0 - math.sin(est.theta))
+        op.widest_length = path.length
         return False
-    return op.reversing.out_of_reach and path.r_c < op.widest_arc - op.p.return_.closing_margin
+    e = op.p.estimation
+    past = not path.exists or path.r_c < op.widest_arc - op.p.return_.closing_margin
+    near = op.widest_offset <= e.closing_offset
+    lifted = est.lift_distance <= op.widest_length + e.closing_wait * e.min_speed
+    return op.reversing.out_of_reach and past and near and lifted
 
 
 class Retardation(PhaseUnit):
