@@ -231,6 +231,18 @@ def straight_first_path(
     return s, r_c2, s + L_c2
 
 
+def s_curve_length(offset: float, radius: float) -> float:
+    """The run (m, along the line) of the S-curve onto a parallel line ``offset`` beside
+    the machine's: two opposite arcs of ``radius``, each turning by phi with
+    ``offset = 2 r (1 - cos phi)`` (beyond ``2 r``, two quarter circles with the rest
+    driven straight across between them: a run of ``2 r``)."""
+    d = abs(offset)
+    if d >= 2.0 * radius:
+        return 2.0 * radius
+    phi = math.acos(1.0 - d / (2.0 * radius))
+    return 2.0 * radius * math.sin(phi)
+
+
 def bearing(x: float, z: float) -> float:
     """beta, the direction from the loader at ``(x, z)`` to O, measured like theta."""
     return math.atan2(z, x)

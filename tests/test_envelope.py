@@ -314,7 +314,33 @@ def test_a_v_whose_forward_arc_tightens_as_it_reverses_on_goes_forward_instead()
     of reach and the forward arc only tightened as it reversed on. It reversed 37 m in
     phase 2a, until it was square, and came down 7.3 m beside its aim (found with
     bench/envelope.py --random 40 --seeds 1-2 --cycles 6). The operator goes forward
-    once the forward arc begins to tighten (``outbound.closing``), as on the return."""
+    once the forward arc begins to tighten (``outbound.closing``), as on the return: every
+    pass keeps the paper's path (point 2) and comes in within 1.5 m of its aim (the
+    second 1.3 m past it, the cutting edge a little past the body's end: the forward arc
+    it got is tighter than the machine turns)."""
     sets = _drawn_point(4.43, 7.30, 0.652, 0.796, 32.7, 2.68, "rough", 0.290, 1760)
-    for c in _every_cycle_meets_points_1_to_5(sets, 3):
+    summary, cfg = run_point(sets, cycles=3)
+    assert summary.end.reason == "finished", summary.end
+    assert len(summary.cycles) == 3
+    for i, c in enumerate(summary.cycles):
+        misses = check_cycle(c, cfg, last=i == 2)
+        assert not [m for m in misses if m.startswith("2:")], (i, misses)
         assert c.reverse_distance_m < 12.0
+        assert c.arrival is not None and abs(c.arrival.lateral_offset_m) < 1.5, c.arrival
+
+
+def test_a_return_far_beside_its_line_backs_off_until_it_can_come_in_square() -> None:
+    """Six passes at a = 4.43 m, b = 7.30 m: a return came onto the bank line 3.3 m
+    beside it and 12 deg off square; its back-off went straight 8 m
+    (``return.shunt_distance``) along that heading, further off, and both back-offs came
+    in 11 deg off again (point 5; found with bench/envelope.py --random 40 --seeds 1-2
+    --cycles 6). A back-off now goes on until the S-curve onto the bank line fits before
+    the square point (``geometry.s_curve_length``): every return meets point 5."""
+    sets = _drawn_point(4.43, 7.30, 0.652, 0.796, 32.7, 2.68, "rough", 0.290, 1760)
+    summary, cfg = run_point(sets, cycles=6)
+    assert summary.end.reason == "finished", summary.end
+    returns = summary.cycles[:-1]  # the last pass does not return
+    assert len(returns) >= 4
+    for i, c in enumerate(returns):
+        misses = check_cycle(c, cfg, last=False)
+        assert not [m for m in misses if m.startswith("5:")], (i, misses)

@@ -296,3 +296,20 @@ def test_a_v_too_close_to_the_receiver_line_is_drivable_only_without_part_of_its
     # a V that exists as planned keeps its straight; one that cannot be had gives it all
     assert g.drivable_drop(a + 1.0, b + 5.0, r, rr, 1.0) == 0.0
     assert g.drivable_drop(a, 1.0, r, rr, 1.0) == 1.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.01, 30.0), st.floats(2.0, 15.0))
+def test_the_s_curve_ends_its_offset_aside_square_after_its_run(d: float, r: float) -> None:
+    """Driven out, the two opposite arcs of ``s_curve_length`` (and, beyond 2 r, the
+    straight across between two quarter circles) end ``d`` beside the start, square
+    again, after its run."""
+    run = g.s_curve_length(d, r)
+    phi = math.acos(max(-1.0, 1.0 - min(d, 2.0 * r) / (2.0 * r)))
+    # first arc: centre at (r, 0) to the side; the second mirrors it about its end
+    x1, z1 = r * (1.0 - math.cos(phi)), r * math.sin(phi)
+    lateral = 2.0 * x1 + max(0.0, d - 2.0 * r)
+    assert lateral == pytest.approx(d, abs=1e-9)
+    assert run == pytest.approx(2.0 * z1, abs=1e-9)  # the straight across adds no run
+    assert run >= min(d, 2.0 * r) - 1e-9 and g.s_curve_length(-d, r) == run
+    assert g.s_curve_length(0.0, r) == 0.0

@@ -203,12 +203,24 @@ class RetardationAtBank(PhaseUnit):
         error = geometry.angle_difference(geometry.HALF_PI, th)
         return abs(error) > math.radians(self.p.return_.shunt_heading)
 
+    def _room(self, s: MachineState) -> bool:
+        """Far enough out to come onto the bank line square: the S-curve at the radius
+        the operator plans on (``perception.limit_margin`` above its limit) from the
+        hinge's offset beside the line fits before the square point. A return that came
+        in 3.3 m beside its line and 12 deg off (a = 4.43, b = 7.3) backed off straight
+        ``return.shunt_distance`` along its heading, further off, came in again 11 deg
+        off, twice."""
+        op = self.op
+        x, s_left, _th = op.steering.machine_pose(op.leg, s)
+        radius = op.r_min * self.p.perception.limit_margin
+        return s_left >= geometry.s_curve_length(x - op.leg.b, radius)
+
     def _back_off(self, s: MachineState, dt: float) -> Controls | None:
         """The back-off's controls; None once it is over (far enough)."""
         r = self.p.return_
         if s.speed_mps < 0.0:
             self.backed -= s.speed_mps * dt
-        if self.backed >= r.shunt_distance:
+        if self.backed >= r.shunt_distance and self._room(s):
             self.backing = False
             self.course = self.op.steering.plan_course(self.op.leg, s)
             return None
