@@ -308,6 +308,23 @@ def test_a_machine_that_pulls_away_at_the_stop_line_is_braked_before_it_counts_a
     assert max(abs(a.speed_mps) for a in arrivals if a is not None) < 0.3, arrivals
 
 
+def test_a_smooth_hand_that_squares_up_on_the_last_metre_comes_to_rest_straight() -> None:
+    """a = 6.35 m, b = 11.07 m, smooth: the first pass came square on its last metre with
+    the terminal rule still steering back; braking at the line, the lever stayed on that
+    rule and the articulation swung on through zero, and the operator counted the pass
+    arrived as it passed 1.5 deg: it came to rest at -3.1 deg (found with
+    bench/envelope.py --random 40 --seeds 6-10 --cycles 2). At the line the operator now
+    steers straight, and counts the machine arrived only once the articulation it will
+    come to rest at is within approach.centre_articulation."""
+    sets = _drawn_point(6.35, 11.07, 0.973, 0.954, 38.5, 2.65, "smooth", 0.249, 1922)
+    summary, _cfg = run_point(sets, cycles=2)
+    assert summary.end.reason == "finished", summary.end
+    arrivals = [c.arrival for c in summary.cycles]
+    assert len(arrivals) == 2 and all(a is not None for a in arrivals)
+    # within the tolerance the operator keeps (1.5 deg) and the lever's deadband
+    assert max(abs(a.articulation_deg) for a in arrivals if a is not None) <= 2.0, arrivals
+
+
 def test_a_v_whose_forward_arc_tightens_as_it_reverses_on_goes_forward_instead() -> None:
     """Three passes at a = 4.43 m, b = 7.30 m: the second, aimed at 7.3 m, reversed at
     the turning limit with its steering lagging; the tangent it was planned for was out

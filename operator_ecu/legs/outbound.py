@@ -91,11 +91,12 @@ class LeavingBank(PhaseUnit):
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
         op = self.op
         throttle, brake = self.skills.drive(abs(s.speed_mps), self.p.leaving_bank.max_speed)
+        gamma = op.reversing.articulation(op.leg, s)
         c = Controls(
             throttle=throttle,
             brake=brake,
             direction=-1,
-            steering=self.skills.steer(s, op.reversing.articulation(op.leg, s)),
+            steering=self.skills.steer(s, gamma),
             lift=lift_up(op, s),
         )
         x, _z, _th = op.leg.pose(s)
@@ -229,6 +230,7 @@ class TowardsReceiver(PhaseUnit):
         resumed = isinstance(interrupted, TowardsReceiver) and interrupted.lift_resumed
         self.lift_resumed: bool = resumed
         self.last_speed = seen.speed_mps  # m/s, as seen the tick before
+        self.last_articulation = seen.articulation_deg  # deg, as seen the tick before
 
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
         op = self.op
@@ -262,25 +264,34 @@ class TowardsReceiver(PhaseUnit):
         # rose) gains 0.06 m/s a tick at a tenth of the throttle
         rising = max(0.0, s.speed_mps - self.last_speed)
         self.last_speed = s.speed_mps
+        # likewise the articulation it will come to rest at: a steering still moving
+        # goes on for a tick and, under the smooth hand, for the lever's lag
+        swing = s.articulation_deg - self.last_articulation
+        self.last_articulation = s.articulation_deg
+        resting = s.articulation_deg + swing * (1.0 + op.steering.hand_lag / max(dt, 1e-3))
         if at_line and abs(s.speed_mps) + rising >= ap.arrival_speed:
             # at the line still rolling (or about to be): the operator brakes to a stop
-            # first (arrives below approach.arrival_speed), lifting on if it was
+            # first (arrives below approach.arrival_speed), lifting on if it was, and
+            # straightens out: there is no path left to square up on, an articulation
+            # held on only swings the frames (a smooth hand that squared up on the last
+            # metre came to rest at -3.7 deg)
             brake = 1.0
             throttle = self.skills.engine_throttle() if lift > 0.0 else 0.0
             c = Controls(
                 throttle=throttle,
                 brake=brake,
                 direction=1,
-                steering=c.steering,
+                steering=self.skills.steer(s, 0.0),
                 lift=lift,
             )
             return c, None
         arrived = at_line or (abs(s.speed_mps) < ap.stop_speed and remaining <= ap.arrival_window)
-        # stopped at the line still articulated: straighten out at standstill (the frames
-        # swing about the hinge, into line with each other), lifting on; never finer than
-        # the steering's own deadband (the lever would not move)
+        # stopped at the line still articulated (or still swinging): straighten out at
+        # standstill (the frames swing about the hinge, into line with each other),
+        # lifting on; never finer than the steering's own deadband (the lever would not
+        # move)
         tolerated = max(ap.centre_articulation, self.p.style.steering_deadband)
-        if arrived and abs(s.articulation_deg) > tolerated:
+        if arrived and max(abs(s.articulation_deg), abs(resting)) > tolerated:
             throttle = self.skills.engine_throttle()
             c = Controls(
                 throttle=throttle,
@@ -291,6 +302,17 @@ class TowardsReceiver(PhaseUnit):
             )
             return c, None
         if arrived:
+            # arrived: the machine held where it is, the steering lever centred (it holds
+            # the articulation) for the reaction time before the next phase acts; the
+            # approach's terminal rule, still acting, swung a machine stopped a hair past
+            # square from -1.4 to -4.2 deg (the rough hand's lever dwell)
+            c = Controls(
+                throttle=self.skills.engine_throttle(),
+                brake=1.0,
+                direction=0,
+                steering=0.0,
+                lift=lift,
+            )
             if s.bucket_height_m >= op.dump_height:
                 return c, "at_receiver_bucket_high"
             return c, "at_receiver_bucket_low"
