@@ -92,6 +92,8 @@ class LeavingBank(PhaseUnit):
         op = self.op
         throttle, brake = self.skills.drive(abs(s.speed_mps), self.p.leaving_bank.max_speed)
         gamma = op.reversing.articulation(op.leg, s)
+        if holds_heading(op):
+            gamma = 0.0
         c = Controls(
             throttle=throttle,
             brake=brake,
@@ -139,6 +141,19 @@ class TurnLimited(LeavingBank):
         if est.achievable:
             return "r_c_achievable"
         return "forward_arc_closing" if tightening else None
+
+
+def holds_heading(op: Context) -> bool:
+    """Phase 2 of a V whose reversing arc was planned again to a wider forward arc
+    (phase 2a): once the estimation has found the forward arc achievable, the operator
+    reverses straight on while the lift catches up. Reversing straight keeps the
+    straight-first path's arc (the one circle touching the heading line and the
+    approach line at the square point) and lengthens its straight one to one, the
+    paper's rule while ``L_d < 0``; turning on towards the wider arc's tangent tightened
+    the arc again until no forward path was left (a = 5.77, b = 8.38, a slow lift: the
+    fourth of five passes reversed on to 42 deg and came down 8.4 m past its aim)."""
+    est = op.last_estimate
+    return op.reversing.replanned is not None and est is not None and est.achievable
 
 
 def closing(op: Context, est: estimation.LiftEstimate) -> bool:
