@@ -17,7 +17,8 @@ decides the target. All articulations are in degrees; leg-frame unless said othe
   square: it arrives with zero articulation, perpendicular; while the machine is short of
   square and an Eq. 8 arc onto the approach line is wider, it follows that arc until the
   rule, with its reaction time, takes over (so it comes square on the line, not wherever
-  it was). Towards the bank, within
+  it was), after driving straight on first where that arc would overshoot the line
+  (the paper's rule while L_d < 0). Towards the bank, within
   ``return.pursuit_band`` (or turned past square), pure pursuit of a look-ahead point on
   the bank line (:meth:`Steering.pursue_line`), which brings the machine onto the line
   as well as square; never more articulated than can be taken out before the pile, and
@@ -139,7 +140,7 @@ class Steering:
             return self.pursue_line(leg, seen)
         square = self.square_up(seen, psi)
         if abs(machine_error) <= ap.terminal_band:
-            arc = None if leg.mirrored else self._closing_arc(leg, x, s_left, th)
+            arc = None if leg.mirrored else self._closing_arc(leg, seen, x, s_left, th)
             if arc is None:
                 return square
             return min(arc, self.square_up(seen, psi, reacting=True))
@@ -173,18 +174,24 @@ class Steering:
         r_c = path.r_c if path.straight == 0.0 else geometry.remaining_path(x, s_left, th, leg.b)[0]
         return math.degrees(geometry.articulation_for_radius(r_c, self.lf, self.lr))
 
-    def _closing_arc(self, leg: Leg, x: float, s_left: float, th: float) -> float | None:
+    def _closing_arc(
+        self, leg: Leg, seen: MachineState, x: float, s_left: float, th: float
+    ) -> float | None:
         """Outbound within ``approach.terminal_band``: the articulation (deg, towards the
         receiver) of the Eq. 8 arc from the hinge pose onto the approach line, square at
-        its end, when the machine is short of square and turns onto the line without a
-        straight first; None otherwise (the terminal rule alone). Squaring up alone
-        there, the machine came square wherever it was: from a wide arc's start, 1-2 m
-        before the line."""
+        its end, when the machine is short of square; zero while that path has a
+        straight first longer than the turn-in lead (the paper's rule while L_d < 0);
+        None otherwise (the terminal rule alone). Squaring up alone there, the machine
+        came square wherever it was: from a wide arc's start, 1-2 m before the line; from
+        a long reversal (a slow lift's, 68 deg), 3.7 m before it, its straight not
+        driven."""
         if th >= geometry.HALF_PI:
             return None
         path = estimation.path_to_receiver(x, s_left, th, leg.b)
-        if not path.exists or path.r_c <= 0.0 or path.straight > 0.0:
+        if not path.exists or path.r_c <= 0.0:
             return None
+        if path.straight > self.turn_in_lead(seen, path.r_c):
+            return 0.0
         return math.degrees(geometry.articulation_for_radius(path.r_c, self.lf, self.lr))
 
     def turn_in_lead(self, seen: MachineState, r_c: float, hand: bool = True) -> float:

@@ -107,3 +107,23 @@ def test_the_smooth_hand_turns_in_earlier_by_its_lever_and_servo_lag() -> None:
     share = smooth.p.approach.turn_in_share
     gained = smooth.turn_in_lead(seen, 8.0) - rough.turn_in_lead(seen, 8.0)
     assert gained == pytest.approx(share * 2.0 * smooth.hand_lag)
+
+
+def test_within_the_terminal_band_a_straight_first_path_is_driven_straight() -> None:
+    # 20 deg short of square, 2 m off the line and 8 m before the square point: the
+    # Eq. 8 arc from here would overshoot the line where it is to be square (L_d < 0),
+    # so the paper drives straight on first and turns onto the line from there
+    st, leg, seen = _setup(70.0, 2.0, 8.0)
+    x, s_left, th = st.machine_pose(leg, seen)
+    s, r_c, _length = geometry.straight_first_path(x, s_left, th, B)
+    assert s > st.turn_in_lead(seen, r_c) and r_c > 0.0
+    assert _articulation(st, leg, seen) == 0.0
+    # squaring up alone from here came square 3.7 m before the approach line (a slow
+    # lift's long reversal at a = 5.77, b = 8.38, bench/envelope.py --cycles 6)
+    square = st.square_up(seen, geometry.HALF_PI - th)
+    assert _lands_at(st, x, th, square) - B > 1.0
+    # the arc after the straight lands on the line
+    xs = x - s * math.cos(th)
+    assert _lands_at(
+        st, xs, th, math.degrees(geometry.articulation_for_radius(r_c, st.lf, st.lr))
+    ) == pytest.approx(B, abs=1e-6)

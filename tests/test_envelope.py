@@ -346,20 +346,22 @@ def test_a_v_whose_forward_arc_tightens_as_it_reverses_on_goes_forward_instead()
         assert c.arrival is not None and abs(c.arrival.lateral_offset_m) < 1.5, c.arrival
 
 
-def test_a_slow_lift_reverses_straight_on_once_its_forward_arc_is_achievable() -> None:
+def test_a_slow_lift_reverses_straight_on_and_drives_its_straight_first() -> None:
     """a = 5.77 m, b = 8.38 m, the lift at 0.425, six passes: the lift needs more path
     than the V at the turning limit gives, and the operator reverses on until it has it
     (the estimation routine). The fourth pass turned on while it did, towards the
     wider forward arc phase 2a had planned, until no forward path was left, and came
-    down 8.4 m past its aim (found with bench/envelope.py --random 40 --seeds 1-2
-    --cycles 6). It now reverses straight once the arc is achievable
-    (outbound.holds_heading)."""
+    down 8.4 m past its aim; the fifth reversed straight to 68 deg and squared up at once
+    in the terminal band, 3.7 m short of its approach line (found with bench/envelope.py
+    --random 40 --seeds 1-2 --cycles 6). It now reverses straight once the arc is
+    achievable (outbound.holds_heading) and drives the straight first before it turns
+    (Steering._closing_arc): every pass comes in over the body, on its aim."""
     sets = _drawn_point(5.77, 8.38, 0.425, 0.876, 39.9, 2.94, "rough", 0.293, 1746)
     summary, cfg = run_point(sets, cycles=6)
     assert summary.end.reason == "finished", summary.end
     assert len(summary.cycles) >= 5  # the truck full
-    for i, c in enumerate(summary.cycles[:4]):
-        misses = check_cycle(c, cfg, last=False)
+    for i, c in enumerate(summary.cycles):
+        misses = check_cycle(c, cfg, last=i == len(summary.cycles) - 1)
         assert not [m for m in misses if m.startswith(("1:", "2:"))], (i, misses)
         assert c.arrival is not None and abs(c.arrival.lateral_offset_m) < 1.0, (i, c.arrival)
 
