@@ -195,7 +195,6 @@ class ApproachParams(Section):
 
 @dataclass(frozen=True)
 class EmptyingParams(Section):
-    creep_speed: float = param("m/s")
     lift: float = param("1")
     tilt: float = param("1")
     empty_fraction: float = param("1")

@@ -21,7 +21,7 @@ operator does in it; the edges themselves are declared in :mod:`operator_ecu.tra
 5     speed > 0                      Eq. 8 steering (straight on while L_d < 0), lift to
                                      dump height, stop perpendicular at the receiver
 5a    at the receiver, bucket low    hold, lift to dump height
-6     at the receiver, bucket high   creep forward, lift and dump together
+6     at the receiver, bucket high   hold, throttle, lift and dump together
 7     bucket emptied                 reverse, lower the bucket, steer to the Eq. 5 radius
                                      (mirrored), follow the bearing line once beta = theta
 8     return path achievable, long   throttle off, articulation to zero, brake; forward

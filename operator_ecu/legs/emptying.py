@@ -1,6 +1,6 @@
 """Bucket emptying (6), and the end of the session (FINISHED) after the last one.
 
-The operator creeps to the dump line, lifts and tilts forward together while the bucket's
+Held where it arrived, the operator lifts and tilts forward together while the bucket's
 cutting edge stays above the receiver's side board (a smooth hand feathers the last
 degrees). Tilted out fully (past half the known dump angle and tilting no further, at
 the stop or where the edge may go; or the bucket nearly empty), the style's
@@ -37,7 +37,7 @@ AT_STOP_DEG = 1.0
 
 
 class BucketEmptying(PhaseUnit):
-    """6: creep to the dump line, lift and dump together, shake; then the return leg, or
+    """6: hold where it arrived, lift and dump together, shake; then the return leg, or
     FINISHED once ``session.cycles`` are done."""
 
     phase = Phase.P6_BUCKET_EMPTYING
@@ -109,12 +109,11 @@ class BucketEmptying(PhaseUnit):
         op = self.op
         e = self.p.emptying
         k = self.p.knowledge
-        remaining = s.z_m - self.p.approach.stop_distance
-        if remaining > self.p.approach.arrival_tolerance:
-            throttle, brake = self.skills.drive(s.speed_mps, e.creep_speed)
-            direction = 1
-        else:
-            throttle, brake, direction = self.skills.engine_throttle(), 1.0, 0
+        # held where it stopped, at the line or within approach.arrival_window short of
+        # it (it counted as arrived there): creeping on to the line in gear at idle let
+        # the engine run down to 690 rpm, which had to rev up again before the dump
+        # (emptying 5.6 s at a = 4.81, b = 7.45)
+        throttle, brake, direction = self.skills.engine_throttle(), 1.0, 0
         lift = e.lift if s.bucket_height_m < k.max_bucket_height else 0.0
         # tilt forward while the bucket's cutting edge stays above the side board, also
         # for the stroke the hand needs to let go of the lever (the dump rate is known):
