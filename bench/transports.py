@@ -18,7 +18,8 @@ most 100 µs, T2 at least 50 000 frames/s to four clients, T3 the same with a st
 fifth client, nothing lost) and writes ``runs/bench/transports.json``. Run it on a quiet
 machine: the figures are wall-clock. ``--placement`` adds the broker's round trip with the
 three processes pinned to each placement over two CPUs (what a wake-up across CPUs costs,
-the reason the unpinned round trip comes out at either of two levels).
+the reason the unpinned round trip comes out at either of two levels), and the floor of a
+design with no process between the two ends: a raw Unix socket pair, unpinned and pinned.
 """
 
 from __future__ import annotations
@@ -170,6 +171,49 @@ def placements(pings: int) -> list[dict[str, Any]]:
     return rows
 
 
+PAIR_ECHO = r"""
+import socket, sys
+s = socket.socket(fileno=int(sys.argv[1]))
+while True:
+    d = s.recv(64)
+    if not d or d[:1] == b"q":
+        break
+    s.sendall(d)
+"""
+
+
+def pair_round_trip(pings: int, cpus: tuple[int, int] | None) -> dict[str, float]:
+    """The floor of any design with no process between the two ends: a raw 16-byte
+    round trip over a Unix socket pair (no python-can, no broker), the two ends pinned
+    to ``cpus`` (sender, echo) or, with None, where the scheduler puts them."""
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+    echo = subprocess.Popen(
+        [sys.executable, "-c", PAIR_ECHO, str(b.fileno())], pass_fds=[b.fileno()]
+    )
+    b.close()
+    mine = os.sched_getaffinity(0)
+    try:
+        if cpus is not None:
+            os.sched_setaffinity(0, {cpus[0]})
+            os.sched_setaffinity(echo.pid, {cpus[1]})
+        for _ in range(200):  # warm up (and the child's start)
+            a.sendall(bytes(16))
+            a.recv(64)
+        rtt = []
+        for _ in range(pings):
+            t0 = time.perf_counter_ns()
+            a.sendall(bytes(16))
+            a.recv(64)
+            rtt.append((time.perf_counter_ns() - t0) / 1000.0)
+    finally:
+        os.sched_setaffinity(0, mine)
+        a.sendall(b"q")
+        a.close()
+        _stop(echo)
+    rtt.sort()
+    return {"rtt_p50_us": rtt[len(rtt) // 2], "rtt_p99_us": rtt[int(0.99 * len(rtt))]}
+
+
 def fan_out(interface: str, channel: str, burst: int, staller: bool) -> dict[str, float]:
     stalled = _spawn(STALLER, interface, channel, str(ROOT)) if staller else None
     counters = [_spawn(COUNTER, interface, channel, str(burst)) for _ in range(4)]
@@ -288,7 +332,13 @@ def main(argv: list[str] | None = None) -> int:
         measure("python-can-remote hub (-i remote)", hub, args.pings, args.burst),
     ]
     z = zmq_round_trip(args.pings)
-    pinned = placements(args.pings) if args.placement and len(os.sched_getaffinity(0)) > 1 else []
+    spread = args.placement and len(os.sched_getaffinity(0)) > 1
+    pinned = placements(args.pings) if spread else []
+    pairs = (
+        [{"cpus": c, **pair_round_trip(args.pings, c)} for c in (None, (0, 0), (0, 1))]
+        if spread
+        else []
+    )
     print(f"load average at the start: {os.getloadavg()[0]:.2f} (cores: {os.cpu_count()})")
     head = (
         f"{'transport':36} {'rtt p50':>8} {'p99':>7} {'fan-out f/s':>12} {'lost':>6} "
@@ -313,6 +363,11 @@ def main(argv: list[str] | None = None) -> int:
                 f"  {r['sender']} {r['echo']} {r['broker']}  {r['cross_cpu_wakeups']} of 4 "
                 f"wake-ups across CPUs: p50 {r['rtt_p50_us']:.0f} µs, p99 {r['rtt_p99_us']:.0f} µs"
             )
+    if pairs:
+        print("a raw socket pair, no broker and no python-can (sender, echo CPUs):")
+        for r in pairs:
+            where = "unpinned" if r["cpus"] is None else "{} {}".format(*r["cpus"])
+            print(f"  {where:8}  p50 {r['rtt_p50_us']:.0f} µs, p99 {r['rtt_p99_us']:.0f} µs")
     default = rows[0]
     lost = default["fanout_lost"] + default["stalled_lost"]
     budgets = [
@@ -326,12 +381,24 @@ def main(argv: list[str] | None = None) -> int:
                f"{default['stalled_lost']} lost"),
         Budget("T4", "frames lost in both fan-outs", lost, 0, "frames", "lower"),
     ]  # fmt: skip
-    report("transports", budgets, {"rows": rows, "zmq": z, "placements": pinned}, args.json)
+    report(
+        "transports",
+        budgets,
+        {"rows": rows, "zmq": z, "placements": pinned, "pairs": pairs},
+        args.json,
+    )
     out = ROOT / "runs" / "bench"
     out.mkdir(parents=True, exist_ok=True)
     (out / "transports.json").write_text(
         json.dumps(
-            {"rows": rows, "zmq": z, "placements": pinned, "host": socket.gethostname()}, indent=2
+            {
+                "rows": rows,
+                "zmq": z,
+                "placements": pinned,
+                "pairs": pairs,
+                "host": socket.gethostname(),
+            },
+            indent=2,
         )
     )
     return 0
