@@ -76,6 +76,7 @@ class Context:
         self.leg_travel = 0.0  # m, travelled when the leg began
         self.last_estimate: estimation.LiftEstimate | None = None
         self.widest_arc = 0.0  # m, the widest forward arc found reversing away (phases 2, 2a)
+        self.short_path = False  # went forward on a path too short for the lift (this leg)
         self.widest_offset = math.inf  # m, how far beside its line that arc ends at the limit
         self.widest_length = 0.0  # m, the path to the receiver along it
         self.aim_correction = 0.0  # m, how far short of b_k the approach aims
@@ -165,6 +166,7 @@ class Context:
         self.leg_travel = self.travel
         self.last_estimate = None
         self.widest_arc = 0.0
+        self.short_path = False
         self.widest_offset = math.inf
         self.widest_length = 0.0
 

@@ -157,6 +157,7 @@ class EstimationParams(Section):
     harmony_margin: float = param("1")
     closing_offset: float = param("m")
     closing_wait: float = param("s")
+    reverse_limit: float = param("1")
     pass_offset: float = param("m")
 
 

@@ -106,6 +106,12 @@ CYCLE: tuple[Edge, ...] = (
     Edge(
         P.P2_LEAVING_BANK,
         P.P3_RETARDATION,
+        "reversed_far_enough",
+        "reversed as far as the path allows; the approach paces itself to the lift",
+    ),
+    Edge(
+        P.P2_LEAVING_BANK,
+        P.P3_RETARDATION,
         "forward_arc_closing",
         "reversing on only tightens the forward arc",
     ),

@@ -85,9 +85,9 @@ def test_every_point_of_the_envelope_completes_its_cycle_into_the_truck(
     assert c.payload_t > 0.8 * cfg["operator"]["filling"]["full_fraction"] * 7.8 * 0.9
     assert c.spilled_kg < 0.05 * 1000.0 * c.payload_t
     assert c.arrival is not None and abs(c.arrival.z_m - 1.5) < 2.5
-    # points 3 and 4 (the harmony diagram, emptying) hold at every point of the grid
-    misses = check_cycle(c, cfg, last=True)
-    assert [m for m in misses if m[:2] in ("3:", "4:")] == []
+    # points 1-4 (arrival, the paper's path, the harmony diagram, emptying) hold at every
+    # point of the grid (one cycle: point 5, the return, is the multi-cycle tests')
+    assert check_cycle(c, cfg, last=True) == []
 
 
 def test_the_grid_covers_the_envelope() -> None:

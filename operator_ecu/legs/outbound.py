@@ -84,7 +84,9 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
 class LeavingBank(PhaseUnit):
     """2: reverse, full lift, steer to the Eq. 5 radius or along the bearing line; past the
     receiver, the estimation routine: 2a while r_c is not achievable, 3 once the remaining
-    path suffices for the lift."""
+    path suffices for the lift, or once it has reversed ``estimation.reverse_limit`` times
+    the planned reversing arc with the path achievable (the approach then paces itself to
+    the lift)."""
 
     phase = Phase.P2_LEAVING_BANK
 
@@ -110,6 +112,9 @@ class LeavingBank(PhaseUnit):
         tightening = closing(self.op, est)
         if est.ready:
             return "path_suffices_for_lift"
+        if est.achievable and reversed_far(self.op):
+            self.op.short_path = True
+            return "reversed_far_enough"
         if tightening:
             return "forward_arc_closing"
         if not est.achievable:
@@ -141,6 +146,15 @@ class TurnLimited(LeavingBank):
         if est.achievable:
             return "r_c_achievable"
         return "forward_arc_closing" if tightening else None
+
+
+def reversed_far(op: Context) -> bool:
+    """The reversing on this leg has gone ``estimation.reverse_limit`` times the planned
+    V's reversing arc (issue 10, point 2): with the forward path achievable, the
+    operator goes forward and paces the approach to the lift
+    (:meth:`TowardsReceiver.approach_speed`) instead of reversing on for it."""
+    leg = op.leg
+    return op.travel - op.leg_travel >= op.p.estimation.reverse_limit * leg.r_reverse * leg.alpha
 
 
 def holds_heading(op: Context) -> bool:
@@ -356,6 +370,14 @@ class TowardsReceiver(PhaseUnit):
         remaining = max(0.0, z - op.steering.stop_line(op.leg, s))
         target = math.sqrt(2.0 * ap.decel * remaining)
         target = min(target, op.steering.unwind_speed(op.leg, s, op.leg.straight))
+        # gone forward on a path too short for the lift (outbound.reversed_far): no
+        # faster than lets the lift, at full lever, reach dump height by the stop line,
+        # rather than wait in 5a (the lift's own speed is known from its last strokes)
+        rate = op.ratio.rate()
+        left = op.dump_height - s.bucket_height_m
+        paced = op.short_path and self.lift_resumed
+        if paced and rate is not None and rate > 0.0 and left > 0.0:
+            target = min(target, self.remaining(s) * rate / left)
         return clip(target, ap.creep_speed, ap.max_speed)
 
 
