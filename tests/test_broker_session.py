@@ -4,6 +4,7 @@ completes), and a ``loaderbus run`` killed with SIGKILL (nothing left running)."
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
@@ -42,6 +43,19 @@ def test_a_session_survives_a_broker_restart(tmp_path: Path) -> None:
             wait_until(
                 lambda: ready["log"].exists() and ready["op"].exists(), 60, "logger, operator"
             )
+            # the logger's stderr as it comes (it is not in the lock-step: the session may
+            # end before its backoff brings it back, so the test waits for it below)
+            assert log_proc.stderr is not None
+            err_fd = log_proc.stderr.fileno()
+            os.set_blocking(err_fd, False)
+            said = bytearray()
+
+            def logger_said(text: str) -> bool:
+                with contextlib.suppress(BlockingIOError):
+                    while chunk := os.read(err_fd, 65536):
+                        said.extend(chunk)
+                return text in said.decode(errors="replace")
+
             plant_argv = [*plant, "--duration", "300", "--lockstep-timeout", "60"]
             with running([*plant_argv, "--ready-file", str(ready["plant"])], env=env) as pl:
                 ticks = 0
@@ -64,8 +78,11 @@ def test_a_session_survives_a_broker_restart(tmp_path: Path) -> None:
                 assert op_proc.returncode == 0, op_proc.communicate()[1]
                 pl.send_signal(signal.SIGTERM)
                 pl.wait(30)
+            wait_until(lambda: logger_said("bus restored"), 60, "the logger back on the bus")
+            os.set_blocking(err_fd, True)
             log_proc.send_signal(signal.SIGTERM)
-            _, log_err = log_proc.communicate(timeout=30)
+            _, rest = log_proc.communicate(timeout=30)
+            log_err = said.decode(errors="replace") + rest
         assert log_proc.returncode == 0, log_err
         assert "bus lost" in log_err and "bus restored" in log_err, log_err
         decoded = load_log(log_path)
