@@ -44,15 +44,21 @@ class Workplace:
     def receiver_x_max(self) -> float:
         return self.b + self.receiver_length / 2.0
 
-    def dump_position(self, cycle: int, bucket_width: float, passes: int) -> float:
+    def dump_position(
+        self, cycle: int, bucket_width: float, passes: int, margin: float = 0.0
+    ) -> float:
         """b_k, the aim point of pass ``cycle`` along the receiver (x of its approach
         line): ``passes`` buckets of ``bucket_width`` spread evenly over the body's
-        length, ``b_k = x_min + w/2 + (k mod passes + 1/2) (length - w) / passes``. The
-        operator aims there; the analysis of a log measures the arrival against it."""
+        length less ``margin`` kept clear at each end (at most what the bucket leaves
+        free), ``b_k = x_min + w/2 + m + (k mod passes + 1/2) (length - w - 2m) /
+        passes``. The operator aims there; the analysis of a log measures the arrival
+        against it."""
         w = min(bucket_width, self.receiver_length)
         n = max(1, passes)
-        span = self.receiver_length - w
-        return self.receiver_x_min + w / 2.0 + ((cycle % n) + 0.5) * span / n
+        free = self.receiver_length - w
+        m = min(max(0.0, margin), free / 2.0)
+        span = free - 2.0 * m
+        return self.receiver_x_min + w / 2.0 + m + ((cycle % n) + 0.5) * span / n
 
     @classmethod
     def from_values(cls, v: Mapping[str, Any]) -> Workplace:

@@ -12,7 +12,9 @@ keeps in mind over the cycle.
 
 **Dump position.** Cycle ``k`` dumps at ``b_k``, spread over the receiver length so that
 ``passes`` buckets load it evenly (:meth:`dbc.workplace.Workplace.dump_position`, with
-the bucket width the operator knows; ``passes`` the session's cycles, or the receiver's).
+the bucket width the operator knows; ``passes`` the session's cycles, or the receiver's),
+keeping ``perception.placement_margin`` clear at each end of the body for how far an
+arrival may end from its aim.
 
 **Aim.** Each arrival shows the operator how far past the pass's dump position the bucket
 came to rest; it aims the next approach short by ``perception.aim_learning`` of that
@@ -86,7 +88,8 @@ class Context:
 
     def dump_position(self, cycle: int) -> float:
         """b_k: where along the receiver cycle ``cycle`` empties its bucket."""
-        return self.workplace.dump_position(cycle, self.p.knowledge.bucket_width, self.passes)
+        k, pe = self.p.knowledge, self.p.perception
+        return self.workplace.dump_position(cycle, k.bucket_width, self.passes, pe.placement_margin)
 
     @property
     def passes(self) -> int:

@@ -96,6 +96,7 @@ class PerceptionParams(Section):
     bearing_gain: float = param("deg/deg")
     aim_learning: float = param("1")
     aim_learning_limit: float = param("m")
+    placement_margin: float = param("m")
     engine_stopped_speed: float = param("rpm")
     hydraulics_engine_speed: float = param("rpm")
 

@@ -102,6 +102,21 @@ def test_workplace_overrides_move_the_receiver() -> None:
     assert (w.receiver_x_min, w.receiver_x_max) == (12.0, 18.0)
 
 
+@pytest.mark.parametrize("passes", [1, 2, 4, 6])
+def test_a_spread_keeps_its_margin_clear_at_both_ends_of_the_body(passes: int) -> None:
+    w = load_workplace(sets=["layout.b=15", "receiver.length=6"])  # body x 12 .. 18
+    width, margin = 3.2, 0.4  # 2.8 m free, 2.0 m to spread over
+    bs = [w.dump_position(k, width, passes, margin) for k in range(passes)]
+    assert min(bs) - width / 2 == pytest.approx(12.0 + margin + 1.0 / passes)
+    assert max(bs) + width / 2 == pytest.approx(18.0 - margin - 1.0 / passes)
+    assert sum(bs) / passes == pytest.approx(15.0)
+
+
+def test_a_margin_wider_than_the_bucket_leaves_free_puts_every_pass_in_the_middle() -> None:
+    w = load_workplace(sets=["layout.b=15", "receiver.length=6"])
+    assert [w.dump_position(k, 5.0, 3, 2.0) for k in range(3)] == pytest.approx([15.0] * 3)
+
+
 # --- typed sections --------------------------------------------------------------------------
 
 

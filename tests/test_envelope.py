@@ -366,24 +366,6 @@ def test_a_slow_lift_reverses_straight_on_and_drives_its_straight_first() -> Non
         assert c.arrival is not None and abs(c.arrival.lateral_offset_m) < 1.0, (i, c.arrival)
 
 
-def test_a_pass_stopped_short_of_the_line_dumps_from_there() -> None:
-    """a = 4.81 m, b = 7.45 m, six passes: the tight turn in is driven slowly and the
-    first two passes stopped 0.4 m short of the stop line, within
-    approach.arrival_window, so they counted as arrived. Phase 6 then crept on to the
-    line in gear at idle, the engine ran down to 690 rpm and had to rev up again before
-    the dump: emptying took 5.6 and 5.3 s (point 4: 2-5 s; found with bench/envelope.py
-    --random 40 --seeds 1-2 --cycles 6). The operator now dumps from where it stopped."""
-    sets = _drawn_point(4.81, 7.45, 0.947, 0.812, 31.2, 2.56, "rough", 0.334, 2075)
-    summary, cfg = run_point(sets, cycles=6)
-    assert summary.end.reason == "finished", summary.end
-    assert len(summary.cycles) >= 4
-    stop = cfg["operator"]["approach"]["stop_distance"]
-    short = [c for c in summary.cycles if c.arrival is not None and c.arrival.z_m > stop + 0.3]
-    assert short  # the case itself: passes that stopped short of the line
-    for c in summary.cycles:
-        assert 2.0 <= c.emptying_s <= 5.0, (c.index, c.emptying_s)
-
-
 def test_a_return_far_beside_its_line_backs_off_until_it_can_come_in_square() -> None:
     """Six passes at a = 4.43 m, b = 7.30 m: a return came onto the bank line 3.3 m
     beside it and 12 deg off square; its back-off went straight 8 m

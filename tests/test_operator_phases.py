@@ -413,6 +413,29 @@ def test_emptying_then_cycle_counted_and_leaving_receiver() -> None:
     assert sc.model.status.phase == "P7_LEAVING_RECEIVER"
 
 
+def test_a_pass_stopped_short_of_the_line_dumps_from_there() -> None:
+    """Stopped within approach.arrival_window short of the stop line (a tight turn in is
+    driven slowly: a = 4.81 m, b = 7.45 m stopped 0.4 m short, found with
+    bench/envelope.py --random 40 --seeds 1-2 --cycles 6): the pass has arrived, and
+    phase 6 empties from there, the machine held, brake on and out of gear. Creeping on
+    to the line in gear at idle ran the engine down to 690 rpm; it had to rev up again
+    before the dump, and emptying took 5.6 s (point 4: 2-5 s)."""
+    sc = Script()
+    sc.to_towards_receiver()
+    ap = sc.params["approach"]
+    short = ap["stop_distance"] + 0.7 * ap["arrival_window"]
+    sc.set(x_m=sc.model.leg.b, z_m=short, theta_deg=90.0, speed_mps=0.0)
+    sc.set(bucket_height_m=sc.model.dump_height + 0.1)
+    c = sc.step()
+    assert sc.phase is Phase.P6_BUCKET_EMPTYING  # arrived where it stopped
+    assert c.brake == 1.0 and c.direction == 0
+    sc.set(bucket_payload_kg=3000.0, bucket_angle_deg=-45.0)
+    for _ in range(50):
+        c = sc.step()
+        assert sc.phase is Phase.P6_BUCKET_EMPTYING
+        assert c.direction == 0 and c.brake == 1.0, c  # no creeping on to the line
+
+
 def test_tilted_out_the_rough_style_shakes_the_bucket_before_leaving() -> None:
     sc = Script(sets=["emptying.shakes_rough=2"])
     shake_time = sc.params["emptying"]["shake_time"]
@@ -611,8 +634,10 @@ def test_second_cycle_dumps_further_along_the_receiver() -> None:
     w = sc.params["knowledge"]["bucket_width"]
     bs = [sc.model.dump_position(k) for k in range(wp.passes)]
     assert bs == sorted(bs) and len(set(bs)) == wp.passes
-    assert bs[0] - w / 2 >= wp.receiver_x_min - 1e-9
-    assert bs[-1] + w / 2 <= wp.receiver_x_max + 1e-9
+    m = sc.params["perception"]["placement_margin"]
+    assert m > 0.0
+    assert bs[0] - w / 2 >= wp.receiver_x_min + m - 1e-9  # a miss of m still lands in
+    assert bs[-1] + w / 2 <= wp.receiver_x_max - m + 1e-9
     steps = [q - p for p, q in itertools.pairwise(bs)]
     assert max(steps) == pytest.approx(min(steps))  # evenly spread
     assert sc.model.dump_position(wp.passes) == pytest.approx(bs[0])  # next truck
