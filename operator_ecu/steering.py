@@ -289,18 +289,28 @@ class Steering:
         r = self.p.return_
         x, _s_left, th = self.machine_pose(leg, seen)
         ahead = r.look_ahead + abs(seen.speed_mps) * r.look_ahead_time
-        target = math.atan2(ahead, x - leg.b)  # theta of the direction to the point
         # near the pile, no steeper onto the line than the machine can still come
         # square from before the bucket reaches the face (an S-bend at the turning limit)
         cut = self.squarable(leg, seen)
+        limit = min(self.gamma_max, self.straightenable(leg, seen))
+        return self._pure_pursuit(x, th, leg.b, ahead, cut, limit)
+
+    def _pure_pursuit(
+        self, x: float, th: float, b: float, ahead: float, cut: float, limit: float
+    ) -> float:
+        """Leg-frame articulation (deg) of the pure pursuit of the point on the line x = b
+        ``ahead`` of the hinge: the arc through it (curvature ``2 sin eta / D``, eta the
+        angle from the whole machine's heading to the point, D its distance), the
+        direction to the point no more than ``cut`` (rad) off square, the articulation
+        within ``limit`` (deg)."""
+        target = math.atan2(ahead, x - b)  # theta of the direction to the point
         target = clip(target, geometry.HALF_PI - cut, geometry.HALF_PI + cut)
         eta = geometry.angle_difference(target, th)
-        dist = math.hypot(x - leg.b, ahead)
+        dist = math.hypot(x - b, ahead)
         curvature = 2.0 * math.sin(eta) / dist
         if abs(curvature) < 1e-9:
             return 0.0
         gamma = math.degrees(geometry.articulation_for_radius(1.0 / curvature, self.lf, self.lr))
-        limit = min(self.gamma_max, self.straightenable(leg, seen))
         return clip(gamma, -limit, limit)
 
     def squarable(self, leg: Leg, seen: MachineState) -> float:
