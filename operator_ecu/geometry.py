@@ -243,6 +243,18 @@ def s_curve_length(offset: float, radius: float) -> float:
     return 2.0 * radius * math.sin(phi)
 
 
+def s_curve_run(offset: float, radius: float, toward: float) -> float:
+    """The run (m, along the line) of the S-curve onto a line ``offset`` beside the
+    machine, which already heads ``toward`` (rad; negative: away from the line) onto it:
+    an arc of ``radius`` on to ``phi`` towards the line and one back, with
+    ``offset = r (cos toward - cos phi) + r (1 - cos phi)``; run ``r (2 sin phi - sin
+    toward)`` (phi at most a quarter turn, the rest driven straight across).
+    :func:`s_curve_length` is the case ``toward = 0``."""
+    c = (1.0 + math.cos(toward) - abs(offset) / radius) / 2.0
+    phi = math.acos(min(1.0, max(0.0, c)))
+    return max(0.0, radius * (2.0 * math.sin(phi) - math.sin(toward)))
+
+
 def bearing(x: float, z: float) -> float:
     """beta, the direction from the loader at ``(x, z)`` to O, measured like theta."""
     return math.atan2(z, x)

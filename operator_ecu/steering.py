@@ -18,7 +18,10 @@ decides the target. All articulations are in degrees; leg-frame unless said othe
   square and an Eq. 8 arc onto the approach line is wider, it follows that arc until the
   rule, with its reaction time, takes over (so it comes square on the line, not wherever
   it was), after driving straight on first where that arc would overshoot the line
-  (the paper's rule while L_d < 0). Towards the bank, within
+  (the paper's rule while L_d < 0); where no arc reaches the line from the heading and
+  the machine is beside it, an S-bend onto it (pure pursuit). Once squaring up from a
+  tight turn has begun, it does not steer back in (``approach.squaring_hold``). Towards
+  the bank, within
   ``return.pursuit_band`` (or turned past square), pure pursuit of a look-ahead point on
   the bank line (:meth:`Steering.pursue_line`), which brings the machine onto the line
   as well as square; never more articulated than can be taken out before the pile, and
@@ -45,6 +48,7 @@ class Course:
 
     plan: PlannedPath | None
     pi: PIController
+    squaring: bool = False  # the terminal rule has begun taking the articulation out
 
 
 class Steering:
@@ -141,10 +145,38 @@ class Steering:
         square = self.square_up(seen, psi)
         if abs(machine_error) <= ap.terminal_band:
             arc = None if leg.mirrored else self._closing_arc(leg, seen, x, s_left, th)
+            onto = None if arc is not None or leg.mirrored else self._onto_line(leg, seen)
+            if onto is not None:
+                return onto
             if arc is None:
-                return square
-            return min(arc, self.square_up(seen, psi, reacting=True))
-        return _cap(self._arc_articulation(leg, course, seen, x, s_left, th, dt), square)
+                rule = gamma = square
+            else:
+                rule = self.square_up(seen, psi, reacting=True)
+                gamma = min(arc, rule)
+        else:
+            rule = square
+            gamma = _cap(self._arc_articulation(leg, course, seen, x, s_left, th, dt), square)
+        return gamma if leg.mirrored else self._squaring(course, seen, leg, gamma, rule)
+
+    def _squaring(
+        self, course: Course, seen: MachineState, leg: Leg, gamma: float, rule: float
+    ) -> float:
+        """Outbound: once the terminal rule has the operator take out an articulation of
+        more than ``approach.squaring_hold`` of its limit towards the receiver, it does
+        not steer back in on that approach; it holds the articulation it has while the
+        rule asks for more. The rule's articulation grows as the machine slows
+        (``1/sqrt(v)``): braking for the stop line from the turning limit, a rough hand
+        steered in again for half a second at 34-37 deg, the heading ran on 6 deg past
+        square and the pass came in 94-95 deg (a = 6.08, b = 15.25; a = 5.77, b = 8.38).
+        A few degrees left on, a hand that took out too much still steers back in."""
+        present = leg.steer_sign * seen.articulation_deg
+        if present <= self.p.approach.squaring_hold * self.gamma_max:
+            return gamma
+        if gamma == rule and gamma < present - self.p.style.steering_deadband:
+            course.squaring = True
+        if course.squaring and gamma > present:
+            return present
+        return gamma
 
     def _arc_articulation(
         self,
@@ -193,6 +225,67 @@ class Steering:
         if path.straight > self.turn_in_lead(seen, path.r_c):
             return 0.0
         return math.degrees(geometry.articulation_for_radius(path.r_c, self.lf, self.lr))
+
+    def _onto_line(self, leg: Leg, seen: MachineState) -> float | None:
+        """Outbound within ``approach.terminal_band``, short of square, with no Eq. 8 path
+        onto the approach line from the heading (a straight first included), the hinge
+        more than ``approach.line_tolerance`` beside it and room left for the S-curve
+        (:func:`geometry.s_curve_run`): an S-bend onto the line,
+        pure pursuit of the point on it ``approach.look_ahead`` (plus
+        ``approach.look_ahead_time`` at the present speed) ahead of the hinge
+        (:meth:`_pursuit`), never more articulated than can be taken out before the
+        machine is to be square. None otherwise. Squaring up at once there, the machine
+        came square where it was: a reversal that turned on while straightening out
+        (phase 3, the heading 6 deg further) left a = 4.43, b = 7.30's last two passes
+        3.6-4.1 m past their aim."""
+        ap = self.p.approach
+        x, s_left, th = self.machine_pose(leg, seen)
+        if th >= geometry.HALF_PI or abs(x - leg.b) <= ap.line_tolerance:
+            return None
+        if estimation.path_to_receiver(x, s_left, th, leg.b).exists:
+            return None
+        # room for the S-curve at the tightest radius (from the heading it has onto the
+        # line), after a reaction time, before the stop line: with less the machine
+        # squares up where it is (pursuing the line with no room left held it straight,
+        # 7 deg short of square: a = 5.51, b = 9.33, smooth)
+        r_min = geometry.radius_for_articulation(math.radians(self.gamma_max), self.lf, self.lr)
+        toward = math.copysign(geometry.HALF_PI - th, x - leg.b)
+        room = s_left + leg.straight - abs(seen.speed_mps) * self.p.style.reaction_time
+        if room < geometry.s_curve_run(x - leg.b, r_min, toward):
+            return None
+        ahead = ap.look_ahead + abs(seen.speed_mps) * ap.look_ahead_time
+        return self._pursuit(leg, seen, x, th, ahead, s_left)
+
+    def _pursuit(
+        self, leg: Leg, seen: MachineState, x: float, th: float, ahead: float, room: float
+    ) -> float:
+        """Outbound pure pursuit with ``room`` metres left to come square in: never
+        steeper onto the line than the machine can still come square from turning back
+        at the limit (the path left after a reaction time over twice the tightest
+        radius), never more articulated than it can take out in that room."""
+        r_min = geometry.radius_for_articulation(math.radians(self.gamma_max), self.lf, self.lr)
+        v = max(abs(seen.speed_mps), self.p.approach.creep_speed)
+        left = max(0.0, room - v * self.p.style.reaction_time)
+        limit = min(self.gamma_max, self.p.knowledge.articulation_rate * left / v)
+        return self._pure_pursuit(x, th, leg.b, ahead, left / (2.0 * r_min), limit)
+
+    def _pure_pursuit(
+        self, x: float, th: float, b: float, ahead: float, cut: float, limit: float
+    ) -> float:
+        """Leg-frame articulation (deg) of the pure pursuit of the point on the line x = b
+        ``ahead`` of the hinge: the arc through it (curvature ``2 sin eta / D``, eta the
+        angle from the whole machine's heading to the point, D its distance), the
+        direction to the point no more than ``cut`` (rad) off square, the articulation
+        within ``limit`` (deg)."""
+        target = math.atan2(ahead, x - b)  # theta of the direction to the point
+        target = clip(target, geometry.HALF_PI - cut, geometry.HALF_PI + cut)
+        eta = geometry.angle_difference(target, th)
+        dist = math.hypot(x - b, ahead)
+        curvature = 2.0 * math.sin(eta) / dist
+        if abs(curvature) < 1e-9:
+            return 0.0
+        gamma = math.degrees(geometry.articulation_for_radius(1.0 / curvature, self.lf, self.lr))
+        return clip(gamma, -limit, limit)
 
     def turn_in_lead(self, seen: MachineState, r_c: float, hand: bool = True) -> float:
         """How far (m) before the straight's end the operator starts the arc ``r_c``
@@ -294,24 +387,6 @@ class Steering:
         cut = self.squarable(leg, seen)
         limit = min(self.gamma_max, self.straightenable(leg, seen))
         return self._pure_pursuit(x, th, leg.b, ahead, cut, limit)
-
-    def _pure_pursuit(
-        self, x: float, th: float, b: float, ahead: float, cut: float, limit: float
-    ) -> float:
-        """Leg-frame articulation (deg) of the pure pursuit of the point on the line x = b
-        ``ahead`` of the hinge: the arc through it (curvature ``2 sin eta / D``, eta the
-        angle from the whole machine's heading to the point, D its distance), the
-        direction to the point no more than ``cut`` (rad) off square, the articulation
-        within ``limit`` (deg)."""
-        target = math.atan2(ahead, x - b)  # theta of the direction to the point
-        target = clip(target, geometry.HALF_PI - cut, geometry.HALF_PI + cut)
-        eta = geometry.angle_difference(target, th)
-        dist = math.hypot(x - b, ahead)
-        curvature = 2.0 * math.sin(eta) / dist
-        if abs(curvature) < 1e-9:
-            return 0.0
-        gamma = math.degrees(geometry.articulation_for_radius(1.0 / curvature, self.lf, self.lr))
-        return clip(gamma, -limit, limit)
 
     def squarable(self, leg: Leg, seen: MachineState) -> float:
         """The heading error (rad) from which the machine can still come square, turning

@@ -3,12 +3,13 @@ onto the approach line and square there, not square wherever the machine happens
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
 
 from dbc.vectors import MachineState
-from operator_ecu import geometry
+from operator_ecu import estimation, geometry
 from operator_ecu.leg import Leg
 from operator_ecu.params import load_operator, operator_params
 from operator_ecu.steering import Steering
@@ -127,3 +128,46 @@ def test_within_the_terminal_band_a_straight_first_path_is_driven_straight() -> 
     assert _lands_at(
         st, xs, th, math.degrees(geometry.articulation_for_radius(r_c, st.lf, st.lr))
     ) == pytest.approx(B, abs=1e-6)
+
+
+def test_once_squaring_up_has_begun_the_operator_does_not_steer_back_in() -> None:
+    # 12 deg short of square, 30 deg articulated towards the receiver, on the line: the
+    # rule has the operator take articulation out
+    st, leg, seen = _setup(78.0, 0.0, 4.0, speed=1.3)
+    seen = dataclasses.replace(seen, articulation_deg=30.0 * leg.steer_sign)
+    _x, _s, th = st.machine_pose(leg, seen)  # the whole machine's heading, front at 78
+    seen = dataclasses.replace(seen, theta_deg=seen.theta_deg + 78.0 - math.degrees(th))
+    course = st.plan_course(leg, seen)
+    first = st.approach_articulation(leg, course, seen, 0.02)
+    assert first < 30.0 - st.p.style.steering_deadband
+    # braking for the stop line: at 0.7 m/s the rule alone asks for more than the
+    # machine has (g ~ 1/sqrt(v)); a rough hand steered in again, and the heading ran on
+    # past square (a = 6.08, b = 15.25: 94-95 deg)
+    slower = dataclasses.replace(seen, speed_mps=0.7, articulation_deg=28.0 * leg.steer_sign)
+    fresh = st.approach_articulation(leg, st.plan_course(leg, slower), slower, 0.02)
+    assert fresh > 28.0 + st.p.style.steering_deadband
+    assert st.approach_articulation(leg, course, slower, 0.02) == pytest.approx(28.0)
+    # it still takes the articulation out as the machine comes square
+    squarer = dataclasses.replace(slower, theta_deg=slower.theta_deg + 8.0)
+    assert st.approach_articulation(leg, course, squarer, 0.02) < 28.0
+    # a few degrees left on, below approach.squaring_hold of the limit, a hand that took
+    # out too much steers back in
+    assert st.p.approach.squaring_hold * st.gamma_max > 3.0
+    low = dataclasses.replace(slower, articulation_deg=3.0 * leg.steer_sign)
+    _x, _s, th = st.machine_pose(leg, low)
+    low = dataclasses.replace(low, theta_deg=low.theta_deg + 85.0 - math.degrees(th))
+    assert st.approach_articulation(leg, course, low, 0.02) > 3.0 + st.p.style.steering_deadband
+
+
+def test_beside_the_line_with_no_arc_onto_it_the_machine_drives_an_s_bend() -> None:
+    # 10 deg short of square, the hinge 3 m past the line and 8 m to go: no arc from
+    # this heading (a straight first included) reaches the line square
+    st, leg, seen = _setup(80.0, 3.0, 8.0, speed=1.5)
+    x, s_left, th = st.machine_pose(leg, seen)
+    assert not estimation.path_to_receiver(x, s_left, th, leg.b).exists
+    assert st.square_up(seen, geometry.HALF_PI - th) > 0.0  # squaring up stays beside it
+    gamma = _articulation(st, leg, seen)
+    assert gamma < -st.p.style.steering_deadband  # first away from square, onto the line
+    # on the line, or with an arc onto it, it does not
+    st, leg, on = _setup(80.0, 0.2, 8.0, speed=1.5)
+    assert _articulation(st, leg, on) > 0.0

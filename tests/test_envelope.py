@@ -9,7 +9,9 @@ whole table with what each point misses.
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import Any
 
 import pytest
 
@@ -366,6 +368,32 @@ def test_a_slow_lift_reverses_straight_on_and_drives_its_straight_first() -> Non
         assert c.arrival is not None and abs(c.arrival.lateral_offset_m) < 1.0, (i, c.arrival)
 
 
+@functools.cache
+def _tight_corner_six_passes() -> tuple[Any, dict[str, Any]]:
+    """Six passes at a = 4.43 m, b = 7.30 m, a rough hand (bench/envelope.py --random 40
+    --seeds 1-2 --cycles 6): bank and receiver close together, the V at the turning
+    limit."""
+    sets = _drawn_point(4.43, 7.30, 0.652, 0.796, 32.7, 2.68, "rough", 0.290, 1760)
+    return run_point(sets, cycles=6)
+
+
+def test_passes_at_the_turning_limit_come_in_on_their_aim_and_square() -> None:
+    """Six passes at a = 4.43 m, b = 7.30 m: the last two reversals turned on while
+    straightening out (phase 3), and their approaches, with no arc onto the line from
+    that heading, squared up where they were: 3.6-4.1 m past their aim, the cutting edge
+    past the body's end; earlier passes squared up from the turning limit 4-6 deg
+    past square. Now an approach beside its line with no arc onto it drives an S-bend
+    (Steering._onto_line), and one squaring up from the limit does not steer back in
+    (approach.squaring_hold): every pass meets point 1, within 1 m of its aim."""
+    summary, cfg = _tight_corner_six_passes()
+    assert summary.end.reason == "finished", summary.end
+    assert len(summary.cycles) >= 5  # the truck full
+    for i, c in enumerate(summary.cycles):
+        misses = check_cycle(c, cfg, last=i == len(summary.cycles) - 1)
+        assert not [m for m in misses if m.startswith("1:")], (i, misses)
+        assert c.arrival is not None and abs(c.arrival.lateral_offset_m) < 1.0, (i, c.arrival)
+
+
 def test_a_return_far_beside_its_line_backs_off_until_it_can_come_in_square() -> None:
     """Six passes at a = 4.43 m, b = 7.30 m: a return came onto the bank line 3.3 m
     beside it and 12 deg off square; its back-off went straight 8 m
@@ -373,8 +401,7 @@ def test_a_return_far_beside_its_line_backs_off_until_it_can_come_in_square() ->
     in 11 deg off again (point 5; found with bench/envelope.py --random 40 --seeds 1-2
     --cycles 6). A back-off now goes on until the S-curve onto the bank line fits before
     the square point (``geometry.s_curve_length``): every return meets point 5."""
-    sets = _drawn_point(4.43, 7.30, 0.652, 0.796, 32.7, 2.68, "rough", 0.290, 1760)
-    summary, cfg = run_point(sets, cycles=6)
+    summary, cfg = _tight_corner_six_passes()
     assert summary.end.reason == "finished", summary.end
     returns = summary.cycles[:-1]  # the last pass does not return
     assert len(returns) >= 4

@@ -313,3 +313,36 @@ def test_the_s_curve_ends_its_offset_aside_square_after_its_run(d: float, r: flo
     assert run == pytest.approx(2.0 * z1, abs=1e-9)  # the straight across adds no run
     assert run >= min(d, 2.0 * r) - 1e-9 and g.s_curve_length(-d, r) == run
     assert g.s_curve_length(0.0, r) == 0.0
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(0.05, 8.0), st.floats(3.0, 12.0), st.floats(-0.6, 0.6))
+def test_an_s_curve_from_a_heading_onto_the_line_ends_on_it_square(
+    d: float, r: float, toward: float
+) -> None:
+    """Driven out step by step, an arc of ``r`` turning on towards the line and one back,
+    split where ``s_curve_run`` puts them, end ``d`` beside the start and square after
+    its run; heading away from the line it takes longer than from square, heading onto
+    it less."""
+    run = g.s_curve_run(d, r, toward)
+    c = (1.0 + math.cos(toward) - d / r) / 2.0
+    assume(0.01 < c < 0.99 and math.acos(c) > toward)  # two arcs, no straight across
+    phi = math.acos(c)
+    n = 4000
+    lateral = along = 0.0
+    psi = toward  # heading from the line's direction, positive onto the line
+    for turn in (phi - toward, -phi):  # the first arc on to phi, the second back to 0
+        ds = r * abs(turn) / n
+        for _ in range(n):
+            mid = psi + 0.5 * math.copysign(ds / r, turn)
+            lateral += ds * math.sin(mid)
+            along += ds * math.cos(mid)
+            psi += math.copysign(ds / r, turn)
+    assert psi == pytest.approx(0.0, abs=1e-9)
+    assert lateral == pytest.approx(d, rel=1e-4, abs=1e-5)
+    assert along == pytest.approx(run, rel=1e-4, abs=1e-5)
+    assert g.s_curve_run(d, r, 0.0) == pytest.approx(g.s_curve_length(d, r))
+    if toward > 1e-3:
+        assert run < g.s_curve_length(d, r)
+    elif toward < -1e-3:
+        assert run > g.s_curve_length(d, r)
