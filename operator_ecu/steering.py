@@ -60,6 +60,10 @@ class Steering:
         self.gamma_max = k.max_articulation
         self.lf = k.hinge_to_front_axle
         self.lr = k.hinge_to_rear_axle
+        # m, the tightest front-axle radius, at the believed articulation limit
+        self.r_tightest = geometry.radius_for_articulation(
+            math.radians(self.gamma_max), self.lf, self.lr
+        )
         self.dump_height = dump_height
         st = p.style
         # the smooth hand ramps the lever (1/lever_rate from centre to full) and closes
@@ -248,7 +252,7 @@ class Steering:
         # line), after a reaction time, before the stop line: with less the machine
         # squares up where it is (pursuing the line with no room left held it straight,
         # 7 deg short of square: a = 5.51, b = 9.33, smooth)
-        r_min = geometry.radius_for_articulation(math.radians(self.gamma_max), self.lf, self.lr)
+        r_min = self.r_tightest
         toward = math.copysign(geometry.HALF_PI - th, x - leg.b)
         room = s_left + leg.straight - abs(seen.speed_mps) * self.p.style.reaction_time
         if room < geometry.s_curve_run(x - leg.b, r_min, toward):
@@ -263,7 +267,7 @@ class Steering:
         steeper onto the line than the machine can still come square from turning back
         at the limit (the path left after a reaction time over twice the tightest
         radius), never more articulated than it can take out in that room."""
-        r_min = geometry.radius_for_articulation(math.radians(self.gamma_max), self.lf, self.lr)
+        r_min = self.r_tightest
         v = max(abs(seen.speed_mps), self.p.approach.creep_speed)
         left = max(0.0, room - v * self.p.style.reaction_time)
         limit = min(self.gamma_max, self.p.knowledge.articulation_rate * left / v)
@@ -395,7 +399,7 @@ class Steering:
         radius (in and out of the turn)."""
         k = self.p.knowledge
         _x, z, _th = leg.pose(seen)
-        r = geometry.radius_for_articulation(math.radians(self.gamma_max), self.lf, self.lr)
+        r = self.r_tightest
         left = z - k.bucket_reach - abs(seen.speed_mps) * self.p.style.reaction_time
         return max(0.0, left) / (2.0 * r)
 
