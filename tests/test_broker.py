@@ -22,6 +22,7 @@ from helpers.processes import alive, python_env, running, wait_until
 
 from bus.frames import fields_problem
 from bus.transports import BusSpec, close_bus, open_bus, wire
+from bus.transports import ring as shared
 from bus.transports.broker import BrokerError, BrokerProcess, listening, runtime_dir, socket_path
 from bus.transports.lbus import LoaderbusBus
 
@@ -197,6 +198,77 @@ def test_the_record_check_is_the_frame_rules_verdict() -> None:
                     assert (problem is None) == (expected is None), (arb, flags, dlc, n, ts)
                     checked += problem is None
     assert checked > 100  # the good shapes are among them
+
+
+def test_clients_on_the_ring_and_on_the_socket_see_one_order(
+    broker: BrokerProcess, sock: Path
+) -> None:
+    """Local clients share the broker's ring, others (``ring=False``, across TLS) keep the
+    socket; frames sent at once from both kinds reach every client in the one order."""
+    if not shared.SUPPORTED:
+        pytest.skip("the ring needs Linux on x86-64")
+    a, r = LoaderbusBus(str(sock)), LoaderbusBus(str(sock))
+    s, q = LoaderbusBus(str(sock), ring=False), LoaderbusBus(str(sock), ring=False)
+    try:
+        assert (a.on_ring, r.on_ring, s.on_ring, q.on_ring) == (True, True, False, False)
+        n = 500
+
+        def send(bus: can.BusABC, odd: int) -> None:
+            for i in range(n):
+                bus.send(frame(2 * i + odd))
+
+        senders = [threading.Thread(target=send, args=(b, odd)) for b, odd in ((a, 0), (s, 1))]
+        for t in senders:
+            t.start()
+        for t in senders:
+            t.join(60)
+        seen = {
+            name: [int.from_bytes(m.data, "little") for m in drain(bus, count)]
+            for name, bus, count in (("r", r, 2 * n), ("q", q, 2 * n), ("a", a, n), ("s", s, n))
+        }
+        assert sorted(seen["r"]) == list(range(2 * n))
+        assert seen["q"] == seen["r"]  # one order on the ring and on the socket
+        assert seen["a"] == [i for i in seen["r"] if i % 2]  # each sees the other's, in it
+        assert seen["s"] == [i for i in seen["r"] if not i % 2]
+    finally:
+        for bus in (a, r, s, q):
+            bus.shutdown()
+
+
+def test_a_damaged_frame_in_the_ring_reaches_nobody(broker: BrokerProcess, sock: Path) -> None:
+    """The ring is memory every local client may write: a record in it that no bus could
+    carry is dropped by each reader (and by the broker for the socket's clients), and
+    the frames after it still arrive."""
+    if not shared.SUPPORTED:
+        pytest.skip("the ring needs Linux on x86-64")
+    attacker, reader = LoaderbusBus(str(sock)), LoaderbusBus(str(sock))
+    socket_reader = LoaderbusBus(str(sock), ring=False)
+    try:
+        ring = attacker._ring
+        assert ring is not None
+        ring.publish(_frame_record(1 << 29, 0x01, 0, b""), attacker.number)  # id too big
+        ring.publish(b"\x05\x00\x07junk", attacker.number)  # not a record at all
+        attacker.send(frame(3))
+        for bus in (reader, socket_reader):
+            got = drain(bus, 3, timeout=2.0)
+            assert [bytes(m.data) for m in got] == [frame(3).data]
+        assert reader.bad == 2
+    finally:
+        for bus in (attacker, reader, socket_reader):
+            bus.shutdown()
+
+
+def test_a_broker_without_the_ring_keeps_every_client_on_the_socket(sock: Path) -> None:
+    with BrokerProcess(sock, options=["--no-ring"]):
+        a, b = LoaderbusBus(str(sock)), LoaderbusBus(str(sock))
+        try:
+            assert not a.on_ring and not b.on_ring
+            a.send(frame(5))
+            got = b.recv(5.0)
+            assert got is not None and bytes(got.data) == frame(5).data
+        finally:
+            a.shutdown()
+            b.shutdown()
 
 
 @pytest.mark.parametrize(
@@ -422,7 +494,7 @@ def test_recv_keeps_its_timeout_while_a_record_trickles_in(tmp_path: Path) -> No
 
     thread = threading.Thread(target=trickle, daemon=True)
     thread.start()
-    bus = LoaderbusBus(str(path), reconnect=False)
+    bus = LoaderbusBus(str(path), reconnect=False, ring=False)  # a stand-in broker: the socket
     try:
         t0 = time.monotonic()
         got = bus.recv(0.3)

@@ -15,7 +15,11 @@ where a mesh of peers would not. The broker:
 - never blocks: what a client cannot take yet waits in its own buffer; a client whose
   backlog passes ``max_backlog`` bytes and that takes nothing for ``stall_time_s`` is
   dropped (at ten times the bound at once), so no client can stall the others;
-- serves at most ``max_clients`` clients.
+- serves at most ``max_clients`` clients;
+- gives each local client that asks the shared ring (:mod:`bus.transports.ring`):
+  frames between ring clients go through memory, with no process between them (two
+  wake-ups a round trip instead of four); the broker writes the frames of clients on the
+  socket into the ring and sends them the ring's, in its order.
 
 Run it as ``python -m bus.transports.broker [--socket PATH]``; :class:`BrokerProcess`
 (``loaderbus hub``, ``loaderbus run``) starts it as a child that dies with its parent.
@@ -40,6 +44,7 @@ from pathlib import Path
 from bus.lifecycle import ChildError, ChildProcess, die_with_parent, module_argv
 from bus.priority import priority_argument, set_batch_scheduling, set_realtime_priority
 from bus.stopping import stop_on_signals
+from bus.transports import ring as shared
 from bus.transports import wire
 from dbc.errors import LinkError
 
@@ -120,7 +125,9 @@ class _Client:
         "number",
         "outbuf",
         "rejected",
+        "ring",
         "sock",
+        "waiter",
         "welcomed",
         "writing",
     )
@@ -138,6 +145,8 @@ class _Client:
         self.writing = False  # registered for EVENT_WRITE (a backlog the socket refused)
         self.accepted = 0
         self.rejected: Counter[str] = Counter()
+        self.ring = False  # it reads and writes the shared ring, not the socket
+        self.waiter = -1  # its flag in the ring (while on it)
 
 
 class Broker:
@@ -150,6 +159,7 @@ class Broker:
         max_clients: int = MAX_CLIENTS,
         max_backlog: int = MAX_BACKLOG,
         stall_time_s: float = STALL_TIME_S,
+        ring: bool = True,
     ) -> None:
         self.path = path
         self.max_clients = max_clients
@@ -162,10 +172,17 @@ class Broker:
         self._rx = bytearray(READ_SIZE)
         self._rxview = memoryview(self._rx)
         self._by_fd: dict[int, _Client] = {}
-        self._receivers: tuple[_Client, ...] = ()  # the welcomed clients, in order
+        self._receivers: tuple[_Client, ...] = ()  # welcomed clients on the socket, in order
+        self._ring_clients: set[_Client] = set()  # welcomed clients on the ring
         self._poll = select.epoll()
         self._listener = self._bind(path)
         self._poll.register(self._listener.fileno(), select.EPOLLIN)
+        self._ring: shared.Ring | None = None
+        self._cursor = 0  # frames of the ring read (forwarded to the socket's clients)
+        self._waiters = list(range(shared.WAITERS - 1, -1, -1))  # the ring's free flags
+        if ring and shared.SUPPORTED:
+            self._ring = shared.Ring.create()
+            self._poll.register(self._ring.wake_fd, select.EPOLLIN)
 
     def _bind(self, path: Path) -> socket.socket:
         if path.exists() or path.is_symlink():
@@ -188,12 +205,19 @@ class Broker:
     def serve(self, stop: threading.Event) -> None:
         next_watch = 0.0
         listener = self._listener.fileno()
+        wake = -1 if self._ring is None else self._ring.wake_fd
         by_fd = self._by_fd
         try:
             while not stop.is_set():
                 for fd, events in self._poll.poll(0.2):
                     if fd == listener:
                         self._accept()
+                        continue
+                    if fd == wake:  # a ring client wrote: forward to the socket's clients
+                        with contextlib.suppress(BlockingIOError):
+                            os.eventfd_read(wake)
+                        self._ring.woken()  # type: ignore[union-attr]
+                        self._drain()
                         continue
                     client = by_fd.get(fd)
                     if client is None:  # dropped earlier in this batch
@@ -267,6 +291,16 @@ class Broker:
                 self._reject(client, wire.record_problem(buf, start, end) or "bad frame")
             elif kind == wire.HELLO and not client.welcomed:
                 self._welcome(client, bytes(buf[start + 4 : end]))
+            elif kind == wire.RING and client.welcomed:
+                self._give_ring(client)
+        if good and self._ring is not None:  # into the ring; everyone gets them from there
+            client.accepted += good
+            self.frames += good
+            for kind, start, end in wire.split(buf, used):
+                if kind == wire.FRAME and wire.record_problem(buf, start, end) is None:
+                    self._ring.publish(buf[start:end], client.number)
+            self._drain()
+            return used
         if out is not None:
             frames: bytes | bytearray | memoryview = out
         else:  # all of it: sent as it was read
@@ -280,14 +314,74 @@ class Broker:
         return used
 
     def _welcome(self, client: _Client, hello: bytes) -> None:
-        if len(self._receivers) >= self.max_clients:
+        if len(self._receivers) + len(self._ring_clients) >= self.max_clients:
             raise wire.ProtocolError(f"{self.max_clients} clients served already")
         client.name = hello.decode("utf-8", "replace") + f" (client {client.number})"
         client.welcomed = True
-        self._receivers = (*self._receivers, client)
+        self._set_receivers((*self._receivers, client))
         client.outbuf += wire.welcome(client.number)
         self._write(client)
         log.info("%s connected", client.name)
+
+    def _give_ring(self, client: _Client) -> None:
+        """Answer a RING request: the ring's memfd and eventfd, or an empty RING (no ring
+        here, or the WELCOME still waits in the client's backlog)."""
+        ring = self._ring
+        if ring is None or client.ring or client.outbuf or not self._waiters:
+            client.outbuf += wire.encode(wire.RING, b"")
+            self._write(client)
+            return
+        waiter = self._waiters.pop()
+        body = bytes([wire.VERSION, waiter])
+        try:
+            socket.send_fds(client.sock, [wire.encode(wire.RING, body)], [ring.fd, ring.wake_fd])
+        except OSError as exc:
+            self._waiters.append(waiter)
+            self._drop(client, f"write failed: {exc}")
+            return
+        client.ring, client.waiter = True, waiter
+        self._ring_clients.add(client)
+        self._set_receivers(tuple(c for c in self._receivers if c is not client))
+        log.info("%s on the shared ring", client.name)
+
+    def _set_receivers(self, receivers: tuple[_Client, ...]) -> None:
+        """The socket's clients; while there are any, ring writers wake the broker."""
+        self._receivers = receivers
+        ring = self._ring
+        if ring is not None and bool(receivers) != ring.bridge:
+            if receivers:  # the first: it gets the frames from now on
+                self._cursor = ring.head()
+            ring.bridge = bool(receivers)
+
+    def _drain(self) -> None:
+        """Forward the ring's frames to the clients on the socket, each frame to every
+        one of them but its writer, checked as every frame is."""
+        ring = self._ring
+        if ring is None or not self._receivers:
+            return
+        numbers = {c.number: c for c in (*self._receivers, *self._ring_clients)}
+        while True:
+            records, self._cursor, lost = ring.take(self._cursor)
+            if lost:
+                log.warning("the socket's clients missed %d frame(s) of the ring", lost)
+            if not records:
+                return
+            good: list[tuple[int, bytes]] = []
+            for writer, record in records:
+                problem = wire.frame_record_problem(record)
+                if problem is None:
+                    good.append((writer, record))
+                    continue
+                sender = numbers.get(writer)
+                if sender is not None:
+                    self._reject(sender, problem)
+                else:
+                    self.rejected += 1
+            for other in self._receivers:
+                if not other.gone:
+                    out = b"".join(r for w, r in good if w != other.number)
+                    if out:
+                        self._forward(other, out)
 
     def _reject(self, client: _Client, problem: str) -> None:
         client.rejected[problem] += 1
@@ -339,6 +433,7 @@ class Broker:
                 self._poll.modify(client.fd, events)
 
     def _watch(self, now: float) -> None:
+        self._drain()  # whatever a wake-up raced past
         for client in list(self._clients.values()):
             if not client.welcomed and now - client.last_taken > HELLO_TIMEOUT_S:
                 self._drop(client, f"no hello within {HELLO_TIMEOUT_S:g} s")
@@ -353,7 +448,10 @@ class Broker:
 
     def _drop(self, client: _Client, reason: str | None) -> None:
         client.gone = True
-        self._receivers = tuple(c for c in self._receivers if c is not client)
+        self._set_receivers(tuple(c for c in self._receivers if c is not client))
+        if client in self._ring_clients:
+            self._ring_clients.discard(client)
+            self._waiters.append(client.waiter)
         self._clients.pop(client.sock, None)
         self._by_fd.pop(client.fd, None)
         with contextlib.suppress(OSError, ValueError):
@@ -380,6 +478,8 @@ class Broker:
         self._listener.close()
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
+        if self._ring is not None:
+            self._ring.close()
         self._poll.close()
 
 
@@ -433,6 +533,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--max-backlog", type=int, default=MAX_BACKLOG, help="bytes")
     p.add_argument("--stall-time", type=float, default=STALL_TIME_S, metavar="S")
     p.add_argument(
+        "--no-ring",
+        action="store_true",
+        help="no shared ring: every client on the socket, every frame through the broker "
+        "(four wake-ups a round trip instead of two; for comparison)",
+    )
+    p.add_argument(
         "--rt-priority",
         type=priority_argument,
         default=0,
@@ -470,6 +576,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_clients=args.max_clients,
             max_backlog=args.max_backlog,
             stall_time_s=args.stall_time,
+            ring=not args.no_ring,
         )
     except (BrokerError, ValueError, OSError) as exc:
         print(f"broker: {exc}", file=sys.stderr)

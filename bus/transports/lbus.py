@@ -11,6 +11,16 @@ with backoff, while ``recv`` returns nothing and ``send`` drops frames (counted 
 until the broker is back. :attr:`LoaderbusBus.link_events` records every change
 (``("lost", t)``, ``("restored", t)``, wall-clock seconds) for a logger to keep; with
 ``reconnect=False`` a lost broker raises :class:`can.CanOperationError`.
+
+On this machine (the broker's Unix socket, Linux on x86-64) the client asks for the
+broker's shared ring (:mod:`bus.transports.ring`) and sends and receives through it, in
+the same one order, with no process between it and the other clients; ``ring=False``
+keeps it on the socket. A reader on the ring looks for the next frame for up to
+``spin_us`` (50 µs; 0: never) before it sleeps, so that an answer that comes at once
+costs no wake-up. On the ring it looks at the socket every :data:`LINK_CHECK_S`
+to see that the broker is still there (a broker gone ends the ring as it ends the
+socket), and :meth:`LoaderbusBus.fileno` is -1 (nothing to select on: python-can's
+notifier reads in a thread).
 """
 
 from __future__ import annotations
@@ -29,6 +39,7 @@ from typing import Any
 import can
 
 from bus.frames import copy_frame, frame_problem
+from bus.transports import ring as shared
 from bus.transports import wire
 from bus.transports.broker import READ_SIZE, socket_path
 
@@ -39,6 +50,10 @@ BACKOFF_FIRST_S = 0.05
 BACKOFF_MAX_S = 1.0
 #: Seconds to wait for the broker's WELCOME.
 WELCOME_TIMEOUT_S = 5.0
+#: Seconds a reader on the ring looks for the next frame before it sleeps (``spin_us``).
+SPIN_S = 50e-6
+#: Seconds between looks at the socket while on the shared ring (is the broker there?).
+LINK_CHECK_S = 0.02
 
 
 class LoaderbusBus(can.BusABC):
@@ -51,6 +66,8 @@ class LoaderbusBus(can.BusABC):
         receive_own_messages: bool = False,
         preserve_timestamps: bool = False,
         reconnect: bool = True,
+        ring: bool = True,
+        spin_us: float = SPIN_S * 1e6,
         name: str | None = None,
         token_file: str | None = None,
         ca_file: str | None = None,
@@ -74,6 +91,14 @@ class LoaderbusBus(can.BusABC):
         self.receive_own_messages = receive_own_messages
         self.preserve_timestamps = preserve_timestamps
         self.reconnect = reconnect
+        self.use_ring = ring and shared.SUPPORTED and self.tls is None
+        self.spin_s = max(0.0, float(spin_us)) * 1e-6
+        self.number = 0  # the broker's number of this client (in the WELCOME)
+        self.lost = 0  # frames the ring overwrote before this client read them
+        self.bad = 0  # damaged frames found in the ring (dropped)
+        self._ring: shared.Ring | None = None
+        self._cursor = 0  # frames of the ring read
+        self._check_at = 0.0  # monotonic: the next look at the socket while on the ring
         self.client_name = name or f"pid {os.getpid()}"
         self.dropped = 0  # frames sent while the broker was gone
         self.link_events: list[tuple[str, float]] = []
@@ -99,6 +124,11 @@ class LoaderbusBus(can.BusABC):
     def connected(self) -> bool:
         return self._sock is not None
 
+    @property
+    def on_ring(self) -> bool:
+        """Whether frames go through the shared ring (else through the socket)."""
+        return self._ring is not None
+
     # ---------------------------------------------------------------- connection
     def _open(self) -> socket.socket:
         if self.tls is None:
@@ -121,19 +151,45 @@ class LoaderbusBus(can.BusABC):
 
     def _connect(self) -> None:
         sock = self._open()
+        ring: shared.Ring | None = None
         try:
-            sock.sendall(wire.hello(self.client_name))
+            ask = wire.encode(wire.RING, b"") if self.use_ring else b""
+            sock.sendall(wire.hello(self.client_name) + ask)
             self._buf.clear()
-            while True:
-                chunk = sock.recv(READ_SIZE)
+            welcomed, answered = False, not self.use_ring
+            while not (welcomed and answered):
+                if self.tls is None:
+                    chunk, fds, _flags, _addr = socket.recv_fds(sock, READ_SIZE, 2)
+                else:
+                    chunk, fds = sock.recv(READ_SIZE), []
+                if fds and (ring is not None or len(fds) != 2 or not self.use_ring):
+                    for fd in fds:
+                        os.close(fd)
+                    raise wire.ProtocolError(f"{len(fds)} descriptor(s) not asked for")
                 if not chunk:
                     raise ConnectionResetError("the broker closed the connection")
                 self._buf += chunk
-                if any(kind == wire.WELCOME for kind, _, _ in wire.split(self._buf)):
-                    break
+                for kind, start, end in wire.split(self._buf):
+                    if kind == wire.WELCOME:
+                        welcomed, self.number = True, wire.client_number(self._buf, start)
+                    elif kind == wire.RING and not answered:
+                        answered = True
+                        if fds:  # u8 version | u8 this reader's flag
+                            waiter = self._buf[start + 4] if end - start >= 5 else -1
+                            ring = shared.Ring(fds[0], fds[1], waiter)
+                            fds = []
+                if fds:  # descriptors that came with no RING record
+                    for fd in fds:
+                        os.close(fd)
+                    raise wire.ProtocolError("descriptors without their RING record")
         except BaseException:
+            if ring is not None:
+                ring.close()
             sock.close()
             raise
+        if ring is not None:
+            self._ring, self._cursor = ring, ring.head()
+            self._check_at = time.monotonic() + LINK_CHECK_S
         sock.settimeout(None)  # blocking sends; receives poll with MSG_DONTWAIT
         self._poller = select.poll()
         self._poller.register(sock, select.POLLIN)
@@ -149,6 +205,7 @@ class LoaderbusBus(can.BusABC):
         with contextlib.suppress(OSError):
             self._sock.close()
         self._sock = None
+        self._close_ring()
         self._buf.clear()
         self.link_events.append(("lost", time.time()))
         if not self.reconnect:
@@ -170,7 +227,46 @@ class LoaderbusBus(can.BusABC):
         log.warning("loaderbus broker on %s is back", self.path)
         return True
 
+    def _close_ring(self) -> None:
+        if self._ring is not None:
+            self._ring.close()
+            self._ring = None
+
+    def _link_checked(self, now: float) -> bool:
+        """On the ring: look at the socket every :data:`LINK_CHECK_S` (a broker gone
+        ends the ring too); whether the link still stands."""
+        if now >= self._check_at:
+            self._check_at = now + LINK_CHECK_S
+            self._read()  # nothing waits but an end of file (or a record to ignore)
+        return self._ring is not None
+
     # ---------------------------------------------------------------- receiving
+    def _take_ring(self) -> int:
+        """Queue the ring's frames since the last look; the head seen."""
+        ring = self._ring
+        assert ring is not None
+        records, self._cursor, lost = ring.take(self._cursor)
+        if lost:
+            self.lost += lost
+            log.warning("%d frame(s) overwritten in the ring before they were read", lost)
+        if records:
+            stamp = None if self.preserve_timestamps else time.time()
+            pending, channel, me = self._pending, self.channel_info, self.number
+            own = self.receive_own_messages
+            for writer, record in records:
+                if writer == me and not own:
+                    continue
+                problem = wire.frame_record_problem(record)
+                if problem is not None:
+                    self.bad += 1
+                    log.warning("dropped a damaged frame of the ring: %s", problem)
+                    continue
+                msg = wire.decode_frame(record, 0, len(record), timestamp=stamp, channel=channel)
+                if writer == me:
+                    msg.is_rx = False
+                pending.append(msg)
+        return self._cursor
+
     def _take(self, buf: bytearray, size: int) -> tuple[int, int]:
         """Queue the frames of the complete records of ``buf[:size]``; the bytes used and
         the records seen."""
@@ -234,6 +330,10 @@ class LoaderbusBus(can.BusABC):
         left = None if timeout is None else max(0.0, timeout)  # a negative one: a poll
         deadline = None if left is None else time.monotonic() + left
         while not pending:
+            if self._ring is not None:
+                if not self._ring_wait(deadline):
+                    return None, False  # the timeout passed
+                continue
             if self._sock is not None:
                 # after a read that found several frames, more may wait already: read
                 # first, and poll only when nothing does (one system call a read)
@@ -259,6 +359,27 @@ class LoaderbusBus(can.BusABC):
             time.sleep(wait)
         return pending.popleft(), False
 
+    def _ring_wait(self, deadline: float | None) -> bool:
+        """On the ring: take what came, else look for the next frame for up to
+        ``spin_us``, then sleep until one comes, the next look at the socket is due, or
+        ``deadline`` (monotonic; None: for ever); False once the deadline has passed."""
+        ring = self._ring
+        assert ring is not None
+        cursor = self._take_ring()
+        if self._pending:
+            return True
+        now = time.monotonic()
+        if not self._link_checked(now):
+            return True  # the broker is gone: the caller reconnects
+        wait = self._check_at - now
+        if deadline is not None:
+            if deadline <= now:
+                return False
+            wait = min(wait, deadline - now)
+        if not (self.spin_s and ring.spin(cursor, min(wait, self.spin_s))):
+            ring.wait(cursor, wait)
+        return True
+
     def _ready(self, timeout: float | None) -> bool:
         """Wait up to ``timeout`` s (None: for ever) for the socket to be readable."""
         return bool(self._poller.poll(None if timeout is None else timeout * 1000.0))
@@ -273,6 +394,12 @@ class LoaderbusBus(can.BusABC):
             return
         assert self._sock is not None
         record = wire.encode_frame(msg)
+        if self._ring is not None and self._link_checked(time.monotonic()):
+            self._ring.publish(record, self.number)  # it comes back in order if asked
+            return
+        if self._sock is None:  # the look at the socket found the broker gone
+            self.dropped += 1
+            return
         try:
             self._sock.sendall(record)  # the broker always reads: this never waits long
         except OSError as exc:
@@ -284,11 +411,12 @@ class LoaderbusBus(can.BusABC):
             self._pending.append(own)
 
     def fileno(self) -> int:
-        return -1 if self._sock is None else self._sock.fileno()
+        return -1 if self._sock is None or self._ring is not None else self._sock.fileno()
 
     def shutdown(self) -> None:
         if self._sock is not None:
             with contextlib.suppress(OSError):
                 self._sock.close()
             self._sock = None
+        self._close_ring()
         super().shutdown()

@@ -9,6 +9,9 @@ checked by :func:`record_problem` (the rules of :mod:`bus.frames`) before it is 
     HELLO    u8 version | utf-8 name of the client (for the broker's log)   client -> broker
     WELCOME  u8 version | u32 client number                                broker -> client
     TOKEN    utf-8 shared secret (first record on a network listener)       client -> broker
+    RING     empty: a request for the shared ring                           client -> broker
+             u8 version: the ring, its memfd and eventfd attached (SCM_RIGHTS),
+             or empty: refused (the client keeps the socket)                broker -> client
 
 Flags: 0x01 extended id, 0x02 remote frame, 0x04 error frame, 0x08 FD, 0x10 bit rate
 switch, 0x20 error state indicator.
@@ -31,11 +34,12 @@ from bus.frames import (
 
 VERSION = 1
 
-FRAME, HELLO, WELCOME, TOKEN = 1, 2, 3, 4
-KINDS = frozenset((FRAME, HELLO, WELCOME, TOKEN))
+FRAME, HELLO, WELCOME, TOKEN, RING = 1, 2, 3, 4, 5
+KINDS = frozenset((FRAME, HELLO, WELCOME, TOKEN, RING))
 
 _HEAD = struct.Struct("<HB")  # length (of kind + body), kind
 _FRAME = struct.Struct("<IBBd")  # id, flags, dlc, timestamp
+_NUMBER = struct.Struct("<I")
 HEAD_SIZE = _HEAD.size
 FRAME_HEAD = _FRAME.size
 #: The longest record body there is (an FD frame), and the longest record length.
@@ -100,6 +104,22 @@ def hello(name: str) -> bytes:
 
 def welcome(number: int) -> bytes:
     return encode(WELCOME, bytes([VERSION]) + struct.pack("<I", number & 0xFFFFFFFF))
+
+
+def client_number(buf: bytes | bytearray, start: int) -> int:
+    """The client number of the WELCOME record at ``buf[start:]``."""
+    return int(_NUMBER.unpack_from(buf, start + HEAD_SIZE + 1)[0])
+
+
+def frame_record_problem(record: bytes) -> str | None:
+    """Why ``record`` is not exactly one FRAME record of a frame a bus could carry, or
+    None (what the shared ring's readers check of every slot)."""
+    if len(record) < HEAD_SIZE + FRAME_HEAD:
+        return f"a record of {len(record)} bytes"
+    length, kind = _HEAD.unpack_from(record)
+    if kind != FRAME or length + 2 != len(record) or len(record) > HEAD_SIZE + MAX_BODY:
+        return f"a record of kind {kind} and length {length} in {len(record)} bytes"
+    return record_problem(record, 0, len(record))
 
 
 def split(buf: bytes | bytearray, size: int | None = None) -> Iterator[tuple[int, int, int]]:

@@ -73,6 +73,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "does not preempt the sender, so bursts are forwarded in one read) or normal; "
         "--rt-priority overrides both",
     )
+    parser.add_argument(
+        "--no-ring",
+        action="store_true",
+        help="keep every client on the broker's socket: no shared ring of frames in "
+        "memory (by default local clients share one, and a round trip skips the broker; "
+        "docs/transports.md)",
+    )
     remote = parser.add_argument_group("python-can-remote hub (--remote)")
     remote.add_argument(
         "--remote",
@@ -96,6 +103,8 @@ def run(args: argparse.Namespace) -> int:
     if args.remote or args.host is not None or args.port is not None:
         if args.rt_priority:
             raise BadInput("--rt-priority is for the loaderbus broker, not a --remote hub")
+        if args.no_ring:
+            raise BadInput("--no-ring is for the loaderbus broker, not a --remote hub")
         hub = Hub(args.host or "127.0.0.1", args.port or DEFAULT_PORT, stderr=sys.stderr.fileno())
         server, where = hub, f"{hub.channel} (-i remote -c {hub.channel})"
     else:
@@ -104,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise BadInput(f"--name: {exc}") from exc
         rt = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
-        policy = ["--scheduling", args.scheduling]
+        policy = ["--scheduling", args.scheduling, *(["--no-ring"] if args.no_ring else [])]
         server = BrokerProcess(path, output=sys.stderr.fileno(), options=["-v", *rt, *policy])
         where = f"{path} (-i loaderbus -c {args.name})"
     gateway = _gateway(args, server)
