@@ -1,15 +1,20 @@
 """The inter-process transports side by side: round trip, fan-out, a stalled client.
 
-For each transport (the loaderbus broker ``-i loaderbus``, the hardened python-can-remote
-hub ``-i remote``, and, when pyzmq is installed, a ZeroMQ XSUB/XPUB proxy as a
+For each transport (the loaderbus broker ``-i loaderbus`` with its shared ring, the
+default, and without it, every frame through the broker; the hardened python-can-remote
+hub ``-i remote``; and, when pyzmq is installed, a ZeroMQ XSUB/XPUB proxy as a
 reference), measured in the same run on this machine, through python-can's API where
 there is one:
 
-- round trip: one frame out, an echo process sends one back; p50 / p99 over --pings;
+- round trip: one frame out, an echo process sends one back; p50 / p99 over --pings,
+  back to back, and again with a 1 ms pause before each ping (the echo asleep when the
+  ping comes, as a lock-step peer is while the other side computes);
 - fan-out: one sender, four receiving processes; frames per second each received of
   --burst frames, and how many were lost;
 - a stalled client: a fifth client that connects and never reads; do the four still
-  get everything, and how fast (no client may stall the others).
+  get everything, and how fast (no client may stall the others). For the loaderbus
+  broker, a python-can client as any other (on the ring) and, in a third run, a client
+  on the socket, to which the broker forwards the ring's frames (the ring's worst case).
 
 Usage: ``.venv/bin/python bench/transports.py [--pings 2000] [--burst 50000] [--placement]
 [--json PATH]``;
@@ -17,9 +22,10 @@ prints a table and the transport issue's budgets for the default bus (T1 round t
 most 100 µs, T2 at least 50 000 frames/s to four clients, T3 the same with a stalled
 fifth client, nothing lost) and writes ``runs/bench/transports.json``. Run it on a quiet
 machine: the figures are wall-clock. ``--placement`` adds the broker's round trip with the
-three processes pinned to each placement over two CPUs (what a wake-up across CPUs costs,
-the reason the unpinned round trip comes out at either of two levels), and the floor of a
-design with no process between the two ends: a raw Unix socket pair, unpinned and pinned.
+processes pinned to each placement over two CPUs (what a wake-up across CPUs costs, the
+reason the unpinned round trip comes out at either of two levels): the ring's two ends,
+the socket-only broker's three processes; and the floor of a design with no process
+between the two ends: a raw Unix socket pair, unpinned and pinned.
 """
 
 from __future__ import annotations
@@ -85,7 +91,7 @@ STALLER = r"""
 import socket, sys, time
 sys.path.insert(0, sys.argv[3])
 kind, channel = sys.argv[1], sys.argv[2]
-if kind == "loaderbus":
+if kind == "loaderbus-socket":  # a client on the broker's socket, not on its ring
     from bus.transports import wire
     s = socket.socket(socket.AF_UNIX); s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     s.connect(channel); s.sendall(wire.hello("staller"))
@@ -117,11 +123,21 @@ def _stop(proc: subprocess.Popen[str]) -> None:
             proc.wait()
 
 
+#: The pause before each ping of the second round trip measured: the echo asleep when
+#: the ping comes, as a lock-step peer is while the other side computes.
+ASLEEP_GAP_S = 0.001
+
+
 def round_trip(
-    interface: str, channel: str, pings: int, cpus: tuple[int, int] | None = None
+    interface: str,
+    channel: str,
+    pings: int,
+    cpus: tuple[int, int] | None = None,
+    gap_s: float = 0.0,
 ) -> dict[str, float]:
     """p50 and p99 of ``pings`` round trips; ``cpus``: pin this process (the sender) and
-    the echo to these CPUs for the measurement."""
+    the echo to these CPUs for the measurement; ``gap_s``: a pause before each ping (the
+    echo asleep when it comes, as a lock-step peer is while the other side computes)."""
     echo = _spawn(ECHO, interface, channel)
     bus = can.Bus(interface=interface, channel=channel)
     mine = os.sched_getaffinity(0)
@@ -132,6 +148,8 @@ def round_trip(
         msg = can.Message(arbitration_id=0x18FF0000, data=bytes(8))
         rtt = []
         for _ in range(pings):
+            if gap_s:
+                time.sleep(gap_s)
             t0 = time.perf_counter_ns()
             bus.send(msg)
             while True:
@@ -153,21 +171,27 @@ def round_trip(
         _stop(echo)
 
 
-def placements(pings: int) -> list[dict[str, Any]]:
+def placements(pings: int, ring: bool) -> list[dict[str, Any]]:
     """The broker's round trip with the sender, the echo and the broker each pinned to a
-    CPU, for every placement over the first two CPUs: what a cross-CPU wake-up costs."""
+    CPU, for every placement over the first two CPUs: what a cross-CPU wake-up costs.
+    On the ring the broker is on no frame's way (two wake-ups a round trip, both
+    between the two ends); without it, four, each through the broker."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.sock"
-        with BrokerProcess(path) as process:
+        with BrokerProcess(path, options=[] if ring else ["--no-ring"]) as process:
             assert process.pid is not None
             sender = 0  # the mirror images (sender on CPU 1) measure the same
-            for echo, hub in itertools.product((0, 1), repeat=2):
+            hubs = (1,) if ring else (0, 1)
+            for echo, hub in itertools.product((0, 1), hubs):
                 os.sched_setaffinity(process.pid, {hub})
                 r = round_trip("loaderbus", str(path), pings, (sender, echo))
-                crossings = (sender != hub) * 2 + (echo != hub) * 2
-                rows.append({"sender": sender, "echo": echo, "broker": hub,
-                             "cross_cpu_wakeups": crossings, **r})  # fmt: skip
+                if ring:
+                    crossings, wakeups = (sender != echo) * 2, 2
+                else:
+                    crossings, wakeups = (sender != hub) * 2 + (echo != hub) * 2, 4
+                rows.append({"ring": ring, "sender": sender, "echo": echo, "broker": hub,
+                             "cross_cpu_wakeups": crossings, "wakeups": wakeups, **r})  # fmt: skip
     return rows
 
 
@@ -214,8 +238,13 @@ def pair_round_trip(pings: int, cpus: tuple[int, int] | None) -> dict[str, float
     return {"rtt_p50_us": rtt[len(rtt) // 2], "rtt_p99_us": rtt[int(0.99 * len(rtt))]}
 
 
-def fan_out(interface: str, channel: str, burst: int, staller: bool) -> dict[str, float]:
-    stalled = _spawn(STALLER, interface, channel, str(ROOT)) if staller else None
+def fan_out(
+    interface: str, channel: str, burst: int, staller: bool, staller_kind: str | None = None
+) -> dict[str, float]:
+    """One sender, four receiving processes, ``burst`` frames; ``staller``: beside a fifth
+    client that never reads (of ``staller_kind``, default ``interface``)."""
+    kind = staller_kind or interface
+    stalled = _spawn(STALLER, kind, channel, str(ROOT)) if staller else None
     counters = [_spawn(COUNTER, interface, channel, str(burst)) for _ in range(4)]
     bus = can.Bus(interface=interface, channel=channel)
     try:
@@ -248,6 +277,14 @@ def broker() -> Iterator[tuple[str, str]]:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.sock"
         with BrokerProcess(path):
+            yield "loaderbus", str(path)
+
+
+@contextmanager
+def broker_without_ring() -> Iterator[tuple[str, str]]:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.sock"
+        with BrokerProcess(path, options=["--no-ring"]):
             yield "loaderbus", str(path)
 
 
@@ -310,8 +347,13 @@ def measure(name: str, open_: Callable[[], Any], pings: int, burst: int) -> dict
     with open_() as (interface, channel):
         out: dict[str, Any] = {"transport": name}
         out.update(round_trip(interface, channel, pings))
+        asleep = round_trip(interface, channel, min(pings, 500), gap_s=ASLEEP_GAP_S)
+        out.update({f"asleep_{k}": v for k, v in asleep.items()})
         out.update({f"fanout_{k}": v for k, v in fan_out(interface, channel, burst, False).items()})
         out.update({f"stalled_{k}": v for k, v in fan_out(interface, channel, burst, True).items()})
+        if interface == "loaderbus":
+            socket_stall = fan_out(interface, channel, burst, True, "loaderbus-socket")
+            out.update({f"socket_stalled_{k}": v for k, v in socket_stall.items()})
     return out
 
 
@@ -329,11 +371,12 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     rows = [
         measure("loaderbus broker (-i loaderbus)", broker, args.pings, args.burst),
+        measure("loaderbus broker, --no-ring", broker_without_ring, args.pings, args.burst),
         measure("python-can-remote hub (-i remote)", hub, args.pings, args.burst),
     ]
     z = zmq_round_trip(args.pings)
     spread = args.placement and len(os.sched_getaffinity(0)) > 1
-    pinned = placements(args.pings) if spread else []
+    pinned = [*placements(args.pings, True), *placements(args.pings, False)] if spread else []
     pairs = (
         [{"cpus": c, **pair_round_trip(args.pings, c)} for c in (None, (0, 0), (0, 1))]
         if spread
@@ -352,16 +395,27 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['fanout_receive_fps_min']:12.0f} {r['fanout_lost']:6d} "
             f"{r['stalled_receive_fps_min']:15.0f} {r['stalled_lost']:6d}"
         )
+        print(
+            f"{'  ... the echo asleep (1 ms pause)':36} {r['asleep_rtt_p50_us']:8.0f} "
+            f"{r['asleep_rtt_p99_us']:7.0f}"
+        )
+        if "socket_stalled_receive_fps_min" in r:
+            print(
+                f"{'  ... the 5th on the socket':36} {'':8} {'':7} {'':12} {'':6} "
+                f"{r['socket_stalled_receive_fps_min']:15.0f} {r['socket_stalled_lost']:6d}"
+            )
     if z is not None:
         name = "zmq XSUB/XPUB proxy (raw, reference)"
         print(f"{name:36} {z['rtt_p50_us']:8.0f} {z['rtt_p99_us']:7.0f}")
     print("(round trip in µs; fan-out: the slowest of four receiving processes, frames/s)")
     if pinned:
-        print("\nthe broker's round trip pinned (CPU of the sender, the echo, the broker):")
+        print("\nthe round trip pinned (CPU of the sender, the echo, the broker):")
         for r in pinned:
+            how = "ring     " if r["ring"] else "no ring  "
             print(
-                f"  {r['sender']} {r['echo']} {r['broker']}  {r['cross_cpu_wakeups']} of 4 "
-                f"wake-ups across CPUs: p50 {r['rtt_p50_us']:.0f} µs, p99 {r['rtt_p99_us']:.0f} µs"
+                f"  {how}{r['sender']} {r['echo']} {r['broker']}  {r['cross_cpu_wakeups']} of "
+                f"{r['wakeups']} wake-ups across CPUs: p50 {r['rtt_p50_us']:.0f} µs, "
+                f"p99 {r['rtt_p99_us']:.0f} µs"
             )
     if pairs:
         print("a raw socket pair, no broker and no python-can (sender, echo CPUs):")
