@@ -220,3 +220,20 @@ def test_a_ring_of_another_size_is_refused() -> None:
         shared.Ring(fd, os.eventfd(0))
     with pytest.raises(OSError):
         os.fstat(fd)  # taken over: closed with the refusal
+
+
+def test_a_slot_a_writer_has_begun_on_is_not_read(ring: shared.Ring) -> None:
+    """A reader a whole ring behind, whose oldest slot a writer has just begun to write
+    over (it zeroes the slot's number first, and moves the head only when done), counts
+    that frame as lost instead of reading half of it."""
+    for i in range(shared.SLOTS):
+        ring.publish(struct.pack("<I", i), 1)
+    raw = mmap.mmap(ring.fd, shared.SIZE)
+    try:
+        struct.pack_into("<Q", raw, shared.HEADER_SIZE, 0)  # frame 1's slot, being written
+        raw[shared.HEADER_SIZE + 16 : shared.HEADER_SIZE + 20] = b"half"
+    finally:
+        raw.close()
+    records, cursor, lost = ring.take(0, 10)
+    assert lost == 1 and cursor == 11
+    assert [struct.unpack("<I", r)[0] for _, r in records] == list(range(1, 11))

@@ -60,10 +60,11 @@ _MUTEX = 64  # pthread_mutex_t (40 bytes on x86-64 glibc): robust, process-share
 WAITING = 128  # WAITERS bytes: reader i is (about to be) asleep on the futex word
 _NOBODY = bytes(WAITERS)
 _SLOT = struct.Struct("<QIH")  # sequence number (the head after it), writer, record length
-_SEQ = struct.Struct("<Q")
 _SLOT_DATA = 16
 #: The longest record a slot holds.
 MAX_RECORD = SLOT_SIZE - _SLOT_DATA
+_RUN = struct.Struct(f"<QIH2x{MAX_RECORD}s")  # one slot, as a run of them is unpacked
+_SEQ = struct.Struct("<Q")
 
 #: Whether this platform may use the ring (see the module docstring).
 SUPPORTED = sys.platform == "linux" and platform.machine() == "x86_64"
@@ -206,7 +207,11 @@ class Ring:
     def take(self, cursor: int, limit: int = 4096) -> tuple[list[tuple[int, bytes]], int, int]:
         """``(records, cursor, lost)``: up to ``limit`` ``(writer, record)`` from
         ``cursor`` (frames read so far), the new cursor, and how many frames were
-        overwritten before they could be read."""
+        overwritten before they could be read (or found damaged).
+
+        The slots are copied a run at a time and unpacked in one call; a frame counts
+        only if its slot holds the sequence number expected and no writer can have
+        reached its slot while it was copied (judged from the head after the copy)."""
         m = self._map
         head = _HEAD.unpack_from(m, 0)[0]
         lost = 0
@@ -214,21 +219,37 @@ class Ring:
             lost, cursor = head - SLOTS - cursor, head - SLOTS
         out: list[tuple[int, bytes]] = []
         while cursor < head and len(out) < limit:
-            at = HEADER_SIZE + (cursor % SLOTS) * SLOT_SIZE
-            seq, writer, n = _SLOT.unpack_from(m, at)
-            if seq != cursor + 1:
+            first = cursor % SLOTS
+            count = min(head - cursor, SLOTS - first, limit - len(out))
+            at = HEADER_SIZE + first * SLOT_SIZE
+            run = m[at : at + count * SLOT_SIZE]
+            # frames numbered up to this were overwritten while the run was copied; a
+            # writer may be writing over the next one now (it zeroes the number first)
+            gone = _HEAD.unpack_from(m, 0)[0] - SLOTS
+            expected = cursor + 1
+            odd = None
+            for seq, writer, n, body in _RUN.iter_unpack(run):
+                if seq != expected:
+                    odd = seq
+                    break
+                if expected <= gone or (expected == gone + 1 and self._touched(expected)):
+                    lost += 1
+                else:
+                    out.append((writer, body[:n]))  # at most a slot's length
+                expected += 1
+            cursor = expected - 1
+            if odd is not None:
                 # a writer lapped this reader since it read the head (or, as no writer
                 # makes one, a number below: a damaged slot); either way it is gone
                 head = _HEAD.unpack_from(m, 0)[0]
-                skip = max(1, head - SLOTS - cursor) if seq > cursor + 1 else 1
+                skip = max(1, head - SLOTS - cursor) if odd > cursor + 1 else 1
                 lost, cursor = lost + skip, cursor + skip
-                continue
-            record = m[at + _SLOT_DATA : at + _SLOT_DATA + min(n, MAX_RECORD)]
-            if _SEQ.unpack_from(m, at)[0] != seq:  # overwritten while copied
-                continue
-            cursor += 1
-            out.append((writer, record))
         return out, cursor, lost
+
+    def _touched(self, number: int) -> bool:
+        """Whether frame ``number``'s slot no longer holds it (a writer began on it)."""
+        at = HEADER_SIZE + ((number - 1) % SLOTS) * SLOT_SIZE
+        return bool(_SEQ.unpack_from(self._map, at)[0] != number)
 
     def spin(self, cursor: int, spin_s: float) -> bool:
         """Look for a frame past ``cursor`` for up to ``spin_s`` s without sleeping,
