@@ -507,3 +507,46 @@ def test_recv_keeps_its_timeout_while_a_record_trickles_in(tmp_path: Path) -> No
         bus.shutdown()
         thread.join(10)
         server.close()
+
+
+def test_a_reader_on_the_ring_spins_only_while_spinning_pays(
+    broker: BrokerProcess, sock: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Spinning saves a wake-up when the answer comes within the spin; it only burns CPU
+    when it does not, and beside busy processes it keeps the peer off its CPU. A reader
+    stops spinning for a while after SPIN_MISSES empty spins in a row, or after one spin
+    that was descheduled (it took far longer than it was to last)."""
+    if not shared.SUPPORTED:
+        pytest.skip("the ring needs Linux on x86-64")
+    from bus.transports import lbus
+
+    class Ring:
+        def __init__(self, answer: bool, takes_s: float = 0.0) -> None:
+            self.answer, self.takes_s, self.calls = answer, takes_s, 0
+
+        def spin(self, cursor: int, spin_s: float) -> bool:
+            self.calls += 1
+            clock[0] += self.takes_s
+            return self.answer
+
+    clock = [100.0]
+    monkeypatch.setattr(lbus.time, "perf_counter", lambda: clock[0])
+    bus = LoaderbusBus(str(sock))
+    try:
+        spin, now = lbus.SPIN_S, time.monotonic()
+        nothing = Ring(False)
+        for _ in range(lbus.SPIN_MISSES):
+            assert not bus._spin(nothing, 0, spin, now)  # type: ignore[arg-type]
+        assert nothing.calls == lbus.SPIN_MISSES
+        assert not bus._spin(Ring(True), 0, spin, now)  # type: ignore[arg-type]  # off now
+        later = now + lbus.SPIN_OFF_S + 0.01
+        answered = Ring(True)
+        assert bus._spin(answered, 0, spin, later)  # type: ignore[arg-type]  # on again
+        assert bus._spin(Ring(False), 0, spin, later) is False  # type: ignore[arg-type]
+        assert bus._spin(answered, 0, spin, later)  # type: ignore[arg-type]  # a hit: count anew
+        descheduled = Ring(True, takes_s=0.003)  # 3 ms for a 50 us spin
+        assert bus._spin(descheduled, 0, spin, later)  # type: ignore[arg-type]
+        assert not bus._spin(answered, 0, spin, later)  # type: ignore[arg-type]  # off again
+        assert answered.calls == 2
+    finally:
+        bus.shutdown()

@@ -17,10 +17,11 @@ broker's shared ring (:mod:`bus.transports.ring`) and sends and receives through
 the same one order, with no process between it and the other clients; ``ring=False``
 keeps it on the socket. A reader on the ring looks for the next frame for up to
 ``spin_us`` (50 µs; 0: never) before it sleeps, so that an answer that comes at once
-costs no wake-up. On the ring it looks at the socket every :data:`LINK_CHECK_S`
-to see that the broker is still there (a broker gone ends the ring as it ends the
-socket), and :meth:`LoaderbusBus.fileno` is -1 (nothing to select on: python-can's
-notifier reads in a thread).
+costs no wake-up; it stops spinning for :data:`SPIN_OFF_S` when a spin was descheduled
+(busy CPUs) or :data:`SPIN_MISSES` spins in a row saw nothing come. On the ring it
+looks at the socket every :data:`LINK_CHECK_S` to see that the broker is still there (a
+broker gone ends the ring as it ends the socket), and :meth:`LoaderbusBus.fileno` is -1
+(nothing to select on: python-can's notifier reads in a thread).
 """
 
 from __future__ import annotations
@@ -52,6 +53,12 @@ BACKOFF_MAX_S = 1.0
 WELCOME_TIMEOUT_S = 5.0
 #: Seconds a reader on the ring looks for the next frame before it sleeps (``spin_us``).
 SPIN_S = 50e-6
+#: Seconds without spinning after a spin was descheduled (it took over four times its
+#: length and 100 µs more: the CPUs are busy, and spinning only keeps the peer off its
+#: CPU) or after :data:`SPIN_MISSES` spins in a row saw nothing come (the peer answers
+#: later than a spin lasts: it would only cost CPU).
+SPIN_OFF_S = 0.5
+SPIN_MISSES = 10
 #: Seconds between looks at the socket while on the shared ring (is the broker there?).
 LINK_CHECK_S = 0.02
 
@@ -93,6 +100,8 @@ class LoaderbusBus(can.BusABC):
         self.reconnect = reconnect
         self.use_ring = ring and shared.SUPPORTED and self.tls is None
         self.spin_s = max(0.0, float(spin_us)) * 1e-6
+        self._spin_off_until = 0.0  # monotonic: no spinning before this
+        self._misses = 0  # spins in a row that saw nothing come
         self.number = 0  # the broker's number of this client (in the WELCOME)
         self.lost = 0  # frames the ring overwrote before this client read them
         self.bad = 0  # damaged frames found in the ring (dropped)
@@ -376,9 +385,24 @@ class LoaderbusBus(can.BusABC):
             if deadline <= now:
                 return False
             wait = min(wait, deadline - now)
-        if not (self.spin_s and ring.spin(cursor, min(wait, self.spin_s))):
+        if not self._spin(ring, cursor, min(wait, self.spin_s), now):
             ring.wait(cursor, wait)
         return True
+
+    def _spin(self, ring: shared.Ring, cursor: int, spin: float, now: float) -> bool:
+        """Spin up to ``spin`` s for a frame past ``cursor`` unless spinning is off;
+        whether one came. Off for :data:`SPIN_OFF_S` after a spin was descheduled or
+        :data:`SPIN_MISSES` spins in a row saw nothing."""
+        if spin <= 0.0 or now < self._spin_off_until:
+            return False
+        t0 = time.perf_counter()
+        came = ring.spin(cursor, spin)
+        overran = time.perf_counter() - t0 > 4.0 * spin + 100e-6
+        self._misses = 0 if came else self._misses + 1
+        if overran or self._misses >= SPIN_MISSES:
+            self._spin_off_until = now + SPIN_OFF_S
+            self._misses = 0
+        return came
 
     def _ready(self, timeout: float | None) -> bool:
         """Wait up to ``timeout`` s (None: for ever) for the socket to be readable."""

@@ -12,7 +12,7 @@ ring of frames in memory shared with the broker and the other local clients
   the head on; every reader reads the slots in the order of the head. The broker passes
   the ring (a ``memfd``, never a file in a directory) to a client after its WELCOME over
   its Unix socket, so only those who may connect to the broker can map it.
-- Two wake-ups a round trip at most: a reader looks for the next frame for a while
+- Two wake-ups a round trip at most: a reader may look for the next frame for a while
   (:meth:`Ring.spin`), then sets its flag and sleeps on the head's low word
   (``FUTEX_WAIT``); a writer wakes the sleepers (``FUTEX_WAKE``) when a flag is set.
   The flag before the sleep, and the futex's own look at the word, lose no wake-up.
@@ -252,16 +252,17 @@ class Ring:
         return bool(_SEQ.unpack_from(self._map, at)[0] != number)
 
     def spin(self, cursor: int, spin_s: float) -> bool:
-        """Look for a frame past ``cursor`` for up to ``spin_s`` s without sleeping,
-        giving the CPU to whoever else wants it between looks; whether one came. A
-        reader whose peer answers within that time is not put to sleep and woken again
-        (on a VM a wake-up on an idle CPU costs tens of µs)."""
+        """Look for a frame past ``cursor`` for up to ``spin_s`` s without sleeping;
+        whether one came. A reader whose peer answers within that time is not put to
+        sleep and woken again (on a VM a wake-up on an idle CPU costs tens of µs). It
+        keeps its CPU meanwhile (a ``sched_yield`` between looks handed it to any busy
+        process for a whole time slice: 3-4 ms round trips beside two CPU hogs); when
+        to spin is the caller's choice (:class:`bus.transports.lbus.LoaderbusBus`)."""
         m, head, clock = self._map, _HEAD.unpack_from, time.perf_counter
         until = clock() + spin_s
         while clock() < until:
             if head(m, 0)[0] != cursor:
                 return True
-            os.sched_yield()
         return head(m, 0)[0] != cursor
 
     def wait(self, cursor: int, timeout_s: float) -> None:
