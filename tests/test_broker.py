@@ -550,3 +550,57 @@ def test_a_reader_on_the_ring_spins_only_while_spinning_pays(
         assert answered.calls == 2
     finally:
         bus.shutdown()
+
+
+HOLDER = r"""
+import ctypes, os, signal, sys
+from bus.transports.lbus import LoaderbusBus
+bus = LoaderbusBus(sys.argv[1])
+assert bus.on_ring
+assert ctypes.CDLL(None).pthread_mutex_lock(bus._ring._mutex) == 0
+print("holding", flush=True)
+os.kill(os.getpid(), signal.SIGSTOP)  # stopped inside its write, the lock held
+"""
+
+
+def test_a_client_stopped_inside_its_write_stalls_nobody(broker: BrokerProcess, sock: Path) -> None:
+    """A client stopped (SIGSTOP) while it holds the ring's lock would hold up every
+    writer. The first writer to find the lock held leaves the ring and tells the broker,
+    which gives the ring up: every client goes on through the broker, in its one order."""
+    if not shared.SUPPORTED:
+        pytest.skip("the ring needs Linux on x86-64")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(sock)],
+        env=python_env(),
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    a = b = s = None
+    try:
+        a, b = LoaderbusBus(str(sock)), LoaderbusBus(str(sock))
+        s = LoaderbusBus(str(sock), ring=False)
+        assert a.on_ring and b.on_ring
+        assert holder.stdout is not None and holder.stdout.readline() == "holding\n"
+        a.send(frame(1))  # the lock is held: a leaves the ring, the frame goes round it
+        for bus in (b, s):
+            got = drain(bus, 1, timeout=10.0)
+            assert [bytes(m.data) for m in got] == [frame(1).data]
+        b.send(frame(2))
+        for bus in (a, s):
+            got = drain(bus, 1, timeout=10.0)
+            assert [bytes(m.data) for m in got] == [frame(2).data]
+        assert not a.on_ring and not b.on_ring
+        c = LoaderbusBus(str(sock))  # and a newcomer is not given the wedged ring
+        try:
+            assert not c.on_ring
+            c.send(frame(3))
+            assert [bytes(m.data) for m in drain(a, 1)] == [frame(3).data]
+        finally:
+            c.shutdown()
+    finally:
+        os.kill(holder.pid, signal.SIGCONT)
+        holder.kill()
+        holder.wait()
+        for bus in (a, b, s):
+            if bus is not None:
+                bus.shutdown()

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import mmap
 import os
+import signal
 import struct
 import subprocess
 import sys
@@ -190,7 +191,8 @@ def test_a_writer_that_dies_holding_the_lock_stops_nobody(ring: shared.Ring) -> 
         "import os, sys\n"
         "from bus.transports import ring\n"
         "r = ring.Ring(int(sys.argv[1]), int(sys.argv[2]))\n"
-        "assert ring._libc.mutex_lock(r._mutex) == 0\n"
+        "import ctypes\n"
+        "assert ctypes.CDLL(None).pthread_mutex_lock(r._mutex) == 0\n"
         "os._exit(0)\n"
     )
     subprocess.run(
@@ -237,3 +239,41 @@ def test_a_slot_a_writer_has_begun_on_is_not_read(ring: shared.Ring) -> None:
     records, cursor, lost = ring.take(0, 10)
     assert lost == 1 and cursor == 11
     assert [struct.unpack("<I", r)[0] for _, r in records] == list(range(1, 11))
+
+
+def test_a_writer_stopped_holding_the_lock_makes_no_other_writer_hang(ring: shared.Ring) -> None:
+    """A writer stopped inside its write (SIGSTOP) holds the lock until it runs again; the
+    others give up on their frame after LOCK_TIMEOUT_S instead of hanging, and write
+    again once it has let go."""
+    code = (
+        "import ctypes, os, signal, sys\n"
+        "from bus.transports import ring\n"
+        "r = ring.Ring(int(sys.argv[1]), int(sys.argv[2]))\n"
+        "assert ctypes.CDLL(None).pthread_mutex_lock(r._mutex) == 0\n"
+        "print('holding', flush=True)\n"
+        "os.kill(os.getpid(), signal.SIGSTOP)\n"
+        "ctypes.CDLL(None).pthread_mutex_unlock(r._mutex)\n"
+    )
+    holder = subprocess.Popen(
+        [sys.executable, "-c", code, str(ring.fd), str(ring.wake_fd)],
+        pass_fds=(ring.fd, ring.wake_fd),
+        env=python_env(),
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "holding\n"
+        t0 = time.monotonic()
+        assert not ring.publish(b"while stopped", 2)  # given up, not hung
+        assert time.monotonic() - t0 < 5.0
+        assert ring.head() == 0
+        os.kill(holder.pid, signal.SIGCONT)
+        assert holder.wait(60) == 0
+        assert ring.publish(b"after", 2)
+        records, _lost = everything(ring)
+        assert records == [(2, b"after")]
+    finally:
+        if holder.poll() is None:
+            os.kill(holder.pid, signal.SIGCONT)
+            holder.kill()
+            holder.wait()

@@ -65,6 +65,8 @@ WATCH_INTERVAL_S = 0.1
 #: Bytes read from a socket at a time (into one buffer kept for it: a fresh large
 #: buffer per read would cost an mmap and its page faults every time).
 READ_SIZE = 64 * 1024
+#: Seconds the broker waits for the shared ring's lock before it drops a frame.
+RING_LOCK_S = 0.002
 #: Name of the default bus.
 DEFAULT_NAME = "default"
 
@@ -178,11 +180,13 @@ class Broker:
         self._listener = self._bind(path)
         self._poll.register(self._listener.fileno(), select.EPOLLIN)
         self._ring: shared.Ring | None = None
+        self._wake_fd = -1  # the ring's eventfd, while there is a ring
         self._cursor = 0  # frames of the ring read (forwarded to the socket's clients)
         self._waiters = list(range(shared.WAITERS - 1, -1, -1))  # the ring's free flags
         if ring and shared.SUPPORTED:
             self._ring = shared.Ring.create()
-            self._poll.register(self._ring.wake_fd, select.EPOLLIN)
+            self._wake_fd = self._ring.wake_fd
+            self._poll.register(self._wake_fd, select.EPOLLIN)
 
     def _bind(self, path: Path) -> socket.socket:
         if path.exists() or path.is_symlink():
@@ -205,7 +209,6 @@ class Broker:
     def serve(self, stop: threading.Event) -> None:
         next_watch = 0.0
         listener = self._listener.fileno()
-        wake = -1 if self._ring is None else self._ring.wake_fd
         by_fd = self._by_fd
         try:
             while not stop.is_set():
@@ -213,9 +216,9 @@ class Broker:
                     if fd == listener:
                         self._accept()
                         continue
-                    if fd == wake:  # a ring client wrote: forward to the socket's clients
+                    if fd == self._wake_fd:  # a ring client wrote: to the socket's clients
                         with contextlib.suppress(BlockingIOError):
-                            os.eventfd_read(wake)
+                            os.eventfd_read(fd)
                         self._ring.woken()  # type: ignore[union-attr]
                         self._drain()
                         continue
@@ -292,26 +295,79 @@ class Broker:
             elif kind == wire.HELLO and not client.welcomed:
                 self._welcome(client, bytes(buf[start + 4 : end]))
             elif kind == wire.RING and client.welcomed:
-                self._give_ring(client)
-        if good and self._ring is not None:  # into the ring; everyone gets them from there
-            client.accepted += good
-            self.frames += good
-            for kind, start, end in wire.split(buf, used):
-                if kind == wire.FRAME and wire.record_problem(buf, start, end) is None:
-                    self._ring.publish(buf[start:end], client.number)
-            self._drain()
+                self._ring_record(client, bytes(buf[start + 3 : end]))
+        if not good:
             return used
-        if out is not None:
-            frames: bytes | bytearray | memoryview = out
+        client.accepted += good
+        self.frames += good
+        # into the ring, and everyone gets them from there; if its lock is held, the ring
+        # is given up and they are forwarded here
+        frames: bytes | bytearray | memoryview
+        if self._ring is not None:
+            left = self._publish(client, buf, used)
+            if left is None:
+                return used
+            rest = bytes(buf[left:used])  # the frames the ring did not take
+            frames = b"".join(
+                rest[a:b]
+                for kind, a, b in wire.split(rest)
+                if kind == wire.FRAME and wire.record_problem(rest, a, b) is None
+            )
+        elif out is not None:
+            frames = out
         else:  # all of it: sent as it was read
             frames = self._rxview[:used] if buf is self._rx else bytes(buf[:used])
-        if good:
-            client.accepted += good
-            self.frames += good
-            for other in self._receivers:  # a snapshot: a failed write drops its client
-                if other is not client and not other.gone:
-                    self._forward(other, frames)
+        for other in self._receivers:  # a snapshot: a failed write drops its client
+            if other is not client and not other.gone:
+                self._forward(other, frames)
         return used
+
+    def _publish(self, client: _Client, buf: bytearray, used: int) -> int | None:
+        """Write the good frames of ``buf[:used]`` (from a client on the socket) into the
+        ring, then forward the ring's frames to the socket's clients. If the ring's lock
+        is held (the broker never waits long for it), the ring is given up: the offset
+        in ``buf`` of the first record it did not take."""
+        assert self._ring is not None
+        for kind, start, end in wire.split(buf, used):
+            good = kind == wire.FRAME and wire.record_problem(buf, start, end) is None
+            if good and not self._ring.publish(buf[start:end], client.number, RING_LOCK_S):
+                self._abandon_ring("its lock is held (a writer stopped inside its write?)")
+                return start
+        self._drain()
+        return None
+
+    def _ring_record(self, client: _Client, body: bytes) -> None:
+        """A RING record from a client: empty, a request for the ring; ``0``, it has left
+        the ring (it found the lock held), and so does everyone."""
+        if body == b"\x00":
+            if client.ring:
+                self._abandon_ring(f"{client.name} found its lock held")
+            return
+        self._give_ring(client)
+
+    def _abandon_ring(self, why: str) -> None:
+        """Give the ring up for good: a writer stopped inside its write holds its lock,
+        and no other writer may wait for it. Every ring client is told (a RING record
+        ``0``) and served on the socket from now on, in the broker's one order."""
+        ring = self._ring
+        if ring is None:
+            return
+        log.warning("the shared ring is given up: %s; every client on the socket now", why)
+        self._ring = None
+        with contextlib.suppress(OSError, ValueError):
+            self._poll.unregister(self._wake_fd)
+        self._wake_fd = -1
+        moved = sorted(self._ring_clients, key=lambda c: c.number)
+        self._ring_clients.clear()
+        for c in moved:
+            c.ring = False
+            self._waiters.append(c.waiter)
+        self._set_receivers((*self._receivers, *moved))
+        off = wire.encode(wire.RING, b"\x00")
+        for c in moved:
+            if not c.gone:
+                self._forward(c, off)
+        ring.close()
 
     def _welcome(self, client: _Client, hello: bytes) -> None:
         if len(self._receivers) + len(self._ring_clients) >= self.max_clients:

@@ -106,10 +106,11 @@ class LoaderbusBus(can.BusABC):
         self.lost = 0  # frames the ring overwrote before this client read them
         self.bad = 0  # damaged frames found in the ring (dropped)
         self._ring: shared.Ring | None = None
+        self._ring_off = False  # the broker said it gave the ring up
         self._cursor = 0  # frames of the ring read
         self._check_at = 0.0  # monotonic: the next look at the socket while on the ring
         self.client_name = name or f"pid {os.getpid()}"
-        self.dropped = 0  # frames sent while the broker was gone
+        self.dropped = 0  # frames sent while the broker was gone (or the ring locked)
         self.link_events: list[tuple[str, float]] = []
         self._pending: collections.deque[can.Message] = collections.deque()
         self._buf = bytearray()
@@ -236,6 +237,16 @@ class LoaderbusBus(can.BusABC):
         log.warning("loaderbus broker on %s is back", self.path)
         return True
 
+    def _leave_ring(self, why: str, *, tell: bool) -> None:
+        """Off the ring for the rest of this connection: frames through the broker."""
+        self._close_ring()
+        log.warning("left the shared ring (%s): frames go through the broker", why)
+        if tell and self._sock is not None:
+            try:
+                self._sock.sendall(wire.encode(wire.RING, b"\x00"))
+            except OSError as exc:
+                self._lost(exc)
+
     def _close_ring(self) -> None:
         if self._ring is not None:
             self._ring.close()
@@ -286,6 +297,8 @@ class LoaderbusBus(can.BusABC):
             used = end
             records += 1
             if kind != wire.FRAME:
+                # the broker gave its ring up (a RING record 0): the socket from now on
+                self._ring_off |= kind == wire.RING and buf[start + 3 : end] == b"\x00"
                 continue
             problem = wire.record_problem(buf, start, end)
             if problem is None:
@@ -323,6 +336,10 @@ class LoaderbusBus(can.BusABC):
             self._lost(exc)
             return False
         self._behind = records > 1  # more than one waited: the reader is behind a burst
+        if self._ring_off:
+            self._ring_off = False
+            if self._ring is not None:
+                self._leave_ring("the broker gave it up", tell=False)
         return True
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
@@ -419,8 +436,11 @@ class LoaderbusBus(can.BusABC):
         assert self._sock is not None
         record = wire.encode_frame(msg)
         if self._ring is not None and self._link_checked(time.monotonic()):
-            self._ring.publish(record, self.number)  # it comes back in order if asked
-            return
+            if self._ring.publish(record, self.number):  # back in order if asked
+                return
+            # its lock is held (a writer stopped inside its write): the broker is told,
+            # gives the ring up for everyone, and this frame goes through it
+            self._leave_ring("its lock is held", tell=True)
         if self._sock is None:  # the look at the socket found the broker gone
             self.dropped += 1
             return

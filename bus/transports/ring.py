@@ -22,6 +22,9 @@ ring of frames in memory shared with the broker and the other local clients
 - Nothing read from the ring is trusted: a slot is read only when its sequence number is
   the one expected before and after the copy, its length is bounded by the slot, and
   the reader checks the record as the broker checks every frame.
+- A writer stopped inside its write holds the lock: nobody waits for it for long
+  (:data:`LOCK_TIMEOUT_S`; :meth:`Ring.publish` says False), and the broker then gives
+  the ring up for every client (:mod:`bus.transports.broker`).
 - Clients the ring cannot reach (across TLS, a broker started with ``--no-ring``, another
   platform) keep the socket: the broker writes their frames into the ring and sends
   them the ring's frames, in the ring's order, so they see the same one order.
@@ -66,6 +69,10 @@ MAX_RECORD = SLOT_SIZE - _SLOT_DATA
 _RUN = struct.Struct(f"<QIH2x{MAX_RECORD}s")  # one slot, as a run of them is unpacked
 _SEQ = struct.Struct("<Q")
 
+#: Seconds a writer waits for the ring's lock before it gives up on that frame (the lock
+#: is held for about a microsecond; only a holder stopped inside its write holds it long).
+LOCK_TIMEOUT_S = 0.05
+
 #: Whether this platform may use the ring (see the module docstring).
 SUPPORTED = sys.platform == "linux" and platform.machine() == "x86_64"
 
@@ -92,7 +99,7 @@ class _Libc:
             return f
 
         self.syscall: Any = libc.syscall
-        self.mutex_lock = fn("pthread_mutex_lock")
+        self.mutex_timedlock = fn("pthread_mutex_timedlock")
         self.mutex_unlock = fn("pthread_mutex_unlock")
         self.mutex_consistent = fn("pthread_mutex_consistent")
         self.mutex_init = fn("pthread_mutex_init")
@@ -141,6 +148,7 @@ class Ring:
         self._mutex_view = (ctypes.c_char * 40).from_buffer(self._map, _MUTEX)
         self._mutex = ctypes.c_void_p(ctypes.addressof(self._mutex_view))
         self._timeout = _Timespec()
+        self._deadline = _Timespec()  # CLOCK_REALTIME, for the lock
 
     @classmethod
     def create(cls) -> Ring:
@@ -167,19 +175,29 @@ class Ring:
         return ring
 
     # ------------------------------------------------------------------ writing
-    def publish(self, record: bytes | bytearray | memoryview, writer: int) -> None:
+    def publish(
+        self, record: bytes | bytearray | memoryview, writer: int, timeout_s: float = LOCK_TIMEOUT_S
+    ) -> bool:
         """Put one record (at most :data:`MAX_RECORD` bytes) in the next slot, in the one
         order, and wake the readers that sleep (and the broker, while it has clients on
-        the socket)."""
+        the socket). False, and nothing written, when the ring's lock could not be had
+        within ``timeout_s``: its holder is stopped inside its write (a writer that
+        died hands it on), and a writer must never hang for it."""
         n = len(record)
         if n > MAX_RECORD:
             raise ValueError(f"a record of {n} bytes does not fit a slot")
         m = self._map
         libc = _libc
         assert libc is not None
-        code = libc.mutex_lock(self._mutex)
+        until = time.time() + timeout_s
+        deadline = self._deadline
+        deadline.tv_sec = int(until)
+        deadline.tv_nsec = int((until - deadline.tv_sec) * 1e9)
+        code = libc.mutex_timedlock(self._mutex, ctypes.byref(deadline))
         if code == _EOWNERDEAD:  # its holder died: the slot it wrote has no head yet
             libc.mutex_consistent(self._mutex)
+        elif code == errno.ETIMEDOUT:
+            return False
         elif code:
             raise RingError(code, f"the ring's lock: {os.strerror(code)}")
         try:
@@ -198,6 +216,7 @@ class Ring:
             m[_PENDING] = 1
             with contextlib.suppress(BlockingIOError):  # full: the broker is awake anyway
                 os.eventfd_write(self.wake_fd, 1)
+        return True
 
     # ------------------------------------------------------------------ reading
     def head(self) -> int:
