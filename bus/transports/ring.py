@@ -99,6 +99,7 @@ class _Libc:
             return f
 
         self.syscall: Any = libc.syscall
+        self.mutex_trylock = fn("pthread_mutex_trylock")
         self.mutex_timedlock = fn("pthread_mutex_timedlock")
         self.mutex_unlock = fn("pthread_mutex_unlock")
         self.mutex_consistent = fn("pthread_mutex_consistent")
@@ -189,11 +190,13 @@ class Ring:
         m = self._map
         libc = _libc
         assert libc is not None
-        until = time.time() + timeout_s
-        deadline = self._deadline
-        deadline.tv_sec = int(until)
-        deadline.tv_nsec = int((until - deadline.tv_sec) * 1e9)
-        code = libc.mutex_timedlock(self._mutex, ctypes.byref(deadline))
+        code = libc.mutex_trylock(self._mutex)  # the common case: free at once
+        if code == errno.EBUSY:
+            until = time.time() + timeout_s
+            deadline = self._deadline
+            deadline.tv_sec = int(until)
+            deadline.tv_nsec = int((until - deadline.tv_sec) * 1e9)
+            code = libc.mutex_timedlock(self._mutex, ctypes.byref(deadline))
         if code == _EOWNERDEAD:  # its holder died: the slot it wrote has no head yet
             libc.mutex_consistent(self._mutex)
         elif code == errno.ETIMEDOUT:
