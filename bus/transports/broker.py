@@ -277,44 +277,37 @@ class Broker:
 
     def _records(self, client: _Client, buf: bytearray, size: int) -> int:
         """Take every complete record of ``buf[:size]`` and forward its good frames to
-        every other client; the bytes used."""
-        used = good = 0
-        out: bytearray | None = None  # None: every record so far is a good frame
+        every other client; the bytes used. Each frame is checked once, here."""
+        used = 0
+        spans: list[tuple[int, int]] = []  # the good frames
+        clean = True  # every record so far is a good frame
         for kind, start, end in wire.split(buf, size):
-            if kind == wire.FRAME and wire.record_problem(buf, start, end) is None:
-                if out is not None:
-                    out += buf[start:end]
-                used = end
-                good += 1
-                continue
-            if out is None:
-                out = bytearray(buf[:start])
             used = end
             if kind == wire.FRAME:
-                self._reject(client, wire.record_problem(buf, start, end) or "bad frame")
+                problem = wire.record_problem(buf, start, end)
+                if problem is None:
+                    spans.append((start, end))
+                    continue
+                self._reject(client, problem)
             elif kind == wire.HELLO and not client.welcomed:
                 self._welcome(client, bytes(buf[start + 4 : end]))
             elif kind == wire.RING and client.welcomed:
                 self._ring_record(client, bytes(buf[start + 3 : end]))
-        if not good:
+            clean = False
+        if not spans:
             return used
-        client.accepted += good
-        self.frames += good
+        client.accepted += len(spans)
+        self.frames += len(spans)
         # into the ring, and everyone gets them from there; if its lock is held, the ring
         # is given up and they are forwarded here
         frames: bytes | bytearray | memoryview
         if self._ring is not None:
-            left = self._publish(client, buf, used)
+            left = self._publish(client, buf, spans)
             if left is None:
                 return used
-            rest = bytes(buf[left:used])  # the frames the ring did not take
-            frames = b"".join(
-                rest[a:b]
-                for kind, a, b in wire.split(rest)
-                if kind == wire.FRAME and wire.record_problem(rest, a, b) is None
-            )
-        elif out is not None:
-            frames = out
+            frames = b"".join(buf[a:b] for a, b in spans[left:])  # what it did not take
+        elif not clean:
+            frames = b"".join(buf[a:b] for a, b in spans)
         else:  # all of it: sent as it was read
             frames = self._rxview[:used] if buf is self._rx else bytes(buf[:used])
         for other in self._receivers:  # a snapshot: a failed write drops its client
@@ -322,17 +315,16 @@ class Broker:
                 self._forward(other, frames)
         return used
 
-    def _publish(self, client: _Client, buf: bytearray, used: int) -> int | None:
-        """Write the good frames of ``buf[:used]`` (from a client on the socket) into the
-        ring, then forward the ring's frames to the socket's clients. If the ring's lock
-        is held (the broker never waits long for it), the ring is given up: the offset
-        in ``buf`` of the first record it did not take."""
+    def _publish(self, client: _Client, buf: bytearray, spans: list[tuple[int, int]]) -> int | None:
+        """Write the good frames ``spans`` of ``buf`` (from a client on the socket) into
+        the ring, then forward the ring's frames to the socket's clients. If the ring's
+        lock is held (the broker never waits long for it), the ring is given up: the
+        index in ``spans`` of the first frame it did not take."""
         assert self._ring is not None
-        for kind, start, end in wire.split(buf, used):
-            good = kind == wire.FRAME and wire.record_problem(buf, start, end) is None
-            if good and not self._ring.publish(buf[start:end], client.number, RING_LOCK_S):
+        for i, (start, end) in enumerate(spans):
+            if not self._ring.publish(buf[start:end], client.number, RING_LOCK_S):
                 self._abandon_ring("its lock is held (a writer stopped inside its write?)")
-                return start
+                return i
         self._drain()
         return None
 
@@ -415,7 +407,6 @@ class Broker:
         ring = self._ring
         if ring is None or not self._receivers:
             return
-        numbers = {c.number: c for c in (*self._receivers, *self._ring_clients)}
         while True:
             records, self._cursor, lost = ring.take(self._cursor)
             if lost:
@@ -428,7 +419,7 @@ class Broker:
                 if problem is None:
                     good.append((writer, record))
                     continue
-                sender = numbers.get(writer)
+                sender = self._client_numbered(writer)  # the cold path: look it up
                 if sender is not None:
                     self._reject(sender, problem)
                 else:
@@ -438,6 +429,13 @@ class Broker:
                     out = b"".join(r for w, r in good if w != other.number)
                     if out:
                         self._forward(other, out)
+
+    def _client_numbered(self, number: int) -> _Client | None:
+        """The client with ``number``, on the socket or the ring; None once it is gone."""
+        for c in (*self._receivers, *self._ring_clients):
+            if c.number == number:
+                return c
+        return None
 
     def _reject(self, client: _Client, problem: str) -> None:
         client.rejected[problem] += 1
