@@ -371,7 +371,7 @@ class Steering:
         articulation out as the machine comes square to the bank; too close to the pile
         to move onto the bank line any more."""
         _x, _s_left, th = self.machine_pose(leg, seen)
-        limit = self.straightenable(leg, seen)
+        limit = self.straightenable(leg, seen, self.rolling_in(seen))
         return clip(self.square_up(seen, geometry.HALF_PI - th), -limit, limit)
 
     def pursue_line(self, leg: Leg, seen: MachineState) -> float:
@@ -389,8 +389,16 @@ class Steering:
         # near the pile, no steeper onto the line than the machine can still come
         # square from before the bucket reaches the face (an S-bend at the turning limit)
         cut = self.squarable(leg, seen)
-        limit = min(self.gamma_max, self.straightenable(leg, seen))
+        limit = min(self.gamma_max, self.straightenable(leg, seen, self.rolling_in(seen)))
         return self._pure_pursuit(x, th, leg.b, ahead, cut, limit)
+
+    def rolling_in(self, seen: MachineState) -> float:
+        """The speed (m/s) the articulation is judged at near the pile: the present one,
+        or the speed phase 10 rolls in at (``filling.entry_speed``), which the machine
+        speeds up to. Judged at a crawl, a slow turn onto the bank line entered phase 10
+        at 0.6 m/s with 30 deg on and reached the pile 5.6 deg off square with 5 deg
+        left (a = 12.59, b = 9.69, rough)."""
+        return max(abs(seen.speed_mps), self.p.filling.entry_speed)
 
     def squarable(self, leg: Leg, seen: MachineState) -> float:
         """The heading error (rad) from which the machine can still come square, turning
@@ -403,13 +411,15 @@ class Steering:
         left = z - k.bucket_reach - abs(seen.speed_mps) * self.p.style.reaction_time
         return max(0.0, left) / (2.0 * r)
 
-    def straightenable(self, leg: Leg, seen: MachineState) -> float:
+    def straightenable(self, leg: Leg, seen: MachineState, speed: float | None = None) -> float:
         """The articulation (deg) the operator can still take out, after a reaction time
         and at the articulation rate it knows, before the bucket reaches the pile face at
-        the present speed: never more articulated than that on the way in."""
+        the present speed (or ``speed``, m/s): never more articulated than that on the way
+        in."""
         k = self.p.knowledge
         _x, z, _th = leg.pose(seen)
-        v = max(abs(seen.speed_mps), self.p.approach.creep_speed)
+        v = abs(seen.speed_mps) if speed is None else speed
+        v = max(v, self.p.approach.creep_speed)
         left = max(0.0, z - k.bucket_reach) / v - self.p.style.reaction_time
         return k.articulation_rate * max(0.0, left)
 
