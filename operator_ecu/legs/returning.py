@@ -32,6 +32,13 @@ def lower_to_carry(op: Context, s: MachineState, clear: bool) -> tuple[float, fl
     return op.skills.lift_to(s, r.carry_height), op.skills.tilt_to(s, r.dig_angle)
 
 
+def bank_speed(op: Context, s: MachineState) -> float:
+    """The speed (m/s) towards the bank (phase 9, and in again after a back-off): a
+    tight turn onto the bank line is driven slowly (as towards the receiver)."""
+    speed = op.steering.unwind_speed(op.leg, s, op.leg.straight)
+    return min(max(speed, op.p.approach.creep_speed), op.p.return_.max_speed)
+
+
 class LeavingReceiver(PhaseUnit):
     """7: reverse, lower the bucket once clear, mirrored Eq. 5 arc.
 
@@ -154,10 +161,7 @@ class TowardsBank(PhaseUnit):
     def act(self, t_s: float, s: MachineState, dt: float) -> tuple[Controls, str | None]:
         op = self.op
         r = self.p.return_
-        # a tight turn onto the bank line is driven slowly (as towards the receiver)
-        speed = op.steering.unwind_speed(op.leg, s, op.leg.straight)
-        speed = min(max(speed, self.p.approach.creep_speed), r.max_speed)
-        throttle, brake = self.skills.drive(s.speed_mps, speed)
+        throttle, brake = self.skills.drive(s.speed_mps, bank_speed(op, s))
         gamma = op.steering.approach_articulation(op.leg, self.course, s, dt)
         c = Controls(
             throttle=throttle,
@@ -180,8 +184,10 @@ class RetardationAtBank(PhaseUnit):
     Entered with the whole machine more than ``return.shunt_heading`` off square (the
     pile too near to take it out rolling in), the operator first backs off (sub-states):
     stops, reverses straight at ``return.shunt_speed`` for ``return.shunt_distance``,
-    stops, and drives in again as towards the bank (phase 9's steering onto the bank line
-    and square, on a course planned from there) until it is back at this phase's line,
+    stops, and drives in again as towards the bank (phase 9's speed, at most the back-off's,
+    and steering onto the bank line and square, on a course planned from there; at the
+    rolling-in speed, such a re-approach took 18 s of a 67 s cycle) until it is back at
+    this phase's line,
     then rolls in; still off square there, it backs off again, ``return.shunts`` times
     in all at most."""
 
@@ -246,12 +252,15 @@ class RetardationAtBank(PhaseUnit):
             if backing is not None:
                 return backing, None
         op = self.op
+        _x, z, _th = op.leg.pose(s)
+        again = self.course is not None and z - op.leg.stop > 0.0  # in again, as in 9
         if s.speed_mps < -self.p.reversing.forward_speed:  # backed off: stop, then in
             throttle, brake = 0.0, self.p.retardation.brake
         else:
-            throttle, brake = self.skills.drive(s.speed_mps, f.entry_speed)
-        _x, z, _th = op.leg.pose(s)
-        if self.course is not None and z - op.leg.stop > 0.0:  # in again, as in phase 9
+            speed = min(bank_speed(op, s), r.shunt_speed) if again else f.entry_speed
+            throttle, brake = self.skills.drive(s.speed_mps, speed)
+        if again:
+            assert self.course is not None
             gamma = op.steering.approach_articulation(op.leg, self.course, s, dt)
         else:
             if self.course is not None:  # back at this phase's line: square now?
