@@ -118,6 +118,12 @@ CYCLE: tuple[Edge, ...] = (
     Edge(
         P.P2A_TURN_LIMITED,
         P.P3_RETARDATION,
+        "reversed_far_enough",
+        "a limited V's forward arc achievable: forward now, the approach paced to the lift",
+    ),
+    Edge(
+        P.P2A_TURN_LIMITED,
+        P.P3_RETARDATION,
         "forward_arc_closing",
         "reversing on only tightens the forward arc",
     ),

@@ -394,6 +394,24 @@ def test_passes_at_the_turning_limit_come_in_on_their_aim_and_square() -> None:
         assert c.arrival is not None and abs(c.arrival.lateral_offset_m) < 1.0, (i, c.arrival)
 
 
+def test_a_limited_v_with_a_slow_lift_goes_forward_once_its_arc_is_achievable() -> None:
+    """Four passes at a = 5.18 m, b = 7.07 m with a slow lift (0.43) and a smooth hand
+    (bench/envelope.py --random 40 --seeds 11-14 --cycles 4, seed 12): the V is at the
+    turning limit. Reversing on for the lift, the first two passes came down 1.6-2.0 m
+    past their aim with the bucket past the body's end, and the fourth lost its arc while
+    straightening out and reversed 37 m. Now each goes forward once its arc is
+    achievable (judged from the hinge) and paces the approach to the lift: every pass
+    meets points 1 and 2."""
+    sets = _drawn_point(5.18, 7.07, 0.432, 0.818, 32.0, 2.73, "smooth", 0.267, 2197)
+    summary, cfg = run_point(sets, cycles=4)
+    assert summary.end.reason == "finished", summary.end
+    assert len(summary.cycles) == 4
+    for i, c in enumerate(summary.cycles):
+        misses = check_cycle(c, cfg, last=i == len(summary.cycles) - 1)
+        assert not [m for m in misses if m.startswith(("1:", "2:", "3:"))], (i, misses)
+        assert c.reverse_distance_m < 15.0, (i, c.reverse_distance_m)
+
+
 def test_a_return_far_beside_its_line_backs_off_until_it_can_come_in_square() -> None:
     """Six passes at a = 4.43 m, b = 7.30 m: a return came onto the bank line 3.3 m
     beside it and 12 deg off square; its back-off went straight 8 m

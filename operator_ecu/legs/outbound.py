@@ -86,7 +86,16 @@ class LeavingBank(PhaseUnit):
     receiver, the estimation routine: 2a while r_c is not achievable, 3 once the remaining
     path suffices for the lift, or once it has reversed ``estimation.reverse_limit`` times
     the planned reversing arc with the path achievable (the approach then paces itself to
-    the lift)."""
+    the lift).
+
+    A limited V (its forward arc planned at the turning limit: a bank close to the
+    receiver line) goes forward as soon as its forward arc is achievable, and paces the
+    approach to the lift: reversing on in the turn only tightens that arc, and the
+    machine still turns on while the articulation comes out. It passes the receiver when
+    its hinge does, the point its path is judged from. Reversing on for a slow lift
+    (a = 5.18, b = 7.07, lift 0.43, smooth), passes came down 1.6-2.0 m past their aim
+    (the bucket 0.15 m past the body's end), or lost the arc while straightening out and
+    reversed 37 m in phase 2a."""
 
     phase = Phase.P2_LEAVING_BANK
 
@@ -104,6 +113,8 @@ class LeavingBank(PhaseUnit):
             lift=lift_up(op, s),
         )
         x, _z, _th = op.leg.pose(s)
+        if op.leg.limited:  # judged where its path is judged from: the hinge
+            x, _z, _th = op.steering.machine_pose(op.leg, s)
         if x <= op.leg.b + self.p.estimation.pass_offset:
             return c, None
         return c, self.judge(estimate(op, s))
@@ -112,7 +123,7 @@ class LeavingBank(PhaseUnit):
         tightening = closing(self.op, est)
         if est.ready:
             return "path_suffices_for_lift"
-        if est.achievable and reversed_far(self.op):
+        if est.achievable and (self.op.leg.limited or reversed_far(self.op)):
             self.op.short_path = True
             return "reversed_far_enough"
         if tightening:
@@ -143,6 +154,10 @@ class TurnLimited(LeavingBank):
 
     def judge(self, est: estimation.LiftEstimate) -> str | None:
         tightening = closing(self.op, est)
+        if est.achievable and self.op.leg.limited and not est.ready:
+            # straight to 3, not through 2 (two reaction times: at 3.3 m/s, 1.9 m)
+            self.op.short_path = True
+            return "reversed_far_enough"
         if est.achievable:
             return "r_c_achievable"
         return "forward_arc_closing" if tightening else None
@@ -271,7 +286,14 @@ class TowardsReceiver(PhaseUnit):
         gamma = op.steering.approach_articulation(op.leg, self.course, s, dt)
         lift = lift_up(op, s, self.remaining(s)) if self.lift_resumed else 0.0
         direction = 1
-        if lift > 0.0 and throttle == 0.0:
+        # paced to a slow lift, the machine crawls, and in gear the engine would idle
+        # and the pump with it: up to speed, the operator lets it roll declutched and
+        # keeps the throttle for the lift (the slowest corner lifted 0.1 m/s crawling,
+        # 0.3 m/s at the receiver, and waited 5.3 s there)
+        if lift > 0.0 and op.short_path and speed < s.speed_mps + self.p.style.speed_band:
+            throttle = max(throttle, self.skills.engine_throttle())
+            direction = 0 if s.speed_mps >= speed else 1
+        elif lift > 0.0 and throttle == 0.0:
             # lifting needs engine speed where the operator would let the machine roll or
             # brake: it keeps the throttle for the pump with the drive declutched (the
             # brake pedal's declutch of a wheel loader), so that the throttle does not
@@ -377,7 +399,11 @@ class TowardsReceiver(PhaseUnit):
         left = op.dump_height - s.bucket_height_m
         paced = op.short_path and self.lift_resumed
         if paced and rate is not None and rate > 0.0 and left > 0.0:
-            target = min(target, self.remaining(s) * rate / left)
+            # by the line it may pass only with the bucket up (the safe line while it is
+            # low: paced to the raised bucket's line, the slowest corner came to the safe
+            # line 0.8 m short of dump height and waited 2.9 s there)
+            short = op.steering.stop_line(op.leg, s) - ap.stop_distance
+            target = min(target, max(0.0, self.remaining(s) - short) * rate / left)
         return clip(target, ap.creep_speed, ap.max_speed)
 
 
