@@ -287,9 +287,10 @@ class TowardsReceiver(PhaseUnit):
         lift = lift_up(op, s, self.remaining(s)) if self.lift_resumed else 0.0
         direction = 1
         # paced to a slow lift, the machine crawls, and in gear the engine would idle
-        # and the pump with it: up to speed, the operator lets it roll declutched and
-        # keeps the throttle for the lift (the slowest corner lifted 0.1 m/s crawling,
-        # 0.3 m/s at the receiver, and waited 5.3 s there)
+        # and the pump with it: within the speed band of the paced speed the operator
+        # holds the throttle for the lift, in gear below that speed and declutched at or
+        # above it, so that the machine rolls rather than speeds up (the slowest corner
+        # lifted 0.1 m/s crawling, 0.3 m/s at the receiver, and waited 5.3 s there)
         if lift > 0.0 and op.short_path and speed < s.speed_mps + self.p.style.speed_band:
             throttle = max(throttle, self.skills.engine_throttle())
             direction = 0 if s.speed_mps >= speed else 1
