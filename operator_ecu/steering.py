@@ -205,7 +205,7 @@ class Steering:
         path = estimation.path_to_receiver(x, s_left, th, leg.b)
         if not path.exists:
             return clip(k_heading * machine_error, -self.gamma_max, self.gamma_max)
-        if path.straight > self.turn_in_lead(seen, path.r_c, not leg.mirrored):
+        if self._holds_straight(seen, leg, x, th, path):
             return 0.0
         r_c = path.r_c if path.straight == 0.0 else geometry.remaining_path(x, s_left, th, leg.b)[0]
         return math.degrees(geometry.articulation_for_radius(r_c, self.lf, self.lr))
@@ -290,6 +290,43 @@ class Steering:
             return 0.0
         gamma = math.degrees(geometry.articulation_for_radius(1.0 / curvature, self.lf, self.lr))
         return clip(gamma, -limit, limit)
+
+    def _holds_straight(
+        self,
+        seen: MachineState,
+        leg: Leg,
+        x: float,
+        th: float,
+        path: estimation.PathToReceiver,
+    ) -> bool:
+        """Whether the operator drives straight on first (the paper's rule while
+        L_d < 0): while the straight left is longer than the turn-in lead.
+
+        Outbound, where the straight-first arc is tighter than the machine turns (a
+        limited V, most often with a slow lift: while the bucket is low, the square point
+        is before the safe line, 2 m further out), the operator plans the tightest arc
+        instead: straight on only until the arc from there at the turning limit comes
+        square on the line, further in than planned (the lift is paced to it), turned in
+        by the same lead. Waiting for the straight-first arc, such a pass turned in with
+        30 deg, needed more than the limit from then on and came in 0.7 m past its aim,
+        the cutting edge 0.08 m off the body (a = 6.29, b = 13.30, lift 0.37). Turned in
+        by the whole spiral into the arc (half its length) instead, the first passes came
+        in 0.4 m early. The return's turn onto the bank line ends in its pure pursuit:
+        planned so there, the default's first return backed off, 10 s longer. Within
+        the terminal band (:meth:`_closing_arc`) the straight-first rule is left as it
+        is: near square, a small offset beside the line makes that arc tight, and
+        planned so there the default's first of four passes held straight and came in
+        0.4 m early."""
+        if path.straight <= 0.0:
+            return False
+        outbound = not leg.mirrored
+        r_t = self.r_tightest
+        if path.r_c >= r_t or not outbound or th >= geometry.HALF_PI:
+            return path.straight > self.turn_in_lead(seen, path.r_c, outbound)
+        # straight on until the arc from there (Eq. 8, turning now) is the tightest one:
+        # its radius (x - b) / (1 - sin theta) shrinks by cos / (1 - sin) per metre
+        straight = (x - leg.b - r_t * (1.0 - math.sin(th))) / math.cos(th)
+        return straight > self.turn_in_lead(seen, r_t)
 
     def turn_in_lead(self, seen: MachineState, r_c: float, hand: bool = True) -> float:
         """How far (m) before the straight's end the operator starts the arc ``r_c``

@@ -412,6 +412,24 @@ def test_a_limited_v_with_a_slow_lift_goes_forward_once_its_arc_is_achievable() 
         assert c.reverse_distance_m < 15.0, (i, c.reverse_distance_m)
 
 
+def test_a_limited_v_turns_in_at_the_turning_limit_when_its_planned_arc_is_tighter() -> None:
+    """Four passes at a = 6.29 m, b = 13.30 m with a slow lift (0.37) and a rough hand
+    (bench/envelope.py --random 40 --seeds 11-14 --cycles 4, seed 13): with the bucket
+    still low, the approach's square point is before the safe line, and the straight-first
+    arc onto the first pass's aim was tighter than the machine turns. Waiting for it, the
+    pass turned in late and came in 0.7 m past its aim, the cutting edge off the body's
+    start. Now it turns in for the tightest arc: every pass meets points 1-3 and comes in
+    within 0.5 m of its aim."""
+    sets = _drawn_point(6.29, 13.30, 0.372, 0.946, 34.8, 2.59, "rough", 0.151, 1646)
+    summary, cfg = run_point(sets, cycles=4)
+    assert summary.end.reason == "finished", summary.end
+    assert len(summary.cycles) == 4
+    for i, c in enumerate(summary.cycles):
+        misses = check_cycle(c, cfg, last=i == len(summary.cycles) - 1)
+        assert not [m for m in misses if m.startswith(("1:", "2:", "3:"))], (i, misses)
+        assert c.arrival is not None and abs(c.arrival.lateral_offset_m) <= 0.5, (i, c.arrival)
+
+
 def test_a_return_far_beside_its_line_backs_off_until_it_can_come_in_square() -> None:
     """Six passes at a = 4.43 m, b = 7.30 m: a return came onto the bank line 3.3 m
     beside it and 12 deg off square; its back-off went straight 8 m
