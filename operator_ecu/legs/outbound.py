@@ -123,9 +123,9 @@ class LeavingBank(PhaseUnit):
         tightening = closing(self.op, est)
         if est.ready:
             return "path_suffices_for_lift"
-        if est.achievable and (self.op.leg.limited or reversed_far(self.op)):
-            self.op.short_path = True
-            return "reversed_far_enough"
+        forward = goes_forward_paced(self.op, est, self.op.leg.limited or reversed_far(self.op))
+        if forward is not None:
+            return forward
         if tightening:
             return "forward_arc_closing"
         if not est.achievable:
@@ -154,13 +154,25 @@ class TurnLimited(LeavingBank):
 
     def judge(self, est: estimation.LiftEstimate) -> str | None:
         tightening = closing(self.op, est)
-        if est.achievable and self.op.leg.limited and not est.ready:
-            # straight to 3, not through 2 (two reaction times: at 3.3 m/s, 1.9 m)
-            self.op.short_path = True
-            return "reversed_far_enough"
+        # a limited V goes straight to 3, not through 2 (two reaction times: at 3.3 m/s,
+        # 1.9 m)
+        forward = goes_forward_paced(self.op, est, self.op.leg.limited and not est.ready)
+        if forward is not None:
+            return forward
         if est.achievable:
             return "r_c_achievable"
         return "forward_arc_closing" if tightening else None
+
+
+def goes_forward_paced(op: Context, est: estimation.LiftEstimate, far: bool) -> str | None:
+    """Phases 2 and 2a: with the forward arc achievable and the reversing ``far`` enough
+    (a limited V at once, any V after :func:`reversed_far`), the operator goes forward
+    before the lift would need it to (the event ``reversed_far_enough``) and paces the
+    approach to the lift (:meth:`TowardsReceiver.approach_speed`); None otherwise."""
+    if not (est.achievable and far):
+        return None
+    op.short_path = True
+    return "reversed_far_enough"
 
 
 def reversed_far(op: Context) -> bool:
