@@ -403,12 +403,7 @@ def test_a_limited_v_with_a_slow_lift_goes_forward_once_its_arc_is_achievable() 
     achievable (judged from the hinge) and paces the approach to the lift: every pass
     meets points 1 and 2."""
     sets = _drawn_point(5.18, 7.07, 0.432, 0.818, 32.0, 2.73, "smooth", 0.267, 2197)
-    summary, cfg = run_point(sets, cycles=4)
-    assert summary.end.reason == "finished", summary.end
-    assert len(summary.cycles) == 4
-    for i, c in enumerate(summary.cycles):
-        misses = check_cycle(c, cfg, last=i == len(summary.cycles) - 1)
-        assert not [m for m in misses if m.startswith(("1:", "2:", "3:"))], (i, misses)
+    for i, c in _four_passes_meeting_points_1_to_3(sets):
         assert c.reverse_distance_m < 15.0, (i, c.reverse_distance_m)
 
 
@@ -421,13 +416,20 @@ def test_a_limited_v_turns_in_at_the_turning_limit_when_its_planned_arc_is_tight
     start. Now it turns in for the tightest arc: every pass meets points 1-3 and comes in
     within 0.5 m of its aim."""
     sets = _drawn_point(6.29, 13.30, 0.372, 0.946, 34.8, 2.59, "rough", 0.151, 1646)
+    for i, c in _four_passes_meeting_points_1_to_3(sets):
+        assert c.arrival is not None and abs(c.arrival.lateral_offset_m) <= 0.5, (i, c.arrival)
+
+
+def _four_passes_meeting_points_1_to_3(sets: tuple[str, ...]) -> list[tuple[int, CycleSummary]]:
+    """Four passes at ``sets``, each asserted to meet points 1-3 from its frames; the
+    cycles, numbered from 0."""
     summary, cfg = run_point(sets, cycles=4)
     assert summary.end.reason == "finished", summary.end
     assert len(summary.cycles) == 4
     for i, c in enumerate(summary.cycles):
         misses = check_cycle(c, cfg, last=i == len(summary.cycles) - 1)
         assert not [m for m in misses if m.startswith(("1:", "2:", "3:"))], (i, misses)
-        assert c.arrival is not None and abs(c.arrival.lateral_offset_m) <= 0.5, (i, c.arrival)
+    return list(enumerate(summary.cycles))
 
 
 def test_a_return_far_beside_its_line_backs_off_until_it_can_come_in_square() -> None:
