@@ -194,6 +194,14 @@ def remaining_path(x: float, z: float, theta: float, b: float) -> tuple[float, f
     return r_c, L_c, L_d, L_c + L_d
 
 
+def straight_to_radius(x: float, theta: float, b: float, radius: float) -> float:
+    """How far (m) the machine at ``(x, theta)`` drives straight on before the Eq. 8 arc
+    from there (:func:`remaining_path`, ``r_c = (x - b) / (1 - sin theta)``) is
+    ``radius``: driving forward, ``x - b`` shrinks by ``cos theta`` a metre. Negative
+    when that arc is already tighter; for 0 < theta < 90 deg."""
+    return (x - b - radius * (1.0 - math.sin(theta))) / math.cos(theta)
+
+
 def straight_first_path(
     x: float, z: float, theta: float, b: float, turning_back: bool = False
 ) -> tuple[float, float, float] | None:

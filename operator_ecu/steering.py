@@ -323,9 +323,8 @@ class Steering:
         r_t = self.r_tightest
         if path.r_c >= r_t or not outbound or th >= geometry.HALF_PI:
             return path.straight > self.turn_in_lead(seen, path.r_c, outbound)
-        # straight on until the arc from there (Eq. 8, turning now) is the tightest one:
-        # its radius (x - b) / (1 - sin theta) shrinks by cos / (1 - sin) per metre
-        straight = (x - leg.b - r_t * (1.0 - math.sin(th))) / math.cos(th)
+        # straight on until the arc from there (Eq. 8, turning now) is the tightest one
+        straight = geometry.straight_to_radius(x, th, leg.b, r_t)
         return straight > self.turn_in_lead(seen, r_t)
 
     def turn_in_lead(self, seen: MachineState, r_c: float, hand: bool = True) -> float:

@@ -176,6 +176,28 @@ def test_straight_first_reaches_line_with_no_straight_left(
         assert length == pytest.approx(L)
 
 
+@given(
+    st.floats(min_value=0.5, max_value=40.0),
+    st.floats(min_value=1.0, max_value=85.0),
+    st.floats(min_value=2.0, max_value=20.0),
+)
+def test_driven_straight_by_that_much_the_arc_from_there_has_the_radius(
+    d: float, theta_deg: float, radius: float
+) -> None:
+    """After driving the straight ``straight_to_radius`` gives (forward, or back where it
+    is negative), the Eq. 8 arc from the new pose has the radius asked for."""
+    theta = D(theta_deg)
+    b = 10.0
+    s = g.straight_to_radius(b + d, theta, b, radius)
+    fx, _fz = g.heading(theta)
+    r_c, _, _, _ = g.remaining_path(b + d + s * fx, 5.0, theta, b)
+    assert r_c == pytest.approx(radius, rel=1e-9, abs=1e-9)
+    # an arc wider than asked for has straight left to drive; a tighter one, none
+    r_now = g.remaining_path(b + d, 5.0, theta, b)[0]
+    assume(abs(r_now - radius) > 1e-6)
+    assert (s > 0.0) == (r_now > radius)
+
+
 @settings(max_examples=60)
 @given(
     st.floats(min_value=0.2, max_value=5.0),
