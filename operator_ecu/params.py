@@ -166,6 +166,7 @@ class EstimationParams(Section):
 class RetardationParams(Section):
     brake: float = param("1")
     shift_speed: float = param("m/s")
+    stop_decel: float = param("m/s^2")
 
 
 @dataclass(frozen=True)

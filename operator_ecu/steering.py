@@ -51,6 +51,10 @@ class Course:
     squaring: bool = False  # the terminal rule has begun taking the articulation out
 
 
+#: Steps of :meth:`Steering.stopping_pose`'s integration.
+STOPPING_STEPS = 20
+
+
 class Steering:
     """The steering decisions on a leg, from what the operator knows of the machine."""
 
@@ -104,6 +108,35 @@ class Steering:
         # square a straight run before the stop line (the return leg's V was planned so)
         line = stop_z + self.lf + leg.straight
         return xh, zh - line, th
+
+    def stopping_pose(
+        self, leg: Leg, seen: MachineState, decel: float, stop: float | None = None
+    ) -> tuple[float, float, float]:
+        """:meth:`machine_pose` where the machine will stand once the operator brakes
+        now: it slows at ``decel`` (m/s^2) to a stop while the articulation comes out at
+        the rate the operator knows; the whole machine turns by ``v g / L`` per second
+        meanwhile (``L`` the wheelbase, ``g`` the leg-frame articulation) and the hinge
+        moves along its heading (:data:`STOPPING_STEPS` steps)."""
+        x, s_left, th = self.machine_pose(leg, seen, stop)
+        v0 = abs(seen.speed_mps)
+        if v0 <= 0.0 or decel <= 0.0:
+            return x, s_left, th
+        w = math.radians(self.p.knowledge.articulation_rate)
+        g0 = leg.steer_sign * math.radians(seen.articulation_deg)
+        wheelbase = self.lf + self.lr
+        # forward, the hinge moves along -(cos, sin) of the heading and turns by +g;
+        # reversing, along +(cos, sin), turning by -g
+        sense = 1.0 if seen.speed_mps >= 0.0 else -1.0
+        dt = v0 / decel / STOPPING_STEPS
+        for i in range(STOPPING_STEPS):
+            t = (i + 0.5) * dt
+            v = sense * (v0 - decel * t)
+            turn = v * math.copysign(max(0.0, abs(g0) - w * t), g0) / wheelbase * dt
+            mid = th + turn / 2.0
+            x -= v * dt * math.cos(mid)
+            s_left -= v * dt * math.sin(mid)
+            th += turn
+        return x, s_left, th
 
     def machine_heading(self, leg: Leg, seen: MachineState) -> float:
         """The whole machine's heading (rad, leg frame): the front frame's, less the

@@ -171,3 +171,36 @@ def test_beside_the_line_with_no_arc_onto_it_the_machine_drives_an_s_bend() -> N
     # on the line, or with an arc onto it, it does not
     st, leg, on = _setup(80.0, 0.2, 8.0, speed=1.5)
     assert _articulation(st, leg, on) > 0.0
+
+
+def test_braked_from_reversing_straight_the_machine_stops_its_braking_distance_back() -> None:
+    """Reversing straight at 3 m/s, braked at 2.5 m/s^2: the hinge rolls on
+    v^2 / (2 a) = 1.8 m along its heading (reversing: away from the receiver's side and
+    the approach line), the heading unchanged."""
+    st, leg, seen = _setup(50.0, 2.0, 3.0, speed=-3.0)
+    x0, s0, th0 = st.machine_pose(leg, seen)
+    x, s_left, th = st.stopping_pose(leg, seen, 2.5)
+    d = 3.0**2 / (2.0 * 2.5)
+    assert th == pytest.approx(th0, abs=1e-12)
+    assert x - x0 == pytest.approx(d * math.cos(th0), rel=1e-6)
+    assert s_left - s0 == pytest.approx(d * math.sin(th0), rel=1e-6)
+
+
+def test_braked_from_a_reversing_turn_the_machine_turns_on_while_it_stops() -> None:
+    """Reversing at 3 m/s with 30 deg of articulation (leg frame -30: the heading
+    growing), braked at 2.5 m/s^2 while the articulation comes out at the rate the
+    operator knows: the whole machine turns on by (1/L) x integral of v(t) g(t) dt,
+    v = 3 - 2.5 t and g = 30 deg - w t, until it stands (1.2 s), and comes to rest
+    short of where it would reversing straight (the arc's chord)."""
+    st, leg, seen = _setup(50.0, 2.0, 3.0, speed=-3.0)
+    seen = dataclasses.replace(seen, articulation_deg=-30.0)
+    _x0, _s0, th0 = st.machine_pose(leg, seen)
+    _x, _s, th = st.stopping_pose(leg, seen, 2.5)
+    w = math.radians(st.p.knowledge.articulation_rate)
+    g0, v0, a = math.radians(30.0), 3.0, 2.5
+    t1 = min(v0 / a, g0 / w)
+    area = v0 * g0 * t1 - (v0 * w + a * g0) * t1**2 / 2.0 + a * w * t1**3 / 3.0
+    assert th - th0 == pytest.approx(area / (st.lf + st.lr), rel=0.01)
+    assert th > th0  # reversing with the articulation towards the bank: turning up
+    xs, ss, _ = st.stopping_pose(leg, dataclasses.replace(seen, articulation_deg=0.0), 2.5)
+    assert math.hypot(_x - _x0, _s - _s0) < math.hypot(xs - _x0, ss - _s0)

@@ -8,6 +8,7 @@ routine starts once the loader is past the receiver (x > b).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from dbc.vectors import Controls, MachineState
@@ -52,7 +53,15 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
     """The estimation routine on the path the approach will steer: the hinge on the whole
     machine's heading to where it is square, then the final straight. The lift it judges
     is to the carry height (the bucket clears the side board): the rest to dump height is
-    lifted on the approach, paced by :func:`lift_up`, or in 5a."""
+    lifted on the approach, paced by :func:`lift_up`, or in 5a.
+
+    A limited V's forward arc is judged achievable where the machine will stand once
+    braked (:meth:`Steering.stopping_pose`, ``retardation.stop_decel``): reversing at the
+    turning limit, it turns on 10-15 deg and rolls 1.5-2 m while it stops. Judged where
+    it was, the arc it found was gone by the time it moved forward: the last pass of
+    a = 4.43, b = 7.30 came square at 71 deg with 4 m left and came in 0.9 m past its
+    aim, the cutting edge past the body's end; a = 4.39, b = 7.48 (smooth) lost its V
+    and came in 1.3 m past."""
     ap = op.p.approach
     x, z, th = op.steering.machine_pose(op.leg, s, ap.stop_distance)
     # a limited V's forward arc is planned at r_min itself, and on the V's tangent the
@@ -77,6 +86,11 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
         margin=op.p.estimation.margin,
         turning_back=True,
     )
+    if op.leg.limited:
+        decel = op.p.retardation.stop_decel
+        xs, zs, ths = op.steering.stopping_pose(op.leg, s, decel, ap.stop_distance)
+        there = estimation.path_to_receiver(xs, zs, ths, op.leg.b)
+        est = dataclasses.replace(est, achievable=there.exists and there.r_c >= r_min)
     op.last_estimate = est
     return est
 
