@@ -97,6 +97,29 @@ class Context:
         a target, else the receiver's ``passes``."""
         return self.cycles_target if self.cycles_target > 0 else self.workplace.passes
 
+    def reachable(self, b_k: float, seen: MachineState) -> float:
+        """``b_k``, or, where the V from where the hinge stands to its aim (``b_k`` less
+        :attr:`aim_correction`) is not drivable with a reversing arc
+        ``perception.limit_margin`` wider than the tightest the operator plans on, the
+        whole final straight given up (:meth:`outbound_leg`), the nearest dump position
+        from which it is, no further along the body than the spread's outermost pass may
+        go. A fill that ends out of the pile (a heavy material, a partial last bucket)
+        or an aim learnt short leaves the V tighter than the machine turns: reversing on
+        for it, such passes reversed 27-29 m, two of them came down with the cutting
+        edge 10 m beyond the truck's end (a = 4.26, b = 7.02, density 2575)."""
+        k, pe, ap = self.p.knowledge, self.p.perception, self.p.approach
+        wp = self.workplace
+        lf = k.hinge_to_front_axle
+        start = seen.x_m + lf * math.cos(math.radians(seen.theta_deg))
+        bank = wp.a - (ap.stop_distance + lf)
+        b = b_k - self.aim_correction
+        r_min = self.r_min
+        far = wp.dump_position(self.passes - 1, k.bucket_width, self.passes, pe.placement_margin)
+        if b - start <= 0.0 or bank + (b - start) <= 0.0 or b_k >= far:
+            return b_k
+        reach = geometry.drivable_reach(bank, b - start, r_min, pe.limit_margin * r_min, far - b_k)
+        return b_k + reach
+
     def room(self, seen: MachineState) -> float:
         """What the receiver still takes (kg): its capacity less what the weighing says
         is in it."""
@@ -164,7 +187,7 @@ class Context:
 
     def plan_outbound_leg(self, t_s: float, seen: MachineState) -> None:
         """This cycle's dump position b_k and the leg from the bank to it."""
-        self.b_k = self.dump_position(self.cycle_count)
+        self.b_k = self.reachable(self.dump_position(self.cycle_count), seen)
         self.leg = self.outbound_leg(seen)
         self.leg_travel = self.travel
         self.last_estimate = None

@@ -148,6 +148,28 @@ def drivable_drop(a: float, b: float, r_forward: float, r_reverse: float, most: 
     return hi
 
 
+def drivable_reach(a: float, b: float, r_forward: float, r_reverse: float, most: float) -> float:
+    """How far (m, at most ``most``) the approach line must move away from where the V
+    begins (``b`` grows by as much) for a V with its forward arc at ``r_forward`` and its
+    reversing arc no tighter than ``r_reverse`` to exist (:func:`limited_alpha_range`): 0
+    when one exists as planned, ``most`` when none does even then. Bisection: the range of
+    tangent angles only widens as ``b`` grows."""
+
+    def drivable(reach: float) -> bool:
+        lo, hi = limited_alpha_range(a, b + reach, r_forward, r_reverse)
+        return lo <= hi
+
+    if most <= 0.0 or drivable(0.0):
+        return 0.0
+    if not drivable(most):
+        return most
+    lo, hi = 0.0, most
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if drivable(mid) else (mid, hi)
+    return hi
+
+
 def reversing_radius_to_limit(x: float, z: float, theta: float, b: float, r_b: float) -> float:
     """The reversing arc from ``(x, z, theta)`` that ends tangent to the forward arc of
     radius ``r_b`` which arrives square on ``x = b`` at ``z = 0``: the Eq. 1-2 path at

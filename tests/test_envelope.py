@@ -420,6 +420,25 @@ def test_a_limited_v_turns_in_at_the_turning_limit_when_its_planned_arc_is_tight
         assert c.arrival is not None and abs(c.arrival.lateral_offset_m) <= 0.5, (i, c.arrival)
 
 
+def test_an_aim_the_v_cannot_reach_from_where_the_fill_ended_moves_out_along_the_body() -> None:
+    """a = 4.26 m, b = 7.02 m, a heavy gravel (2575 kg/m3), six passes asked (a tight
+    corner sweep, a in 4-5.5 m and b in 7-8.5 m, seed 101): the second pass aimed 1.7 m
+    short (learnt from the first's overshoot), and the last two filled 1.2-1.6 m out of
+    the pile; from there the V to their aims needed a reversing arc of 4.1-4.9 m against
+    the machine's 6.7 m. Reversing on for it, three passes reversed 27-29 m, and two came
+    down with the cutting edge 10 m beyond the truck's end. The operator now moves such
+    an aim out along the body until the V is drivable (``Context.reachable``): every
+    pass meets points 1 and 2."""
+    sets = _drawn_point(4.26, 7.02, 0.988, 0.970, 32.5, 2.65, "rough", 0.220, 2575)
+    summary, cfg = run_point(sets, cycles=6)
+    assert summary.end.reason == "finished", summary.end
+    assert len(summary.cycles) >= 4  # the truck full
+    for i, c in enumerate(summary.cycles):
+        misses = check_cycle(c, cfg, last=i == len(summary.cycles) - 1)
+        assert not [m for m in misses if m.startswith(("1:", "2:"))], (i, misses)
+        assert c.reverse_distance_m < 12.0, (i, c.reverse_distance_m)
+
+
 def _four_passes_meeting_points_1_to_3(sets: tuple[str, ...]) -> list[tuple[int, CycleSummary]]:
     """Four passes at ``sets``, each asserted to meet points 1-3 from its frames; the
     cycles, numbered from 0."""

@@ -320,6 +320,26 @@ def test_a_v_too_close_to_the_receiver_line_is_drivable_only_without_part_of_its
     assert g.drivable_drop(a, 1.0, r, rr, 1.0) == 1.0
 
 
+def test_an_aim_too_close_to_where_the_v_begins_moves_out_until_the_v_is_drivable() -> None:
+    # a = 4.26 m (the square line 3.28 m from the receiver's side, the whole final
+    # straight given up), the hinge 3.4 m out of the bank, an aim at 6.4 m: turning limit
+    # 6.70 m, the reversing arc to be 1.2 times wider
+    a, b, r, rr = 4.26 - 3.28, 6.42 - 3.4, 6.70, 1.2 * 6.70
+    lo, hi = g.limited_alpha_range(a, b, r, rr)
+    assert lo > hi  # no such V to that aim
+    reach = g.drivable_reach(a, b, r, rr, 5.0)
+    assert 0.0 < reach < 5.0
+    lo, hi = g.limited_alpha_range(a, b + reach, r, rr)
+    assert lo == pytest.approx(hi, abs=1e-6)
+    r_a, r_b = g.arc_radii(a, b + reach, lo)
+    assert r_a == pytest.approx(rr, rel=1e-5) and r_b == pytest.approx(r, rel=1e-6)
+    lo, hi = g.limited_alpha_range(a, b + reach - 0.01, r, rr)
+    assert lo > hi
+    # an aim that can be had stays; one beyond what may be moved moves all of it
+    assert g.drivable_reach(a, b + 5.0, r, rr, 5.0) == 0.0
+    assert g.drivable_reach(a, b, r, rr, 0.5) == 0.5
+
+
 @settings(max_examples=200, deadline=None)
 @given(st.floats(0.01, 30.0), st.floats(2.0, 15.0))
 def test_the_s_curve_ends_its_offset_aside_square_after_its_run(d: float, r: float) -> None:
