@@ -94,8 +94,14 @@ class Context:
     @property
     def passes(self) -> int:
         """Passes the operator spreads over the receiver: the session's cycles when it has
-        a target, else the receiver's ``passes``."""
-        return self.cycles_target if self.cycles_target > 0 else self.workplace.passes
+        a target, else the receiver's ``passes``; never more than the buckets that fill
+        the receiver's capacity, each ``filling.full_fraction`` of the rated payload (where
+        it tilts back)."""
+        target = self.cycles_target if self.cycles_target > 0 else self.workplace.passes
+        bucket = self.p.filling.full_fraction * self.rated
+        if bucket <= 0.0:
+            return target
+        return max(1, min(target, math.ceil(self.workplace.receiver_capacity / bucket)))
 
     def reachable(self, b_k: float, seen: MachineState) -> float:
         """``b_k``, or, where the V from where the hinge stands to its aim (``b_k`` less

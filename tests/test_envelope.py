@@ -439,6 +439,23 @@ def test_an_aim_the_v_cannot_reach_from_where_the_fill_ended_moves_out_along_the
         assert c.reverse_distance_m < 12.0, (i, c.reverse_distance_m)
 
 
+def test_a_partial_last_bucket_at_a_tight_corner_comes_in_over_the_body() -> None:
+    """a = 4.39 m, b = 7.48 m, a slow lift (0.72), smooth, six passes asked (the truck is
+    full after five; bench/envelope.py --random 40 --seeds 26-27 --cycles 6): the last,
+    partial bucket filled 1.1 m out of the pile, and its V was at the turning limit. It
+    lost the V's tangent, reversed 12.8 m and came in 1.3 m past its aim, the cutting
+    edge over the body's end. Now the forward arc is judged where the machine will stand
+    once braked (``Steering.stopping_pose``), and five passes are spread over the body
+    (the buckets that fill it): every pass meets points 1-3."""
+    sets = _drawn_point(4.39, 7.48, 0.719, 0.857, 33.9, 2.97, "smooth", 0.158, 1701)
+    summary, cfg = run_point(sets, cycles=6)
+    assert summary.end.reason == "finished", summary.end
+    assert len(summary.cycles) == 5  # the truck full
+    for i, c in enumerate(summary.cycles):
+        misses = check_cycle(c, cfg, last=i == len(summary.cycles) - 1)
+        assert not [m for m in misses if m.startswith(("1:", "2:", "3:"))], (i, misses)
+
+
 def _four_passes_meeting_points_1_to_3(sets: tuple[str, ...]) -> list[tuple[int, CycleSummary]]:
     """Four passes at ``sets``, each asserted to meet points 1-3 from its frames; the
     cycles, numbered from 0."""
