@@ -21,6 +21,7 @@ operator knows of a machine's turning circle.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 HALF_PI = math.pi / 2.0
 
@@ -131,34 +132,28 @@ def drivable_drop(a: float, b: float, r_forward: float, r_reverse: float, most: 
     receiver (``a`` grows by as much) for a V with its forward arc at ``r_forward`` and
     its reversing arc no tighter than ``r_reverse`` to exist
     (:func:`limited_alpha_range`): 0 when one exists as planned, ``most`` when none does
-    even then. Bisection: the range of tangent angles only widens as ``a`` grows."""
-
-    def drivable(drop: float) -> bool:
-        lo, hi = limited_alpha_range(a + drop, b, r_forward, r_reverse)
-        return lo <= hi
-
-    if most <= 0.0 or drivable(0.0):
-        return 0.0
-    if not drivable(most):
-        return most
-    lo, hi = 0.0, most
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if drivable(mid) else (mid, hi)
-    return hi
+    even then. The range of tangent angles only widens as ``a`` grows."""
+    return _least_shift(lambda drop: _v_exists(a + drop, b, r_forward, r_reverse), most)
 
 
 def drivable_reach(a: float, b: float, r_forward: float, r_reverse: float, most: float) -> float:
     """How far (m, at most ``most``) the approach line must move away from where the V
     begins (``b`` grows by as much) for a V with its forward arc at ``r_forward`` and its
     reversing arc no tighter than ``r_reverse`` to exist (:func:`limited_alpha_range`): 0
-    when one exists as planned, ``most`` when none does even then. Bisection: the range of
-    tangent angles only widens as ``b`` grows."""
+    when one exists as planned, ``most`` when none does even then. The range of tangent
+    angles only widens as ``b`` grows."""
+    return _least_shift(lambda reach: _v_exists(a, b + reach, r_forward, r_reverse), most)
 
-    def drivable(reach: float) -> bool:
-        lo, hi = limited_alpha_range(a, b + reach, r_forward, r_reverse)
-        return lo <= hi
 
+def _v_exists(a: float, b: float, r_forward: float, r_reverse: float) -> bool:
+    lo, hi = limited_alpha_range(a, b, r_forward, r_reverse)
+    return lo <= hi
+
+
+def _least_shift(drivable: Callable[[float], bool], most: float) -> float:
+    """The least shift in ``[0, most]`` for which ``drivable`` holds (which, once it holds,
+    holds for every larger one): 0 when it holds already, ``most`` when it does not even
+    there; bisection otherwise."""
     if most <= 0.0 or drivable(0.0):
         return 0.0
     if not drivable(most):

@@ -359,12 +359,7 @@ def test_a_slow_lift_reverses_straight_on_and_drives_its_straight_first() -> Non
     achievable (outbound.holds_heading) and drives the straight first before it turns
     (Steering._closing_arc): every pass comes in over the body, on its aim."""
     sets = _drawn_point(5.77, 8.38, 0.425, 0.876, 39.9, 2.94, "rough", 0.293, 1746)
-    summary, cfg = run_point(sets, cycles=6)
-    assert summary.end.reason == "finished", summary.end
-    assert len(summary.cycles) >= 5  # the truck full
-    for i, c in enumerate(summary.cycles):
-        misses = check_cycle(c, cfg, last=i == len(summary.cycles) - 1)
-        assert not [m for m in misses if m.startswith(("1:", "2:"))], (i, misses)
+    for i, c in _six_passes_meeting(sets, ("1:", "2:"), at_least=5):
         assert c.arrival is not None and abs(c.arrival.lateral_offset_m) < 1.0, (i, c.arrival)
 
 
@@ -430,12 +425,7 @@ def test_an_aim_the_v_cannot_reach_from_where_the_fill_ended_moves_out_along_the
     an aim out along the body until the V is drivable (``Context.reachable``): every
     pass meets points 1 and 2."""
     sets = _drawn_point(4.26, 7.02, 0.988, 0.970, 32.5, 2.65, "rough", 0.220, 2575)
-    summary, cfg = run_point(sets, cycles=6)
-    assert summary.end.reason == "finished", summary.end
-    assert len(summary.cycles) >= 4  # the truck full
-    for i, c in enumerate(summary.cycles):
-        misses = check_cycle(c, cfg, last=i == len(summary.cycles) - 1)
-        assert not [m for m in misses if m.startswith(("1:", "2:"))], (i, misses)
+    for i, c in _six_passes_meeting(sets, ("1:", "2:"), at_least=4):
         assert c.reverse_distance_m < 12.0, (i, c.reverse_distance_m)
 
 
@@ -448,12 +438,22 @@ def test_a_partial_last_bucket_at_a_tight_corner_comes_in_over_the_body() -> Non
     once braked (``Steering.stopping_pose``), and five passes are spread over the body
     (the buckets that fill it): every pass meets points 1-3."""
     sets = _drawn_point(4.39, 7.48, 0.719, 0.857, 33.9, 2.97, "smooth", 0.158, 1701)
+    passes = _six_passes_meeting(sets, ("1:", "2:", "3:"), at_least=5)
+    assert len(passes) == 5  # the truck full
+
+
+def _six_passes_meeting(
+    sets: tuple[str, ...], points: tuple[str, ...], at_least: int
+) -> list[tuple[int, CycleSummary]]:
+    """Six passes asked at ``sets`` (the truck full after ``at_least`` or more), each
+    asserted to meet ``points`` from its frames; the cycles, numbered from 0."""
     summary, cfg = run_point(sets, cycles=6)
     assert summary.end.reason == "finished", summary.end
-    assert len(summary.cycles) == 5  # the truck full
+    assert len(summary.cycles) >= at_least  # the truck full
     for i, c in enumerate(summary.cycles):
         misses = check_cycle(c, cfg, last=i == len(summary.cycles) - 1)
-        assert not [m for m in misses if m.startswith(("1:", "2:", "3:"))], (i, misses)
+        assert not [m for m in misses if m.startswith(points)], (i, misses)
+    return list(enumerate(summary.cycles))
 
 
 def _four_passes_meeting_points_1_to_3(sets: tuple[str, ...]) -> list[tuple[int, CycleSummary]]:
