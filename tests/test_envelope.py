@@ -442,6 +442,18 @@ def test_a_partial_last_bucket_at_a_tight_corner_comes_in_over_the_body() -> Non
     assert len(passes) == 5  # the truck full
 
 
+def test_a_long_limited_v_goes_forward_on_an_arc_with_the_margin_it_plans_on() -> None:
+    """Four passes at a = 6.86 m, b = 14.75 m, a slow lift (0.52), smooth: a limited V
+    with a long forward leg. Its forward arc judged where the machine will stand against
+    the machine's own turn, the first pass went forward on an arc at the very limit and
+    came in 0.5 m short of its aim, the cutting edge 0.07 m off the body's start (found
+    with bench/envelope.py --random 40 --seeds 11-12 --cycles 4). Judged against the turn
+    the operator plans on, every pass meets points 1-3 within 0.5 m of its aim."""
+    sets = _drawn_point(6.86, 14.75, 0.517, 0.947, 39.6, 2.79, "smooth", 0.280, 2522)
+    for i, c in _four_passes_meeting_points_1_to_3(sets):
+        assert c.arrival is not None and abs(c.arrival.lateral_offset_m) <= 0.5, (i, c.arrival)
+
+
 def _six_passes_meeting(
     sets: tuple[str, ...], points: tuple[str, ...], at_least: int
 ) -> list[tuple[int, CycleSummary]]:

@@ -61,7 +61,11 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
     it was, the arc it found was gone by the time it moved forward: the last pass of
     a = 4.43, b = 7.30 came square at 71 deg with 4 m left and came in 0.9 m past its
     aim, the cutting edge past the body's end; a = 4.39, b = 7.48 (smooth) lost its V
-    and came in 1.3 m past."""
+    and came in 1.3 m past. There it is judged against the turn the operator plans on
+    (``r_min``, with ``perception.radius_margin``), so that the arc it goes forward on
+    keeps that margin for the steering's lag: judged against the machine's own turn,
+    first passes at a = 6.7-7.3, b = 14.8-17.9 came in 0.4-0.5 m short of their aim, the
+    cutting edge off the body's start."""
     ap = op.p.approach
     x, z, th = op.steering.machine_pose(op.leg, s, ap.stop_distance)
     # a limited V's forward arc is planned at r_min itself, and on the V's tangent the
@@ -90,7 +94,7 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
         decel = op.p.retardation.stop_decel
         xs, zs, ths = op.steering.stopping_pose(op.leg, s, decel, ap.stop_distance)
         there = estimation.path_to_receiver(xs, zs, ths, op.leg.b)
-        est = dataclasses.replace(est, achievable=there.exists and there.r_c >= r_min)
+        est = dataclasses.replace(est, achievable=there.exists and there.r_c >= op.r_min)
     op.last_estimate = est
     return est
 
