@@ -167,6 +167,7 @@ class RetardationParams(Section):
     brake: float = param("1")
     shift_speed: float = param("m/s")
     stop_decel: float = param("m/s^2")
+    stop_decel_max: float = param("m/s^2")
 
 
 @dataclass(frozen=True)

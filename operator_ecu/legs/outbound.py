@@ -56,8 +56,12 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
     lifted on the approach, paced by :func:`lift_up`, or in 5a.
 
     A limited V's forward arc is judged achievable where the machine will stand once
-    braked (:meth:`Steering.stopping_pose`, ``retardation.stop_decel``): reversing at the
-    turning limit, it turns on 10-15 deg and rolls 1.5-2 m while it stops. Judged where
+    braked (:meth:`Steering.stopping_pose`), at the least and at the most deceleration
+    the operator expects (``retardation.stop_decel``, ``stop_decel_max``: a heavy or a
+    light bucket): reversing at the turning limit, it turns on 10-15 deg and rolls
+    1.5-2 m while it stops. Judged at the least alone, a light bucket's machine stopped
+    0.5 m short of where it was judged and its first pass came in 1.2 m short (a = 6.05,
+    b = 11.99). Judged where
     it was, the arc it found was gone by the time it moved forward: the last pass of
     a = 4.43, b = 7.30 came square at 71 deg with 4 m left and came in 0.9 m past its
     aim, the cutting edge past the body's end; a = 4.39, b = 7.48 (smooth) lost its V
@@ -91,10 +95,13 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
         turning_back=True,
     )
     if op.leg.limited:
-        decel = op.p.retardation.stop_decel
-        xs, zs, ths = op.steering.stopping_pose(op.leg, s, decel, ap.stop_distance)
-        there = estimation.path_to_receiver(xs, zs, ths, op.leg.b)
-        est = dataclasses.replace(est, achievable=there.exists and there.r_c >= op.r_min)
+        rt = op.p.retardation
+        achievable = True
+        for decel in (rt.stop_decel, rt.stop_decel_max):
+            xs, zs, ths = op.steering.stopping_pose(op.leg, s, decel, ap.stop_distance)
+            there = estimation.path_to_receiver(xs, zs, ths, op.leg.b)
+            achievable = achievable and there.exists and there.r_c >= op.r_min
+        est = dataclasses.replace(est, achievable=achievable)
     op.last_estimate = est
     return est
 
