@@ -9,6 +9,8 @@ each cycle judged against points 1-5 from its frames; prints a table. Not a test
                                                   # the same with a parameter changed
     .venv/bin/python bench/envelope.py --random 40 --seeds 1-5 --cycles 2
                                                   # five draws and their total
+    .venv/bin/python bench/envelope.py --random 30 --seeds 101-102 --cycles 6 \
+        --a 4-5.5 --b 7-8.5                       # the tight corner: bank and truck close
 
 A change to the operator moves single points both ways (at the edges of the envelope
 the cycle is sensitive to a few centimetres at the reversing point): judge it on the
@@ -34,12 +36,22 @@ AXES = {
 }
 
 
-def random_point(rng: random.Random) -> list[str]:
-    """A point drawn uniformly inside the envelope of the README (issue 10)."""
+#: The envelope's bank distance a and receiver position b, m (README, "The envelope").
+A_RANGE = (4.0, 16.0)
+B_RANGE = (7.0, 18.0)
+
+
+def random_point(
+    rng: random.Random,
+    a_range: tuple[float, float] = A_RANGE,
+    b_range: tuple[float, float] = B_RANGE,
+) -> list[str]:
+    """A point drawn uniformly inside the envelope of the README (issue 10), with a and
+    b inside ``a_range`` and ``b_range`` (by default the envelope's)."""
     art = round(rng.uniform(30.0, 40.0), 1)
     return [
-        f"layout.a={rng.uniform(4.0, 16.0):.2f}",
-        f"layout.b={rng.uniform(7.0, 18.0):.2f}",
+        f"layout.a={rng.uniform(*a_range):.2f}",
+        f"layout.b={rng.uniform(*b_range):.2f}",
         f"lift_control.scale={rng.uniform(0.35, 1.0):.3f}",
         f"engine.torque_scale={rng.uniform(0.7, 1.0):.3f}",
         f"chassis.articulation_max={art}",
@@ -82,6 +94,21 @@ def main() -> None:
         help="with --random: one draw per seed (overrides --seed); prints each seed's count "
         "and the total",
     )
+    ap.add_argument(
+        "--a",
+        type=span,
+        default=A_RANGE,
+        metavar="LO-HI",
+        help="with --random: draw a inside LO-HI m (within 4-16; default the envelope's)",
+    )
+    ap.add_argument(
+        "--b",
+        type=span,
+        default=B_RANGE,
+        metavar="LO-HI",
+        help="with --random: draw b inside LO-HI m (within 7-18; e.g. --a 4-5.5 --b 7-8.5 "
+        "for the corner where the bank and the receiver are closest)",
+    )
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument(
         "--set",
@@ -93,11 +120,14 @@ def main() -> None:
     args = ap.parse_args()
     if args.seeds and not args.random:
         ap.error("--seeds needs --random N")
+    for name, (lo, hi), (env_lo, env_hi) in (("a", args.a, A_RANGE), ("b", args.b, B_RANGE)):
+        if not env_lo <= lo <= hi <= env_hi:
+            ap.error(f"--{name} {lo:g}-{hi:g} is not inside the envelope's {env_lo:g}-{env_hi:g}")
     seeds = args.seeds or [args.seed]
     counts = []
     with ProcessPoolExecutor(args.jobs) as pool:
         for seed in seeds:
-            points = [[*p, *args.set] for p in draw(args.random, seed)]
+            points = [[*p, *args.set] for p in draw(args.random, seed, args.a, args.b)]
             n_ok = 0
             for misses, row in pool.map(judge, points, [args.cycles] * len(points)):
                 n_ok += not misses
@@ -110,12 +140,17 @@ def main() -> None:
         print(f"total {sum(counts)} of {len(seeds) * args.random} over seeds {per}")
 
 
-def draw(random_points: int, seed: int) -> list[list[str]]:
-    """The points of one run: ``random_points`` drawn with ``seed``, or (0) the grid of
-    :data:`AXES`."""
+def draw(
+    random_points: int,
+    seed: int,
+    a_range: tuple[float, float] = A_RANGE,
+    b_range: tuple[float, float] = B_RANGE,
+) -> list[list[str]]:
+    """The points of one run: ``random_points`` drawn with ``seed`` (a and b inside their
+    ranges), or (0) the grid of :data:`AXES`."""
     if random_points:
         rng = random.Random(seed)
-        return [random_point(rng) for _ in range(random_points)]
+        return [random_point(rng, a_range, b_range) for _ in range(random_points)]
     keys = list(AXES)
     return [
         [f"{k}={v}" for k, v in zip(keys, values, strict=True)]
@@ -134,6 +169,17 @@ def seed_list(text: str) -> list[int]:
         return [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: seeds as A-B or A,B,...") from None
+
+
+def span(text: str) -> tuple[float, float]:
+    """``4-5.5`` -> (4.0, 5.5)."""
+    try:
+        lo, hi = (float(v) for v in text.split("-", 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: a range as LO-HI, in m") from None
+    if not lo <= hi:
+        raise argparse.ArgumentTypeError(f"{text!r}: LO above HI")
+    return lo, hi
 
 
 if __name__ == "__main__":
