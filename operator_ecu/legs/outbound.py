@@ -56,20 +56,22 @@ def estimate(op: Context, s: MachineState) -> estimation.LiftEstimate:
     lifted on the approach, paced by :func:`lift_up`, or in 5a.
 
     A limited V's forward arc is judged achievable where the machine will stand once
-    braked (:meth:`Steering.stopping_pose`), at the least and at the most deceleration
-    the operator expects (``retardation.stop_decel``, ``stop_decel_max``: a heavy or a
-    light bucket): reversing at the turning limit, it turns on 10-15 deg and rolls
-    1.5-2 m while it stops. Judged at the least alone, a light bucket's machine stopped
-    0.5 m short of where it was judged and its first pass came in 1.2 m short (a = 6.05,
-    b = 11.99). Judged where
-    it was, the arc it found was gone by the time it moved forward: the last pass of
+    braked (:meth:`Steering.stopping_pose`), not where it is: reversing at the turning
+    limit, it turns on 10-15 deg and rolls 1.5-2 m while it stops, and judged where it
+    was, the arc it found was gone by the time it moved forward (the last pass of
     a = 4.43, b = 7.30 came square at 71 deg with 4 m left and came in 0.9 m past its
-    aim, the cutting edge past the body's end; a = 4.39, b = 7.48 (smooth) lost its V
-    and came in 1.3 m past. There it is judged against the turn the operator plans on
-    (``r_min``, with ``perception.radius_margin``), so that the arc it goes forward on
-    keeps that margin for the steering's lag: judged against the machine's own turn,
-    first passes at a = 6.7-7.3, b = 14.8-17.9 came in 0.4-0.5 m short of their aim, the
-    cutting edge off the body's start."""
+    aim, the cutting edge past the body's end; a = 4.39, b = 7.48, smooth, lost its V and
+    came in 1.3 m past). It is judged there
+
+    - at the least and at the most deceleration the operator expects
+      (``retardation.stop_decel``, ``stop_decel_max``: a heavy or a light bucket): at
+      the least alone, a light bucket's machine stopped 0.5 m short of where it was
+      judged and its first pass came in 1.2 m short (a = 6.05, b = 11.99);
+    - against the turn the operator plans on (``r_min``, with
+      ``perception.radius_margin``), so that the arc it goes forward on keeps that margin
+      for the steering's lag: against the machine's own turn, first passes at
+      a = 6.7-7.3, b = 14.8-17.9 came in 0.4-0.5 m short of their aim, the cutting edge
+      off the body's start."""
     ap = op.p.approach
     x, z, th = op.steering.machine_pose(op.leg, s, ap.stop_distance)
     # a limited V's forward arc is planned at r_min itself, and on the V's tangent the
