@@ -8,7 +8,9 @@ which event it sees). :class:`PhaseMachine` runs them, one decision step at a ti
   the engine looks the edge up in the table and refuses one that is not declared
   (:class:`operator_ecu.transitions.UndeclaredTransition`).
 - **Reaction time.** When an event fires, the operator keeps the old phase's actions for
-  ``reaction_time`` and then enters the target (events are not re-evaluated meanwhile).
+  ``reaction_time`` and then enters the target. Events are not re-evaluated meanwhile,
+  except that one leaving the manoeuvre replaces a pending internal edge
+  (:func:`supersedes`).
   With a zero reaction time the target is entered at once and acts in the same step; at
   most :data:`MAX_CHAIN` phases act within one step.
 - **Entering a phase** logs a :class:`Transition`, runs the table's actions by name on
@@ -74,6 +76,16 @@ class _Pending:
     due_s: float
 
 
+def supersedes(edge: Edge, pending: Edge) -> bool:
+    """Whether an event perceived while reacting to ``pending`` replaces it: an internal
+    edge (the same manoeuvre carrying on, phases 2 and 2a) gives way to one that leaves
+    the manoeuvre, whose reaction time then starts. A limited V's forward arc, achievable
+    where the machine would stop, lasts 0.2-0.3 s while it reverses at the turning
+    limit: perceived during the reaction to \"r_c not achievable\", it was lost, and
+    a = 4.35, b = 7.57 reversed 72.7 m in phase 2a."""
+    return pending.internal and not edge.internal
+
+
 class PhaseMachine:
     """Runs a :class:`TransitionTable` over phase units (see the module docstring)."""
 
@@ -120,7 +132,7 @@ class PhaseMachine:
             if event is None:
                 break
             edge = self.table.edge(self.phase, event)
-            if self._pending is not None:
+            if self._pending is not None and not supersedes(edge, self._pending.edge):
                 break  # still reacting to an earlier event
             self._pending = _Pending(edge, t_s + self.reaction_time)
             if self.reaction_time > 0.0:

@@ -442,6 +442,19 @@ def test_a_partial_last_bucket_at_a_tight_corner_comes_in_over_the_body() -> Non
     assert len(passes) == 5  # the truck full
 
 
+def test_a_forward_arc_seen_while_reacting_to_its_loss_is_not_lost() -> None:
+    """a = 4.35 m, b = 7.57 m, six passes asked (the truck full after four; the tight
+    corner sweep, seed 101): reversing at the turning limit, the second pass saw its
+    forward arc lost ("r_c not achievable"), and during the reaction time saw it
+    achievable where it would stop. That arc lasted 0.2 s; the first event was acted on,
+    and in phase 2a the arc never came back: it reversed 72.7 m. An event that leaves the
+    manoeuvre now replaces a pending internal edge (``machine.supersedes``): every pass
+    meets points 1-3 and reverses less than 12 m."""
+    sets = _drawn_point(4.35, 7.57, 0.668, 0.817, 33.5, 2.55, "rough", 0.255, 2227)
+    for i, c in _six_passes_meeting(sets, ("1:", "2:", "3:"), at_least=4):
+        assert c.reverse_distance_m < 12.0, (i, c.reverse_distance_m)
+
+
 def test_a_long_limited_v_goes_forward_on_an_arc_with_the_margin_it_plans_on() -> None:
     """Four passes at a = 6.86 m, b = 14.75 m, a slow lift (0.52), smooth: a limited V
     with a long forward leg. Its forward arc judged where the machine will stand against

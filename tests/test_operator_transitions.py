@@ -136,9 +136,10 @@ CHAIN += [P.P3_RETARDATION, P.P4_REVERSING, P.P5_TOWARDS_RECEIVER]
 
 
 def toy_machine(
-    reaction: float, script: dict[Phase, list[str | None]]
+    reaction: float, script: dict[Phase, list[str | None]], extra: tuple[Edge, ...] = ()
 ) -> tuple[PhaseMachine, dict[Phase, list[Toy]], Actions]:
     edges = [Edge(a, b, "go", f"{a.value} done") for a, b in itertools.pairwise(CHAIN)]
+    edges += extra
     edges += [Edge(p, P.WAITING_FOR_MACHINE, MACHINE_STATE_LOST, "lost") for p in CHAIN]
     edges += [
         Edge(P.WAITING_FOR_MACHINE, p, MACHINE_STATE_RETURNED, "back", ("forget",)) for p in CHAIN
@@ -218,6 +219,26 @@ def test_the_old_phase_acts_for_the_reaction_time_then_the_target_is_entered() -
     assert made[P.P0_INITIALISATION][0].acted == 10  # events meanwhile are not re-evaluated
     assert machine.transitions == [Transition(0.2, CHAIN[0], CHAIN[1], "P0_INITIALISATION done")]
     assert actions.called == [("every", 0.2)]
+
+
+#: An internal edge (the same manoeuvre carrying on, like phases 2 and 2a).
+INNER = Edge(P.P0_INITIALISATION, P.P1A_TILT_BACK, "inner", "carry on", internal=True)
+
+
+def test_an_event_leaving_the_manoeuvre_replaces_a_pending_internal_edge() -> None:
+    machine, _, _ = toy_machine(0.2, {P.P0_INITIALISATION: ["inner", "go"]}, (INNER,))
+    for i in range(11):
+        machine.decide(round(i * 0.02, 9), SEEN, 0.02)
+        assert machine.phase is P.P0_INITIALISATION  # the reaction runs from the 2nd event
+    machine.decide(0.22, SEEN, 0.02)
+    assert machine.transitions == [Transition(0.22, CHAIN[0], CHAIN[1], "P0_INITIALISATION done")]
+
+
+def test_an_internal_event_does_not_replace_a_pending_edge_that_leaves() -> None:
+    machine, _, _ = toy_machine(0.2, {P.P0_INITIALISATION: ["go", "inner"]}, (INNER,))
+    for i in range(11):
+        machine.decide(round(i * 0.02, 9), SEEN, 0.02)
+    assert machine.transitions == [Transition(0.2, CHAIN[0], CHAIN[1], "P0_INITIALISATION done")]
 
 
 def test_zero_reaction_time_chains_at_most_max_chain_phases_per_step() -> None:
