@@ -455,6 +455,20 @@ def test_a_forward_arc_seen_while_reacting_to_its_loss_is_not_lost() -> None:
         assert c.reverse_distance_m < 12.0, (i, c.reverse_distance_m)
 
 
+def test_a_one_off_miss_is_learnt_only_as_far_as_a_machine_arrives_past() -> None:
+    """a = 5.13 m, b = 7.28 m, a slow lift (0.52), rough, six passes asked (the truck
+    full after four; the tight corner sweep, seed 102): the first pass came in 1.48 m
+    past its aim. Learnt up to 1 m, the second pass aimed 1 m short of its dump position,
+    a V tighter than the machine turns: it reversed 21.1 m, until it was square, and
+    came straight in, 41.2 m outbound against 1.5 x the Eq. 5-7 path's 22.8 m. Learnt up
+    to the 0.5 m a machine arrives past (``perception.aim_learning_limit``), every pass
+    meets points 1-3."""
+    sets = _drawn_point(5.13, 7.28, 0.519, 0.972, 36.9, 2.88, "rough", 0.180, 2396)
+    passes = _six_passes_meeting(sets, ("1:", "2:", "3:"), at_least=4)
+    first = passes[0][1].arrival
+    assert first is not None and first.lateral_offset_m > 1.0  # the one-off miss
+
+
 def test_a_long_limited_v_goes_forward_on_an_arc_with_the_margin_it_plans_on() -> None:
     """Four passes at a = 6.86 m, b = 14.75 m, a slow lift (0.52), smooth: a limited V
     with a long forward leg. Its forward arc judged where the machine will stand against
