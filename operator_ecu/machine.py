@@ -81,7 +81,7 @@ def supersedes(edge: Edge, pending: Edge) -> bool:
     edge (the same manoeuvre carrying on, phases 2 and 2a) gives way to one that leaves
     the manoeuvre, whose reaction time then starts. A limited V's forward arc, achievable
     where the machine would stop, lasts 0.2-0.3 s while it reverses at the turning
-    limit: perceived during the reaction to \"r_c not achievable\", it was lost, and
+    limit: perceived during the reaction to "r_c not achievable", it was lost, and
     a = 4.35, b = 7.57 reversed 72.7 m in phase 2a."""
     return pending.internal and not edge.internal
 
